@@ -1,0 +1,41 @@
+"""Area-weighted surface point sampling with normals (vectorized, seeded)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sato_jax.data.mesh import triangulate_faces
+
+
+def sample_surface(
+    vertices: np.ndarray, faces: np.ndarray, num_points: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sample points uniformly by area on a mesh's surface.
+
+    vertices: (N, 3) float; faces: (F, 3) or (F, 4) int (-1 padded quads are fanned).
+    Returns (points (num_points, 3) float64, normals (num_points, 3) float64, unit length;
+    the normal of the triangle each point lies on). Zero-area meshes give points at the
+    vertices with +z normals rather than NaNs.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    tris, _ = triangulate_faces(faces)
+    corners = vertices[tris]  # (T, 3, 3)
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    double_area = np.linalg.norm(cross, axis=1)
+    total = double_area.sum()
+    if len(tris) == 0 or not np.isfinite(total) or total <= 0:
+        idx = rng.integers(0, max(len(vertices), 1), size=num_points)
+        pts = vertices[idx] if len(vertices) else np.zeros((num_points, 3))
+        normals = np.tile([0.0, 0.0, 1.0], (num_points, 1))
+        return pts, normals
+    cdf = np.cumsum(double_area)
+    face_idx = np.searchsorted(cdf, rng.random(num_points) * cdf[-1], side="right")
+    face_idx = np.minimum(face_idx, len(tris) - 1)
+    # Uniform barycentrics by folding the unit square.
+    u, v = rng.random(num_points), rng.random(num_points)
+    fold = u + v > 1.0
+    u[fold], v[fold] = 1.0 - u[fold], 1.0 - v[fold]
+    c = corners[face_idx]
+    points = c[:, 0] + u[:, None] * (c[:, 1] - c[:, 0]) + v[:, None] * (c[:, 2] - c[:, 0])
+    normals = cross[face_idx] / np.maximum(double_area[face_idx], 1e-300)[:, None]
+    return points, normals

@@ -1,0 +1,64 @@
+"""Model section of the config (SPEC §4). Every size is a config value."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from sato_jax.tokenizer import vocab
+
+
+@dataclasses.dataclass
+class EncoderConfig:
+    """Point-cloud encoder (Hunyuan3D ShapeVAE-style), producing ``num_latents`` tokens."""
+
+    width: int = 64
+    heads: int = 4
+    num_latents: int = 32  # condition tokens (paper: 1024)
+    num_layers: int = 1  # self-attention layers after the cross-attention
+    num_freqs: int = 8  # Fourier frequencies per coordinate
+    mlp_ratio: float = 4.0
+    query_sampling: Literal["fps", "random", "learned"] = "random"
+    max_input_points: int = 0  # subsample the input cloud to this many (0 = use all)
+
+    def validate(self):
+        if self.width % self.heads:
+            raise ValueError(f"encoder.width={self.width} is not divisible by encoder.heads={self.heads}")
+        if self.num_latents < 1:
+            raise ValueError("encoder.num_latents must be >= 1")
+
+
+@dataclasses.dataclass
+class ModelConfig:
+    """Hourglass decoder over SATO tokens, cross-attending to the encoder's tokens.
+
+    ``levels`` lists the number of blocks per hourglass level, outer→inner→outer
+    (e.g. ``[4, 4, 5, 4, 4]``); ``shortening`` lists the factor between consecutive
+    levels going inward (``len(levels) == 2 * len(shortening) + 1``).
+    """
+
+    width: int = 64
+    heads: int = 4
+    levels: list[int] = dataclasses.field(default_factory=lambda: [1, 1, 1])
+    shortening: list[int] = dataclasses.field(default_factory=lambda: [3])
+    mlp: Literal["swiglu", "gelu"] = "swiglu"
+    mlp_ratio: float = 4.0
+    vocab_size: int = vocab.PADDED_VOCAB_SIZE
+    rope_theta: float = 10000.0
+    window: int = 9216  # training window; sampling slides an attention window of this size
+    compute_dtype: Literal["float32", "bfloat16"] = "float32"
+    param_dtype: Literal["float32", "bfloat16"] = "float32"
+    remat: bool = False
+    encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
+
+    def validate(self):
+        if len(self.levels) != 2 * len(self.shortening) + 1:
+            raise ValueError(
+                f"levels={self.levels} needs 2*len(shortening)+1 = {2 * len(self.shortening) + 1} entries"
+            )
+        if any(k < 1 for k in self.shortening):
+            raise ValueError(f"shortening factors must be >= 1, got {self.shortening}")
+        if self.width % self.heads:
+            raise ValueError(f"width={self.width} is not divisible by heads={self.heads}")
+        if self.vocab_size < vocab.VOCAB_SIZE:
+            raise ValueError(f"vocab_size={self.vocab_size} < {vocab.VOCAB_SIZE} real token ids")

@@ -1,0 +1,1 @@
+"""Training: sharding, optimizer, checkpoints, the train loop (CLI: ``python -m sato_jax.train``)."""
