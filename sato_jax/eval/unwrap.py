@@ -1,0 +1,306 @@
+"""Unwrap UV charts given per-face island ids (paper Sec. 4.2: the model predicts the partition,
+a standard unwrapper computes the coordinates), and write the result as an OBJ with `vt`.
+
+Backends:
+- "lscm" (default): every edge-connected piece of an island is one chart, flattened by
+  least-squares conformal maps (Blender's "Conformal" unwrap) and shelf-packed. One chart per
+  island piece, so the distortion measures the given segmentation, nothing else.
+- "xatlas": every island is its own xatlas mesh, so no chart crosses an island boundary, and
+  chart growing is told to keep islands whole (`max_cost` huge). xatlas still cuts islands whose
+  normals turn by more than its planarity limit (a hemisphere becomes ~4 charts), which lowers
+  the distortion below what the segmentation itself gives; the chart count is reported.
+- "bpy" (optional, when Blender's Python module is importable): seams on island boundaries, then
+  Blender's angle-based unwrap, as in the paper.
+Without island ids the whole mesh is one island (lscm) or xatlas segments it itself (xatlas).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
+
+from sato_jax.data.mesh import Mesh, triangulate_faces
+from sato_jax.eval.distortion import UVDistortion, signed_uv_areas, triangle_areas_3d, uv_distortion
+from sato_jax.eval.lscm import lscm_chart, shelf_pack
+
+BACKENDS = ("lscm", "xatlas", "bpy")
+# Large enough that xatlas's chart-growing cost never stops a chart inside an island.
+KEEP_ISLANDS_WHOLE_MAX_COST = 1e6
+
+
+@dataclasses.dataclass
+class UVUnwrap:
+    """A triangulated UV layout of a mesh.
+
+    triangles:       (T, 3) int64 vertex indices (the mesh's faces fan-triangulated).
+    triangle_face:   (T,) int64 source face of each triangle.
+    triangle_uv:     (T, 3) int64 indices into `uvs`, per corner.
+    uvs:             (M, 2) float64 texture coordinates.
+    triangle_island: (T,) int64 island id of each triangle.
+    num_islands:     islands given (1 when the mesh had none).
+    num_charts:      charts the unwrapper produced (>= num_islands when it had to cut).
+    backend:         "lscm", "xatlas" or "bpy".
+    """
+
+    triangles: np.ndarray
+    triangle_face: np.ndarray
+    triangle_uv: np.ndarray
+    uvs: np.ndarray
+    triangle_island: np.ndarray
+    num_islands: int
+    num_charts: int
+    backend: str
+
+
+def bpy_available() -> bool:
+    """Whether Blender's `bpy` module can be imported in this interpreter."""
+    try:
+        import bpy  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _validated(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    if len(faces) == 0:
+        raise ValueError("mesh has no faces to unwrap")
+    if faces.max() >= len(vertices):
+        raise ValueError(f"face index {int(faces.max())} out of range for {len(vertices)} vertices")
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError("mesh vertices contain NaN or infinite coordinates")
+    island = None
+    if mesh.face_island is not None:
+        island = np.asarray(mesh.face_island, dtype=np.int64)
+        if island.shape != (len(faces),):
+            raise ValueError(f"face_island must have shape ({len(faces)},), got {island.shape}")
+    return vertices, faces, island
+
+
+def _edge_connected_pieces(triangles: np.ndarray) -> np.ndarray:
+    """(T, 3) int triangles → (T,) int64 id of the edge-connected piece each belongs to."""
+    t = len(triangles)
+    edges = np.sort(
+        np.stack([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]], axis=1), axis=2
+    )
+    edges = edges.reshape(-1, 2)
+    owner = np.repeat(np.arange(t), 3)
+    _, edge_id = np.unique(edges, axis=0, return_inverse=True)
+    edge_id = edge_id.ravel()
+    # Triangle-edge incidence graph: two triangles connect when they share an edge node.
+    graph = scipy.sparse.coo_matrix(
+        (np.ones(len(owner)), (owner, t + edge_id)), shape=(t + edge_id.max() + 1,) * 2
+    )
+    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    return labels[:t].astype(np.int64)
+
+
+def unwrap_lscm(mesh: Mesh) -> UVUnwrap:
+    """One LSCM chart per edge-connected piece of each island, shelf-packed (module docstring).
+
+    Each piece's winding is made consistent first (trimesh), since a conformal map follows the
+    triangles' orientation; generated meshes only guarantee winding within a strip (SPEC §2.5).
+    """
+    import trimesh
+
+    vertices, faces, face_island = _validated(mesh)
+    triangles, triangle_face = triangulate_faces(faces)
+    if face_island is None:
+        face_island = np.zeros(len(faces), dtype=np.int64)
+    triangle_island = face_island[triangle_face]
+    island_ids, island_index = np.unique(triangle_island, return_inverse=True)
+    # Pieces never span islands: label by (island, piece of the island-split graph).
+    split = triangles + (island_index[:, None] * len(vertices))
+    piece = _edge_connected_pieces(split)
+    triangle_uv = np.empty_like(triangles)
+    chart_uvs, chart_tris = [], []
+    for piece_id in np.unique(piece):
+        tri_idx = np.flatnonzero(piece == piece_id)
+        used, local = np.unique(triangles[tri_idx], return_inverse=True)
+        local = local.reshape(-1, 3)
+        chart = trimesh.Trimesh(vertices[used], local.copy(), process=False)
+        trimesh.repair.fix_winding(chart)
+        uv = lscm_chart(vertices[used], np.asarray(chart.faces))
+        # To 3-D scale (LSCM is only defined up to similarity) so packed charts share a density.
+        uv_area = np.abs(signed_uv_areas(uv[local])).sum()
+        area = triangle_areas_3d(vertices[used][local]).sum()
+        uv *= np.sqrt(area / uv_area) if uv_area > 0 else 1.0
+        chart_uvs.append(uv)
+        chart_tris.append((tri_idx, local))
+    packed = shelf_pack(chart_uvs)
+    offset = 0
+    for uv, (tri_idx, local) in zip(packed, chart_tris):
+        triangle_uv[tri_idx] = local + offset
+        offset += len(uv)
+    return UVUnwrap(
+        triangles=triangles,
+        triangle_face=triangle_face,
+        triangle_uv=triangle_uv,
+        uvs=np.concatenate(packed),
+        triangle_island=triangle_island,
+        num_islands=len(island_ids),
+        num_charts=len(packed),
+        backend="lscm",
+    )
+
+
+def unwrap_xatlas(mesh: Mesh, max_cost: float = KEEP_ISLANDS_WHOLE_MAX_COST) -> UVUnwrap:
+    """Unwrap each island of `mesh` as a separate xatlas mesh (module docstring)."""
+    import xatlas
+
+    vertices, faces, face_island = _validated(mesh)
+    triangles, triangle_face = triangulate_faces(faces)
+    keep_whole = face_island is not None
+    triangle_island = face_island[triangle_face] if keep_whole else np.zeros(len(triangles), np.int64)
+    island_ids = np.unique(triangle_island)
+
+    atlas = xatlas.Atlas()
+    island_parts = []
+    for island in island_ids:
+        tri_idx = np.flatnonzero(triangle_island == island)
+        used, local = np.unique(triangles[tri_idx], return_inverse=True)
+        island_parts.append((tri_idx, used))
+        atlas.add_mesh(vertices[used].astype(np.float32), local.reshape(-1, 3).astype(np.uint32))
+    chart_options = xatlas.ChartOptions()
+    if keep_whole:
+        chart_options.max_cost = max_cost
+    pack_options = xatlas.PackOptions()
+    pack_options.padding = 1
+    atlas.generate(chart_options=chart_options, pack_options=pack_options)
+
+    triangle_uv = np.empty_like(triangles)
+    uv_blocks, offset, num_charts = [], 0, 0
+    for mesh_index, (tri_idx, _used) in enumerate(island_parts):
+        _vmapping, indices, uvs = atlas.get_mesh(mesh_index)
+        if len(indices) != len(tri_idx):
+            raise RuntimeError(f"xatlas returned {len(indices)} triangles for an island of {len(tri_idx)}")
+        triangle_uv[tri_idx] = indices.astype(np.int64) + offset
+        uv_blocks.append(np.asarray(uvs, dtype=np.float64))
+        offset += len(uvs)
+        num_charts += atlas.get_mesh_chart_count(mesh_index)
+    return UVUnwrap(
+        triangles=triangles,
+        triangle_face=triangle_face,
+        triangle_uv=triangle_uv,
+        uvs=np.concatenate(uv_blocks),
+        triangle_island=triangle_island,
+        num_islands=len(island_ids),
+        num_charts=int(num_charts),
+        backend="xatlas",
+    )
+
+
+def unwrap_bpy(mesh: Mesh) -> UVUnwrap:  # pragma: no cover - needs Blender's bpy module
+    """Blender angle-based unwrap with seams on island boundaries (requires `bpy`)."""
+    import bmesh
+    import bpy
+
+    vertices, faces, face_island = _validated(mesh)
+    if face_island is None:
+        face_island = np.zeros(len(faces), dtype=np.int64)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    polygons = [[int(v) for v in face if v >= 0] for face in faces]
+    data = bpy.data.meshes.new("sato_unwrap")
+    data.from_pydata(vertices.tolist(), [], polygons)
+    data.update()
+    obj = bpy.data.objects.new("sato_unwrap", data)
+    bpy.context.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    bm = bmesh.new()
+    bm.from_mesh(data)
+    for edge in bm.edges:
+        linked = [f.index for f in edge.link_faces]
+        edge.seam = len({int(face_island[i]) for i in linked}) > 1
+    bm.to_mesh(data)
+    bm.free()
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.uv.unwrap(method="ANGLE_BASED", margin=0.001)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    loop_uv = np.array([loop.uv[:] for loop in data.uv_layers.active.data], dtype=np.float64)
+    face_uv = np.full(faces.shape, -1, dtype=np.int64)
+    for poly in data.polygons:
+        face_uv[poly.index, : poly.loop_total] = np.arange(poly.loop_start, poly.loop_start + poly.loop_total)
+    triangles, triangle_face = triangulate_faces(faces)
+    triangle_uv, _ = triangulate_faces(face_uv)
+    return UVUnwrap(
+        triangles=triangles,
+        triangle_face=triangle_face,
+        triangle_uv=triangle_uv,
+        uvs=loop_uv,
+        triangle_island=face_island[triangle_face],
+        num_islands=len(np.unique(face_island)),
+        num_charts=len(np.unique(face_island)),
+        backend="bpy",
+    )
+
+
+def unwrap(mesh: Mesh, backend: str = "lscm") -> UVUnwrap:
+    """Unwrap `mesh` by its `face_island` ids with the named backend ("lscm", "xatlas", "bpy" or
+    "auto": bpy when importable, else lscm). Raises ValueError for an unknown backend or unusable mesh."""
+    if backend == "auto":
+        backend = "bpy" if bpy_available() else "lscm"
+    if backend == "lscm":
+        return unwrap_lscm(mesh)
+    if backend == "xatlas":
+        return unwrap_xatlas(mesh)
+    if backend == "bpy":
+        if not bpy_available():
+            raise ValueError("UV backend 'bpy' requested but Blender's bpy module is not importable")
+        return unwrap_bpy(mesh)
+    raise ValueError(f"unknown UV backend {backend!r}; choose from {BACKENDS + ('auto',)}")
+
+
+def unwrap_distortion(mesh: Mesh, layout: UVUnwrap) -> UVDistortion:
+    """Table 7 distortion of an unwrapped layout (per-island normalization, area-weighted medians)."""
+    return uv_distortion(
+        mesh.vertices, layout.triangles, layout.uvs, layout.triangle_uv, layout.triangle_island
+    )
+
+
+def _obj_faces(layout: UVUnwrap) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """(vertex ids, uv ids, island) per OBJ face: a quad's two fan triangles are merged back into
+    the quad when they share the UVs of their common diagonal, else written as two triangles."""
+    out = []
+    tris, tuv, src = layout.triangles, layout.triangle_uv, layout.triangle_face
+    i = 0
+    while i < len(tris):
+        pair = i + 1 < len(tris) and src[i + 1] == src[i]
+        if pair and tuv[i, 0] == tuv[i + 1, 0] and tuv[i, 2] == tuv[i + 1, 1]:
+            verts = np.array([tris[i, 0], tris[i, 1], tris[i, 2], tris[i + 1, 2]])
+            uvs = np.array([tuv[i, 0], tuv[i, 1], tuv[i, 2], tuv[i + 1, 2]])
+            out.append((verts, uvs, int(layout.triangle_island[i])))
+            i += 2
+            continue
+        out.append((tris[i], tuv[i], int(layout.triangle_island[i])))
+        i += 1
+    return out
+
+
+def write_uv_obj(path: str | pathlib.Path, vertices: np.ndarray, layout: UVUnwrap) -> pathlib.Path:
+    """Write `vertices` with the layout's UVs as an OBJ: `v`, `vt`, one `g island_<id>` group per
+    island and `f v/vt` faces (1-based). Quads stay quads unless a seam splits their diagonal."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    faces = _obj_faces(layout)
+    order = sorted(range(len(faces)), key=lambda k: faces[k][2])
+    lines = [
+        f"# sato_jax UV unwrap ({layout.backend}): {layout.num_islands} islands, {layout.num_charts} charts"
+    ]
+    lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in np.asarray(vertices, dtype=np.float64)]
+    lines += [f"vt {u:.9g} {v:.9g}" for u, v in layout.uvs]
+    current = None
+    for k in order:
+        verts, uvs, island = faces[k]
+        if island != current:
+            lines.append(f"g island_{island}")
+            current = island
+        lines.append("f " + " ".join(f"{v + 1}/{t + 1}" for v, t in zip(verts, uvs)))
+    path.write_text("\n".join(lines) + "\n")
+    return path
