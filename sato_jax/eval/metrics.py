@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 
 from sato_jax.data.mesh import Mesh, triangulate_faces
 from sato_jax.data.points import sample_surface
+from sato_jax.tokenizer.quantize import normalize_vertices
 
 DEFAULT_NUM_POINTS = 100_000
 DEFAULT_F1_THRESHOLD = 0.003
@@ -45,21 +46,16 @@ class GeometryMetrics:
 
 
 def normalize_to_unit_box(vertices: np.ndarray) -> np.ndarray:
-    """SPEC §2.1 normalization: bbox centre to the origin, longest bbox side 1.
+    """SPEC §2.1 normalization (`normalize_vertices`: bbox centre to the origin, longest side 1).
 
     vertices: (N, 3) float. Returns (N, 3) float64. Raises ValueError for an empty vertex set,
-    non-finite coordinates or a zero-extent bounding box (all vertices at one point).
+    non-finite coordinates or a zero-extent bounding box (all vertices at one point), which has
+    no scale to normalize and would otherwise compare as a point.
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
-        raise ValueError(f"vertices must be a non-empty (N, 3) array, got shape {vertices.shape}")
-    if not np.all(np.isfinite(vertices)):
-        raise ValueError("vertices contain NaN or infinite coordinates")
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    extent = float(np.max(hi - lo))
-    if extent <= 0.0:
+    vertices = normalize_vertices(vertices)
+    if float(np.ptp(vertices, axis=0).max()) <= 0.0:
         raise ValueError("mesh has a zero-extent bounding box (all vertices coincide)")
-    return (vertices - (lo + hi) / 2.0) / extent
+    return vertices
 
 
 def referenced_submesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,9 +77,9 @@ def referenced_submesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
 
 
 def normalized_surface_samples(
-    mesh: Mesh, num_points: int, rng: np.random.Generator
+    mesh: Mesh, num_points: int, rng: np.random.Generator, normalize: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Normalize `mesh` (SPEC §2.1) and sample it area-uniformly.
+    """Normalize `mesh` (SPEC §2.1; skipped when `normalize` is False) and sample it area-uniformly.
 
     Returns (points (num_points, 3) float64, unit normals (num_points, 3) float64).
     Raises ValueError naming the problem for meshes without faces or without surface area.
@@ -91,7 +87,7 @@ def normalized_surface_samples(
     if mesh.faces is None or len(mesh.faces) == 0:
         raise ValueError("mesh has no faces")
     vertices, faces = referenced_submesh(mesh.vertices, mesh.faces)
-    vertices = normalize_to_unit_box(vertices)
+    vertices = normalize_to_unit_box(vertices) if normalize else vertices
     corners = vertices[triangulate_faces(faces)[0]]
     if not np.any(
         np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
@@ -143,13 +139,15 @@ def mesh_metrics(
     seed: int = 0,
     threshold: float = DEFAULT_F1_THRESHOLD,
     same_samples: bool = False,
+    normalize: bool = True,
 ) -> GeometryMetrics:
     """The paper's geometry metrics of `pred` against `gt` (module docstring).
 
-    Seeded: the pred and gt samples come from two independent streams spawned from `seed`
-    (the paper's protocol). `same_samples=True` draws both from one stream restarted at `seed`,
-    so a mesh against itself gives CD = HD = 0, F1 = NC = 1 exactly; with independent streams it
-    gives the sampling floor instead. Raises ValueError naming "pred" or "gt" for unusable meshes.
+        Seeded: the pred and gt samples come from two independent streams spawned from `seed`
+        (the paper's protocol). `same_samples=True` draws both from one stream restarted at `seed`,
+        so a mesh against itself gives CD = HD = 0, F1 = NC = 1 exactly; with independent streams it
+        gives the sampling floor instead. `normalize=False` compares the meshes in their own coordinates
+    (for analytic checks; the paper's protocol normalizes). Raises ValueError naming "pred" or "gt" for unusable meshes.
     """
     if num_points < 1:
         raise ValueError(f"num_points must be >= 1, got {num_points}")
@@ -160,7 +158,9 @@ def mesh_metrics(
     samples = []
     for name, mesh, stream in (("pred", pred, streams[0]), ("gt", gt, streams[1])):
         try:
-            samples.append(normalized_surface_samples(mesh, num_points, np.random.default_rng(stream)))
+            samples.append(
+                normalized_surface_samples(mesh, num_points, np.random.default_rng(stream), normalize)
+            )
         except ValueError as err:
             raise ValueError(f"{name}: {err}") from err
     (pred_points, pred_normals), (gt_points, gt_normals) = samples
