@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal, Optional
+from typing import Literal
 
 
 @dataclasses.dataclass
@@ -15,7 +15,23 @@ class FilterConfig:
     max_vertex_face_ratio: float = 1.0
     min_islands: int = 10  # UV configs only
     max_islands: int = 300  # UV configs only
-    reject_non_manifold: bool = True
+    reject_non_manifold: bool = True  # an edge used by more than two face sides
+    # Unit of min_faces / max_faces / max_vertex_face_ratio: "triangles" counts each polygon as
+    # its fan triangulation (a quad = 2), so quad meshes (V ≈ F_quads) are judged like triangle
+    # meshes (V ≈ F_tris / 2); "polygons" counts faces as stored.
+    count_faces_as: Literal["triangles", "polygons"] = "triangles"
+    # Vertices closer than this fraction of the bounding box's longest side are merged first.
+    merge_tolerance: float = 1e-8
+
+    def validate(self):
+        if not 0 <= self.min_faces <= self.max_faces:
+            raise ValueError(f"need 0 <= min_faces <= max_faces, got {self.min_faces}, {self.max_faces}")
+        if not 0 <= self.min_islands <= self.max_islands:
+            raise ValueError(
+                f"need 0 <= min_islands <= max_islands, got {self.min_islands}, {self.max_islands}"
+            )
+        if self.max_vertex_face_ratio <= 0 or self.merge_tolerance < 0:
+            raise ValueError("max_vertex_face_ratio must be > 0 and merge_tolerance >= 0")
 
 
 @dataclasses.dataclass
@@ -23,8 +39,18 @@ class ProceduralConfig:
     """Built-in procedural dataset (no download)."""
 
     num_meshes: int = 256
+    seed: int = 0  # which meshes; data.seed drives shuffling and augmentation
     families: list[str] = dataclasses.field(default_factory=list)  # empty = all
-    quad: bool = True  # quad meshes (triangulated when mode == "tri")
+    quad: bool = True  # False: every mesh fan-triangulated at generation (quad mode then sees triangles)
+
+    def validate(self):
+        from sato_jax.data.procedural import FAMILIES  # lazy: keeps config import light
+
+        unknown = [f for f in self.families if f not in FAMILIES]
+        if unknown:
+            raise ValueError(f"unknown procedural families {unknown}; known: {', '.join(FAMILIES)}")
+        if self.num_meshes < 1:
+            raise ValueError("procedural.num_meshes must be >= 1")
 
 
 @dataclasses.dataclass
@@ -35,10 +61,16 @@ class DataConfig:
     uv: bool = False
     window: int = 9216
     num_points: int = 81920
-    batch_size: Optional[int] = None  # per process; None = train.batch_size / process_count
+    batch_size: int | None = None  # per process; None = train.batch_size / process_count
     seed: int = 0
-    worker_count: int = 0  # 0 = in-process
-    eval_fraction: float = 0.05  # held-out split
+    worker_count: int = 0  # 0 = in-process (a background thread still prefetches)
+    worker_buffer_size: int = 2  # examples each worker process keeps ready
+    prefetch: int = 8  # examples read ahead by the in-process prefetch thread(s)
+    read_threads: int = 1  # threads of that prefetch, per process / worker
+    eval_fraction: float = 0.05  # held-out split (by a seeded permutation of the source)
+    # A train iterator that sees this many rejected examples in a row raises (instead of
+    # spinning forever on a folder of bad files); 0 = one full pass over the shard.
+    max_consecutive_rejects: int = 0
     filters: FilterConfig = dataclasses.field(default_factory=FilterConfig)
     procedural: ProceduralConfig = dataclasses.field(default_factory=ProceduralConfig)
 
@@ -47,3 +79,11 @@ class DataConfig:
             raise ValueError(f"data.path must be set when data.source={self.source!r}")
         if self.window < 2:
             raise ValueError("data.window must be >= 2")
+        if self.num_points < 1:
+            raise ValueError("data.num_points must be >= 1")
+        if self.batch_size is not None and self.batch_size < 1:
+            raise ValueError("data.batch_size must be >= 1 (or null)")
+        if self.worker_count < 0 or self.read_threads < 1 or self.prefetch < 0:
+            raise ValueError("data.worker_count >= 0, data.read_threads >= 1, data.prefetch >= 0 required")
+        if not 0.0 <= self.eval_fraction < 1.0:
+            raise ValueError(f"data.eval_fraction must be in [0, 1), got {self.eval_fraction}")

@@ -1,0 +1,326 @@
+"""The Grain input pipeline: meshes → filtered, rotated, tokenized, point-sampled token windows.
+
+``make_dataset(cfg, split=...)`` builds, per JAX process::
+
+    MapDataset.range(N_split)[process_index::process_count]    # disjoint shards, union = split
+      .shuffle(seed).repeat()                                  # train: infinite, reshuffled per epoch
+      .map_with_index(ExampleFn)                               # load → filter → rotate → encode → sample → crop
+      .to_iter_dataset(ReadOptions) [.mp_prefetch(workers)]
+    → MeshBatchIterator                                        # drops / pads rejects, stacks batches
+
+Per-example randomness comes from ``np.random.SeedSequence([seed, split, epoch, example_id])``
+only, so batches do not depend on worker count, prefetching or process layout.
+
+Crop-start distribution: for a full sequence ``s`` of ``L`` tokens (BOS … EOS) there are
+``L - 1`` (input, target) pairs. If ``L - 1 <= window`` the window starts at 0 (padded with
+PAD). Otherwise the start ``i`` is uniform over ``{0, …, L - 1 - window}`` — every window
+that lies fully inside the sequence, each equally likely — and ``inputs = s[i:i+W]``,
+``targets = s[i+1:i+W+1]``, ``loss_mask = targets != PAD``.
+
+Eval split: finite, one pass, no shuffle, the same augmentation every time (epoch 0).
+Every process yields the same number of batches (``ceil(ceil(N_eval / P) / B)``): the
+missing rows, and rejected meshes, are all-PAD rows with ``loss_mask`` False, so
+multi-process evaluation stays in lock-step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from typing import Any
+
+import grain
+import numpy as np
+
+from sato_jax.data.config import DataConfig
+from sato_jax.data.filters import empty_counts, filter_mesh
+from sato_jax.data.mesh import Mesh
+from sato_jax.data.points import sample_surface
+from sato_jax.data.records import normalize_vertices
+from sato_jax.data.sources import make_source
+from sato_jax.tokenizer import vocab
+
+log = logging.getLogger(__name__)
+
+BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
+_SPLIT_SALT = {"train": 0, "eval": 1}
+_SPLIT_SEED = 0x5A70  # the train/eval split ignores data.seed, so reshuffling keeps the eval set
+
+
+# ----------------------------------------------------------------------------- pure example ops
+def rotate_z(vertices: np.ndarray, quarter_turns: int) -> np.ndarray:
+    """Rotate (N, 3) points by ``quarter_turns`` × 90° counter-clockwise about +z, exactly.
+
+    Uses only permutation and negation of x, y (no sin/cos), so coordinates stay bit-exact.
+    """
+    v = np.asarray(vertices)
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    k = int(quarter_turns) % 4
+    if k == 0:
+        return v.copy()
+    if k == 1:
+        return np.stack([-y, x, z], axis=1)
+    if k == 2:
+        return np.stack([-x, -y, z], axis=1)
+    return np.stack([y, -x, z], axis=1)
+
+
+def crop_start(num_tokens: int, window: int, rng: np.random.Generator) -> int:
+    """Start of the training window: uniform over the fully-inside windows, 0 for short sequences."""
+    last = num_tokens - 1 - window
+    return int(rng.integers(0, last + 1)) if last > 0 else 0
+
+
+def crop_window(tokens: np.ndarray, start: int, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(inputs, targets) = (s[i:i+W], s[i+1:i+W+1]) padded with PAD; loss_mask = targets != PAD.
+
+    tokens: (L,) int. Returns int32 (W,), int32 (W,), bool (W,).
+    """
+    s = np.asarray(tokens, np.int32)
+    padded = np.full(start + window + 1, vocab.PAD, np.int32)
+    tail = s[start : start + window + 1]
+    padded[start : start + len(tail)] = tail
+    inputs, targets = padded[start : start + window], padded[start + 1 : start + window + 1]
+    return inputs, targets, targets != vocab.PAD
+
+
+@dataclasses.dataclass(frozen=True)
+class ExampleInfo:
+    """What :func:`make_example` chose (for tests and debugging)."""
+
+    quarter_turns: int
+    start: int
+    tokens: np.ndarray  # (L,) int32, the full sequence BOS … EOS
+
+
+def make_example(
+    mesh: Mesh, seed_seq: np.random.SeedSequence, *, mode: str, uv: bool, window: int, num_points: int
+) -> tuple[dict[str, np.ndarray], ExampleInfo]:
+    """One training example from one (filtered) mesh.
+
+    Returns ({inputs int32 (W,), targets int32 (W,), loss_mask bool (W,), points float32 (P, 6)},
+    info). Points are xyz + unit normal in the token frame: rotated, bbox centre at the origin,
+    longest side 1.
+    """
+    from sato_jax.tokenizer import encode
+
+    rot_rng, pts_rng, crop_rng = (np.random.default_rng(s) for s in seed_seq.spawn(3))
+    k = int(rot_rng.integers(0, 4))
+    vertices = normalize_vertices(rotate_z(mesh.vertices, k))
+    island = mesh.face_island if uv else None
+    tokens = np.asarray(encode(vertices, mesh.faces, mode=mode, face_island=island), np.int32)
+    xyz, normals = sample_surface(vertices, mesh.faces, num_points, pts_rng)
+    start = crop_start(len(tokens), window, crop_rng)
+    inputs, targets, mask = crop_window(tokens, start, window)
+    points = np.concatenate([xyz, normals], axis=1).astype(np.float32)
+    example = {"inputs": inputs, "targets": targets, "loss_mask": mask, "points": points}
+    return example, ExampleInfo(quarter_turns=k, start=start, tokens=tokens)
+
+
+def padding_example(window: int, num_points: int) -> dict[str, np.ndarray]:
+    """An all-PAD row: loss_mask False everywhere, zero points."""
+    pad = np.full(window, vocab.PAD, np.int32)
+    return {
+        "inputs": pad,
+        "targets": pad.copy(),
+        "loss_mask": np.zeros(window, bool),
+        "points": np.zeros((num_points, 6), np.float32),
+    }
+
+
+# ----------------------------------------------------------------------------- grain stages
+def split_ids(num_items: int, eval_fraction: float) -> dict[str, np.ndarray]:
+    """Source indices of the train / eval splits: a fixed-seed permutation, eval = its first part.
+
+    n_eval = ceil(eval_fraction × N), at most N - 1 (train keeps at least one item).
+    """
+    n_eval = min(math.ceil(eval_fraction * num_items), max(num_items - 1, 0)) if eval_fraction > 0 else 0
+    perm = np.random.default_rng(_SPLIT_SEED).permutation(num_items)
+    return {"eval": np.sort(perm[:n_eval]), "train": np.sort(perm[n_eval:])}
+
+
+class ExampleFn:
+    """Grain ``map_with_index`` transform: (position, example id or -1) → example / reject / padding.
+
+    A picklable object (copied into worker processes); state-free apart from its config.
+    """
+
+    def __init__(self, source, cfg: DataConfig, *, split: str, shard_len: int):
+        self.source, self.cfg, self.split, self.shard_len = source, cfg, split, shard_len
+
+    def __call__(self, position: int, example_id: Any) -> dict[str, Any]:
+        example_id = int(example_id)
+        if example_id < 0:
+            return {"padding": True}
+        epoch = position // self.shard_len if self.split == "train" else 0
+        cfg = self.cfg
+        try:
+            mesh = self.source.load(example_id)
+        except Exception as err:  # MeshLoadError, or anything a broken file makes a loader raise
+            log.warning("data: skipping unreadable %s: %s", self.source.name(example_id), err)
+            return {"reject": "unreadable"}
+        result = filter_mesh(mesh, cfg.filters, uv=cfg.uv)
+        if not result.accepted:
+            return {"reject": result.reason}
+        seed_seq = np.random.SeedSequence([cfg.seed, _SPLIT_SALT[self.split], epoch, example_id])
+        try:
+            example, _ = make_example(
+                result.mesh, seed_seq, mode=cfg.mode, uv=cfg.uv, window=cfg.window, num_points=cfg.num_points
+            )
+        except Exception as err:  # counted, never fatal: one odd mesh must not stop training
+            log.warning("data: processing %s failed: %r", self.source.name(example_id), err)
+            return {"reject": "process_error"}
+        return example
+
+
+class MeshBatchIterator(grain.DatasetIterator):
+    """Stacks examples into batches; drops rejects (train) or turns them into padding (eval).
+
+    ``counts``: examples accepted / rejected by reason since the start (checkpointed with the
+    state). Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6]}.
+    """
+
+    def __init__(
+        self,
+        parent: grain.DatasetIterator,
+        *,
+        batch_size: int,
+        window: int,
+        num_points: int,
+        pad_rejects: bool,
+        max_consecutive_rejects: int,
+    ):
+        super().__init__(parent)
+        self._batch_size, self._pad_rejects = batch_size, pad_rejects
+        self._max_consecutive = max_consecutive_rejects
+        self._padding = padding_example(window, num_points)
+        self._counts = empty_counts()
+        self._consecutive = 0
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def __next__(self) -> dict[str, np.ndarray]:
+        rows: list[dict[str, np.ndarray]] = []
+        exhausted = False
+        while len(rows) < self._batch_size:
+            try:
+                item = next(self._parent)
+            except StopIteration:
+                exhausted = True
+                break
+            if "padding" in item:
+                rows.append(self._padding)
+            elif "reject" in item:
+                self._counts[item["reject"]] = self._counts.get(item["reject"], 0) + 1
+                if self._pad_rejects:
+                    rows.append(self._padding)
+                    continue
+                self._consecutive += 1
+                if self._consecutive >= self._max_consecutive:
+                    raise RuntimeError(
+                        f"data: {self._consecutive} examples in a row were rejected; is every mesh of the "
+                        f"source filtered out? counts so far: { {k: v for k, v in self._counts.items() if v} }"
+                    )
+            else:
+                self._consecutive = 0
+                self._counts["accepted"] += 1
+                rows.append(item)
+        if exhausted and not rows:
+            raise StopIteration
+        rows.extend([self._padding] * (self._batch_size - len(rows)))  # only the last eval batch
+        return {key: np.stack([row[key] for row in rows]) for key in BATCH_KEYS}
+
+    def get_state(self) -> dict[str, Any]:
+        return {
+            "parent": self._parent.get_state(),
+            "counts": dict(self._counts),
+            "consecutive": self._consecutive,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self._parent.set_state(state["parent"])
+        self._counts = {**empty_counts(), **{k: int(v) for k, v in state["counts"].items()}}
+        self._consecutive = int(state["consecutive"])
+
+
+def resolve_batch_size(cfg, process_count: int) -> int:
+    """Per-process batch: data.batch_size, else train.batch_size / process_count (must divide)."""
+    if cfg.data.batch_size is not None:
+        return cfg.data.batch_size
+    if cfg.train.batch_size % process_count:
+        raise ValueError(
+            f"train.batch_size={cfg.train.batch_size} is not divisible by process_count={process_count}; "
+            "set data.batch_size (per process) or change train.batch_size"
+        )
+    return cfg.train.batch_size // process_count
+
+
+def _allow_grain_workers() -> None:
+    # Grain <= 0.2.18 reads absl flags inside mp_prefetch and fails outside absl.app (SPEC §8).
+    from absl import flags
+
+    if not flags.FLAGS.is_parsed():
+        flags.FLAGS.mark_as_parsed()
+
+
+def make_dataset(
+    cfg, *, split: str = "train", process_index: int | None = None, process_count: int | None = None
+) -> MeshBatchIterator:
+    """The data iterator of one JAX process (see the module docstring for the exact contract).
+
+    cfg: the full :class:`sato_jax.config.Config`. split: "train" (infinite, reshuffled every
+    epoch) or "eval" (finite, one pass, padded to equal batch counts across processes).
+    process_index / process_count default to ``jax.process_index() / jax.process_count()``.
+    """
+    if split not in _SPLIT_SALT:
+        raise ValueError(f"split must be 'train' or 'eval', got {split!r}")
+    if process_index is None or process_count is None:
+        import jax
+
+        process_index = jax.process_index() if process_index is None else process_index
+        process_count = jax.process_count() if process_count is None else process_count
+    if not 0 <= process_index < process_count:
+        raise ValueError(f"need 0 <= process_index < process_count, got {process_index}, {process_count}")
+    data: DataConfig = cfg.data
+    batch_size = resolve_batch_size(cfg, process_count)
+    source = make_source(data)
+    ids = split_ids(len(source), data.eval_fraction)[split]
+    if len(ids) == 0:
+        raise ValueError(
+            f"data: the {split} split is empty ({len(source)} source items, eval_fraction={data.eval_fraction})"
+        )
+    if split == "train":
+        shard = ids[process_index::process_count]
+        if len(shard) == 0:
+            raise ValueError(
+                f"data: {len(ids)} training items cannot feed {process_count} processes (process {process_index} "
+                "would get none)"
+            )
+        ds = grain.MapDataset.source(shard.tolist()).shuffle(seed=data.seed).repeat(None)
+    else:
+        per_process = math.ceil(len(ids) / process_count)
+        padded = np.full(per_process * process_count, -1, np.int64)
+        padded[: len(ids)] = ids
+        shard = padded[process_index::process_count]
+        ds = grain.MapDataset.source(shard.tolist())
+    ds = ds.map_with_index(ExampleFn(source, data, split=split, shard_len=len(shard)))
+    read = grain.ReadOptions(num_threads=data.read_threads, prefetch_buffer_size=data.prefetch)
+    it_ds = ds.to_iter_dataset(read)
+    if data.worker_count > 0:
+        _allow_grain_workers()
+        it_ds = it_ds.mp_prefetch(
+            grain.MultiprocessingOptions(
+                num_workers=data.worker_count, per_worker_buffer_size=data.worker_buffer_size
+            )
+        )
+    return MeshBatchIterator(
+        iter(it_ds),
+        batch_size=batch_size,
+        window=data.window,
+        num_points=data.num_points,
+        pad_rejects=split == "eval",
+        max_consecutive_rejects=data.max_consecutive_rejects or len(shard),
+    )

@@ -1,0 +1,110 @@
+"""Random-access mesh sources: built-in procedural meshes, a folder of mesh files, ArrayRecord shards.
+
+Every source has ``len(source)``, ``source.name(i)`` (a stable string for reports) and
+``source.load(i) -> Mesh``, which raises :class:`MeshLoadError` for an unreadable item.
+Sources are small picklable objects (worker processes get a copy), and open files lazily.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+from sato_jax.data.config import DataConfig
+from sato_jax.data.mesh import Mesh
+from sato_jax.data.procedural import procedural_mesh
+from sato_jax.data.records import list_shards, read_records, record_to_mesh
+
+MESH_EXTENSIONS: tuple[str, ...] = (".obj", ".glb", ".gltf", ".ply", ".stl", ".off")
+
+
+class ProceduralSource:
+    """``num_meshes`` procedural meshes; mesh i is family ``families[i % len]`` seeded by (seed, i)."""
+
+    def __init__(self, num_meshes: int, *, seed: int = 0, families: Sequence[str] = (), quad: bool = True):
+        self.num_meshes, self.seed, self.families, self.quad = num_meshes, seed, tuple(families), quad
+
+    def __len__(self) -> int:
+        return self.num_meshes
+
+    def name(self, index: int) -> str:
+        from sato_jax.data.procedural import FAMILIES
+
+        names = self.families or FAMILIES
+        return f"procedural:{names[index % len(names)]}:{self.seed}:{index}"
+
+    def load(self, index: int) -> Mesh:
+        return procedural_mesh(index, seed=self.seed, families=self.families, quad=self.quad)
+
+
+def list_mesh_files(path: str, extensions: Sequence[str] = MESH_EXTENSIONS) -> list[str]:
+    """Mesh files under ``path`` (recursive), sorted by relative path; ``path`` may be one file."""
+    if os.path.isfile(path):
+        return [path]
+    if not os.path.isdir(path):
+        raise FileNotFoundError(f"{path!r}: no such mesh directory")
+    found = []
+    for root, dirs, files in os.walk(path):
+        dirs.sort()  # deterministic walk
+        found.extend(os.path.join(root, f) for f in files if f.lower().endswith(tuple(extensions)))
+    return sorted(found, key=lambda p: os.path.relpath(p, path))
+
+
+class DirectorySource:
+    """Mesh files of a folder (OBJ / GLB / GLTF / PLY / STL / OFF), read with the project's loader."""
+
+    def __init__(self, path: str, files: Sequence[str] | None = None):
+        self.path = path
+        self.files = list(files) if files is not None else list_mesh_files(path)
+        if not self.files:
+            raise FileNotFoundError(f"data.path {path!r}: no mesh files ({', '.join(MESH_EXTENSIONS)})")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def name(self, index: int) -> str:
+        return self.files[index]
+
+    def load(self, index: int) -> Mesh:
+        from sato_jax.data import load_mesh  # the tokenizer engineer's loader (raises MeshLoadError)
+
+        return load_mesh(self.files[index])
+
+
+class ArrayRecordSource:
+    """Preprocessed shards (see ``sato_jax.data.preprocess``): one normalized mesh per record."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.shards = list_shards(path)
+        self._reader = None
+        self._len = len(read_records(self.shards))
+
+    def __len__(self) -> int:
+        return self._len
+
+    def _records(self):
+        if self._reader is None:  # opened lazily so the object pickles cheaply into workers
+            self._reader = read_records(self.shards)
+        return self._reader
+
+    def __getstate__(self):
+        return {"path": self.path, "shards": self.shards, "_len": self._len, "_reader": None}
+
+    def name(self, index: int) -> str:
+        return f"{self.path}#{index}"
+
+    def load(self, index: int) -> Mesh:
+        return record_to_mesh(self._records()[index])[0]
+
+
+def make_source(cfg: DataConfig):
+    """The source named by ``cfg.source``."""
+    if cfg.source == "procedural":
+        p = cfg.procedural
+        return ProceduralSource(p.num_meshes, seed=p.seed, families=p.families, quad=p.quad)
+    if cfg.source == "directory":
+        return DirectorySource(cfg.path)
+    if cfg.source == "arrayrecord":
+        return ArrayRecordSource(cfg.path)
+    raise ValueError(f"data.source {cfg.source!r} is not one of procedural, directory, arrayrecord")
