@@ -1,0 +1,112 @@
+"""``python -m sato_jax.train --config configs/X.yaml [--set key=value ...] [--workdir DIR] [--resume]``.
+
+Trains the SATO model on one CPU, on forced host devices, on several processes over loopback,
+on a TPU pod slice or on a GPU cluster, unchanged (SPEC §5). Writes to the workdir:
+``config.yaml`` (resolved config), ``metrics.jsonl`` (one object per logged step: step, loss,
+tokens_per_s, ...; eval records: step, eval_loss), ``tensorboard/`` and ``checkpoints/``.
+
+Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments,
+3 training diverged (NaN/Inf; the last good checkpoint is kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m sato_jax.train",
+        description="Train SATO (Strips as Tokens) from a YAML config.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--config", required=True, help="YAML config file (e.g. configs/tiny.yaml)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (dotted path, value parsed as YAML), e.g. --set train.steps=20; repeatable",
+    )
+    parser.add_argument("--workdir", default=None, help="output directory (default: runs/<config name>)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the newest complete checkpoint in the workdir (start at step 0 if there is none)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
+    parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
+    dist = parser.add_argument_group("multi-process (one process per host or per GPU)")
+    dist.add_argument(
+        "--distributed",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="call jax.distributed.initialize: auto = when a coordinator address is given; on = always "
+        "(address auto-detected on TPU pods / SLURM when not given); off = single process",
+    )
+    dist.add_argument(
+        "--coordinator-address",
+        default=None,
+        help="host:port of process 0 (env SATO_COORDINATOR_ADDRESS)",
+    )
+    dist.add_argument(
+        "--num-processes", type=int, default=None, help="number of processes (env SATO_NUM_PROCESSES)"
+    )
+    dist.add_argument(
+        "--process-id", type=int, default=None, help="this process's index (env SATO_PROCESS_ID)"
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    # Before anything touches a JAX backend.
+    from sato_jax.training.distributed import initialize_distributed
+
+    try:
+        initialize_distributed(
+            args.distributed, args.coordinator_address, args.num_processes, args.process_id
+        )
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+    from sato_jax.config import ConfigError, load_config
+    from sato_jax.training.checkpointing import CheckpointNotFoundError
+    from sato_jax.training.loop import TrainingDiverged, run_training
+    from sato_jax.training.preemption import StopRequest
+
+    try:
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    workdir = args.workdir or os.path.join("runs", cfg.name)
+    try:
+        with StopRequest() as stop:
+            summary = run_training(
+                cfg,
+                workdir,
+                resume=args.resume,
+                stop=stop,
+                progress=not args.no_progress,
+                tensorboard=not args.no_tensorboard,
+            )
+    except (ConfigError, CheckpointNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as err:
+        print(f"error: training diverged: {err}", file=sys.stderr)
+        return 3
+    last = summary.losses.get(summary.final_step)
+    loss_text = f", loss {last:.6f}" if last is not None else ""
+    print(f"done: step {summary.final_step}/{cfg.train.steps}{loss_text}; workdir {os.path.abspath(workdir)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""Orbax checkpoints of the train state and the Grain iterator state (SPEC §5).
+
+Layout: ``WORKDIR/checkpoints/<step>/{state, data_iter}``. Orbax writes each step to a temporary
+directory and renames it when complete, so a killed run leaves only complete steps behind
+(``latest_step()`` skips unfinished ones).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import grain
+import jax
+import orbax.checkpoint as ocp
+
+from sato_jax.training.config import CheckpointConfig
+
+STATE_ITEM = "state"
+DATA_ITEM = "data_iter"
+
+
+class CheckpointNotFoundError(FileNotFoundError):
+    """No complete checkpoint where one was asked for (``--resume`` or ``train.init_from``)."""
+
+
+class IteratorStateSnapshot:
+    """The iterator's state frozen at construction time.
+
+    An async save may serialize its items after training has moved on; saving this snapshot
+    (rather than the live iterator) pins the data position to the saved step. ``get_state()``
+    returns bytes, which Grain's handler writes verbatim: the same JSON a ``DatasetIterator``
+    would have written, so restoring into the live iterator reads it back normally.
+    """
+
+    def __init__(self, iterator: Any):
+        state = iterator.get_state()
+        self._state = state if isinstance(state, bytes) else json.dumps(state, indent=4).encode()
+
+    def get_state(self) -> bytes:
+        return self._state
+
+
+def make_checkpoint_manager(directory: str, cfg: CheckpointConfig) -> ocp.CheckpointManager:
+    """Keep-``cfg.keep``, optionally async manager under ``directory`` (created if missing)."""
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=cfg.keep, enable_async_checkpointing=cfg.async_save, create=True
+    )
+    return ocp.CheckpointManager(os.path.abspath(directory), options=options)
+
+
+def save_checkpoint(
+    manager: ocp.CheckpointManager, step: int, state: dict, data_iterator: Any | None
+) -> None:
+    """Start saving ``state`` (and the iterator's position) as ``step``; async if the manager is."""
+    items = {STATE_ITEM: ocp.args.StandardSave(state)}
+    if data_iterator is not None:
+        items[DATA_ITEM] = grain.checkpoint.CheckpointSave(IteratorStateSnapshot(data_iterator))
+    manager.save(step, args=ocp.args.Composite(**items), force=True)
+
+
+def restore_checkpoint(
+    manager: ocp.CheckpointManager, abstract_state: dict, data_iterator: Any | None, step: int | None = None
+) -> tuple[dict, int]:
+    """Restore the newest (or the given) complete step, directly into the shardings of ``abstract_state``.
+
+    The iterator (if given) is restored in place. Returns ``(state, step)``.
+    """
+    step = manager.latest_step() if step is None else step
+    if step is None:
+        raise CheckpointNotFoundError(f"--resume: no complete checkpoint in {manager.directory}")
+    items = {STATE_ITEM: ocp.args.StandardRestore(abstract_state)}
+    if data_iterator is not None:
+        items[DATA_ITEM] = grain.checkpoint.CheckpointRestore(data_iterator)
+    restored = manager.restore(step, args=ocp.args.Composite(**items))
+    return restored[STATE_ITEM], int(step)
+
+
+def _resolve_state_dir(path: str) -> str:
+    """``path`` may be a workdir, its ``checkpoints`` dir, or one step dir; → the step's ``state`` dir."""
+    path = os.path.abspath(path)
+    for candidate in (os.path.join(path, STATE_ITEM),):
+        if os.path.isdir(candidate):
+            return candidate
+    root = os.path.join(path, "checkpoints") if os.path.isdir(os.path.join(path, "checkpoints")) else path
+    if not os.path.isdir(root):
+        raise CheckpointNotFoundError(f"train.init_from: {path} does not exist")
+    steps = ocp.utils.checkpoint_steps(root)
+    if not steps:
+        raise CheckpointNotFoundError(f"train.init_from: no complete checkpoint under {path}")
+    return os.path.join(root, str(max(steps)), STATE_ITEM)
+
+
+def load_params(path: str, abstract_params: Any) -> Any:
+    """Only the params of a checkpoint (stage II from I, stage III from I/II), in the given shardings.
+
+    ``abstract_params``: tree of ShapeDtypeStruct with ``.sharding``; shapes must match the checkpoint.
+    """
+    state_dir = _resolve_state_dir(path)
+    target = {"params": abstract_params}
+    restored = ocp.PyTreeCheckpointer().restore(
+        state_dir,
+        args=ocp.args.PyTreeRestore(
+            item=target,
+            restore_args=ocp.checkpoint_utils.construct_restore_args(target),
+            partial_restore=True,
+        ),
+    )
+    params = restored["params"]
+    mismatched = [
+        jax.tree_util.keystr(k)
+        for (k, a), b in zip(jax.tree_util.tree_leaves_with_path(abstract_params), jax.tree.leaves(params))
+        if a.shape != b.shape
+    ]
+    if mismatched:
+        raise ValueError(f"train.init_from: parameter shapes differ from this model's at {mismatched[:5]}")
+    return params

@@ -1,0 +1,288 @@
+"""The training loop: config → sharded state → jitted steps → logs and checkpoints (SPEC §5).
+
+``run_training(cfg, workdir)`` is what ``python -m sato_jax.train`` calls. The model and data come
+from ``sato_jax.model.create`` and ``sato_jax.data.pipeline.make_dataset``; both are injectable
+(``model_factory``, ``dataset_factory``) so the loop can be exercised with other components.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+import tqdm
+from jax.experimental import multihost_utils
+
+from sato_jax.config import Config, ConfigError, dump_config
+from sato_jax.training import checkpointing
+from sato_jax.training.device_mesh import build_device_mesh, data_parallel_size
+from sato_jax.training.metrics_log import MetricsLog, make_progress_bar
+from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
+from sato_jax.training.preemption import StopRequest
+from sato_jax.training.sharding import batch_sharding, global_batch, init_sharded_state, replicated
+from sato_jax.training.train_step import make_eval_step, make_init_state, make_train_step
+
+BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
+
+
+class TrainingDiverged(RuntimeError):
+    """Loss or gradient norm became NaN/Inf; the run stopped without saving the bad state."""
+
+
+@dataclasses.dataclass
+class ModelParts:
+    """What the loop needs from a model: pure init/apply and the params' NamedShardings.
+
+    ``init(rng, tokens [B,L] int32, points [B,P,6] f32) -> params``;
+    ``apply(params, tokens, points) -> logits [B,L,V] f32``;
+    ``param_shardings(abstract_params) -> tree of NamedSharding``;
+    ``context()``: entered around tracing/compiling/running (e.g. logical-axis rules).
+    """
+
+    init: Callable
+    apply: Callable
+    param_shardings: Callable[[Any], Any]
+    context: Callable[[], contextlib.AbstractContextManager] = contextlib.nullcontext
+
+
+def sato_model_parts(model_cfg, mesh: jax.sharding.Mesh) -> ModelParts:
+    """The real SATO model (``sato_jax.model``), parameters sharded by its logical-axis rules."""
+    from sato_jax import model as sato_model
+    from sato_jax.model import partitioning
+
+    init, apply = sato_model.create(model_cfg)
+    logical_specs = sato_model.param_logical_axes(model_cfg)
+    return ModelParts(
+        init=init,
+        apply=apply,
+        param_shardings=lambda _abstract: partitioning.logical_sharding(logical_specs, mesh),
+    )
+
+
+def sato_dataset(cfg: Config, split: str):
+    """The Grain pipeline of ``sato_jax.data.pipeline`` for this process."""
+    from sato_jax.data import pipeline
+
+    return pipeline.make_dataset(cfg, split=split)
+
+
+@dataclasses.dataclass
+class TrainSummary:
+    start_step: int
+    final_step: int
+    stopped_by: str | None  # None (finished), or the signal / reason that stopped it
+    losses: dict[int, float]  # step → loss of that step, for the steps run in this call
+    eval_losses: dict[int, float]
+    last_checkpoint: int | None
+
+
+def _check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
+    global_bs, accum = cfg.train.batch_size, cfg.train.grad_accum
+    dp = data_parallel_size(mesh)
+    if global_bs % (dp * accum):
+        raise ConfigError(
+            f"train.batch_size={global_bs} must be divisible by data*fsdp*grad_accum = {dp}*{accum} "
+            f"(mesh {dict(mesh.shape)})"
+        )
+    if global_bs % jax.process_count():
+        raise ConfigError(f"train.batch_size={global_bs} is not divisible by {jax.process_count()} processes")
+    if cfg.data.batch_size is not None and cfg.data.batch_size * jax.process_count() != global_bs:
+        raise ConfigError(
+            f"data.batch_size={cfg.data.batch_size} per process × {jax.process_count()} processes "
+            f"!= train.batch_size={global_bs} (leave data.batch_size unset to derive it)"
+        )
+
+
+def _next_batch(iterator, split: str) -> dict:
+    try:
+        batch = next(iterator)
+    except StopIteration:
+        raise RuntimeError(f"the {split} data iterator ran out of batches") from None
+    missing = [k for k in BATCH_KEYS if k not in batch]
+    if missing:
+        raise KeyError(f"{split} batch lacks {missing}; it has {sorted(batch)}")
+    return {k: batch[k] for k in BATCH_KEYS}
+
+
+def _say(line: str) -> None:
+    """A log line on stdout that does not break a tqdm bar; every process prints its own."""
+    tqdm.tqdm.write(line)
+
+
+def _any_process(flag: bool) -> bool:
+    """True on every process if it is True on any (a preemption signal may reach only some hosts)."""
+    if jax.process_count() == 1:
+        return flag
+    return bool(np.any(multihost_utils.process_allgather(np.asarray(flag, np.int32))))
+
+
+def run_training(
+    cfg: Config,
+    workdir: str,
+    *,
+    resume: bool = False,
+    stop: StopRequest | None = None,
+    progress: bool = True,
+    tensorboard: bool = True,
+    print_logs: bool = True,
+    model_factory: Callable[[Any, jax.sharding.Mesh], ModelParts] = sato_model_parts,
+    dataset_factory: Callable[[Config, str], Any] = sato_dataset,
+    devices: list | None = None,
+) -> TrainSummary:
+    """Train ``cfg.train.steps`` steps in ``workdir`` (metrics.jsonl, tensorboard/, checkpoints/, config.yaml).
+
+    ``resume=True`` continues from the newest complete checkpoint (bit-exact on the same topology);
+    without a checkpoint it starts at step 0. Without ``resume`` an existing checkpoint is an error.
+    ``stop``: a :class:`StopRequest` (installed signal handlers); when requested the loop saves and returns.
+    """
+    workdir = os.path.abspath(workdir)
+    writer = jax.process_index() == 0
+    stop = stop if stop is not None else StopRequest()
+    mesh = build_device_mesh(cfg.mesh, devices)
+    _check_batch_layout(cfg, mesh)
+
+    manager = checkpointing.make_checkpoint_manager(os.path.join(workdir, "checkpoints"), cfg.checkpoint)
+    latest = manager.latest_step()
+    if latest is not None and not resume:
+        manager.close()
+        raise ConfigError(
+            f"{workdir} already has checkpoints (newest: step {latest}); pass --resume to continue it "
+            f"or choose another --workdir"
+        )
+    if writer:
+        os.makedirs(workdir, exist_ok=True)
+        dump_config(cfg, os.path.join(workdir, "config.yaml"))
+
+    parts = model_factory(cfg.model, mesh)
+    optimizer = make_optimizer(cfg.train)
+    schedule = make_lr_schedule(cfg.train)
+    data_sharding = batch_sharding(mesh)
+    rep = replicated(mesh)
+    log = MetricsLog(workdir, enabled=writer, tensorboard=tensorboard)
+    say = _say if print_logs else (lambda line: None)
+    prefix = "" if writer else f"[process {jax.process_index()}] "
+
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(jax.set_mesh(mesh))
+        stack.enter_context(parts.context())
+        stack.callback(manager.close)
+        stack.callback(log.close)
+
+        init_state_fn = make_init_state(parts.init, optimizer, cfg.data.window, cfg.data.num_points)
+        state, shardings, abstract_state = init_sharded_state(
+            init_state_fn, parts.param_shardings, optimizer, mesh, cfg.train.seed
+        )
+        train_iter = dataset_factory(cfg, "train")
+        start_step = 0
+        if resume and latest is not None:
+            del state  # free the fresh init before restoring into the same shardings
+            state, start_step = checkpointing.restore_checkpoint(manager, abstract_state, train_iter, latest)
+            say(f"{prefix}resumed from {manager.directory} at step {start_step}")
+        elif resume:
+            say(f"{prefix}--resume: no checkpoint in {manager.directory} yet, starting at step 0")
+        if start_step == 0 and cfg.train.init_from:
+            state["params"] = checkpointing.load_params(cfg.train.init_from, abstract_state["params"])
+            say(f"{prefix}initialized params from {cfg.train.init_from}")
+
+        train_step = jax.jit(
+            make_train_step(parts.apply, optimizer, schedule, cfg.train.grad_accum, mesh),
+            in_shardings=(shardings, data_sharding),
+            out_shardings=(shardings, rep),
+            donate_argnums=(0,),
+        )
+        eval_step = jax.jit(
+            make_eval_step(parts.apply), in_shardings=(shardings["params"], data_sharding), out_shardings=rep
+        )
+
+        def run_eval(step: int) -> float:
+            eval_iter = dataset_factory(cfg, "eval")
+            loss_sum = count = 0.0
+            for _ in range(cfg.train.eval_batches):
+                try:
+                    batch = global_batch(_next_batch(eval_iter, "eval"), data_sharding)
+                except RuntimeError:
+                    break  # a small held-out split: evaluate what there is
+                s, c = jax.device_get(eval_step(state["params"], batch))
+                loss_sum, count = loss_sum + float(s), count + float(c)
+            return loss_sum / max(count, 1.0)
+
+        total = cfg.train.steps
+        summary = TrainSummary(start_step, start_step, None, {}, {}, latest if resume else None)
+        bar = make_progress_bar(total, start_step, enabled=progress and writer)
+        stack.callback(bar.close)
+        compiled = None
+        interval_start, interval_steps, interval_losses = time.perf_counter(), 0, []
+        step = start_step
+        while step < total:
+            batch = global_batch(_next_batch(train_iter, "train"), data_sharding)
+            if compiled is None:
+                t0 = time.perf_counter()
+                compiled = train_step.lower(state, batch).compile()
+                say(f"{prefix}compiled the train step in {time.perf_counter() - t0:.1f} s")
+                interval_start = time.perf_counter()
+            state, metrics = compiled(state, batch)
+            metrics = jax.device_get(metrics)
+            if not metrics["finite"]:
+                manager.wait_until_finished()
+                raise TrainingDiverged(
+                    f"step {step + 1}: loss={float(metrics['loss'])} grad_norm={float(metrics['grad_norm'])} "
+                    f"is not finite; stopped without saving. The last good checkpoint is step "
+                    f"{manager.latest_step()} in {manager.directory}"
+                )
+            step += 1
+            loss = float(metrics["loss"])
+            summary.losses[step] = loss
+            summary.final_step = step
+            interval_steps += 1
+            interval_losses.append(loss)
+            bar.update(1)
+
+            if step % cfg.train.log_every == 0 or step == total or step == start_step + 1:
+                elapsed = time.perf_counter() - interval_start
+                tokens = interval_steps * batch["inputs"].size
+                record = {
+                    "step": step,
+                    "loss": loss,
+                    "loss_mean": float(np.mean(interval_losses)),
+                    "grad_norm": float(metrics["grad_norm"]),
+                    "lr": float(metrics["lr"]),
+                    "tokens_per_s": tokens / max(elapsed, 1e-9),
+                    "target_tokens": float(metrics["tokens"]),
+                    "step_time_s": elapsed / interval_steps,
+                }
+                log.write(record)
+                bar.set_postfix(loss=f"{loss:.4f}", tok_s=f"{record['tokens_per_s']:.0f}")
+                say(
+                    f"{prefix}step {step}/{total} loss {loss:.6f} grad_norm {record['grad_norm']:.4f} "
+                    f"lr {record['lr']:.3g} tokens/s {record['tokens_per_s']:.0f}"
+                )
+                interval_start, interval_steps, interval_losses = time.perf_counter(), 0, []
+
+            paused = False
+            if cfg.train.eval_every and (step % cfg.train.eval_every == 0 or step == total):
+                eval_loss = run_eval(step)
+                summary.eval_losses[step] = eval_loss
+                log.write({"step": step, "eval_loss": eval_loss})
+                say(f"{prefix}step {step} eval_loss {eval_loss:.6f}")
+                paused = True
+
+            stopping = _any_process(stop.requested)
+            periodic = cfg.checkpoint.every and step % cfg.checkpoint.every == 0
+            if periodic or step == total or stopping:
+                checkpointing.save_checkpoint(manager, step, state, train_iter)
+                summary.last_checkpoint = step
+                paused = True
+            if stopping:
+                summary.stopped_by = stop.signal_name or "another process"
+                say(f"{prefix}stopped by {summary.stopped_by} after step {step}; checkpoint saved")
+                break
+            if paused:  # eval and checkpoint time are not training throughput
+                interval_start = time.perf_counter()
+        manager.wait_until_finished()
+    return summary
