@@ -17,15 +17,28 @@ class EncoderConfig:
     num_latents: int = 32  # condition tokens (paper: 1024)
     num_layers: int = 1  # self-attention layers after the cross-attention
     num_freqs: int = 8  # Fourier frequencies per coordinate
+    mlp: Literal["swiglu", "gelu"] = "gelu"  # Hunyuan3D's ShapeVAE uses a GELU MLP
     mlp_ratio: float = 4.0
     query_sampling: Literal["fps", "random", "learned"] = "random"
     max_input_points: int = 0  # subsample the input cloud to this many (0 = use all)
+    subsample_seed: int = 0  # seed of the fixed index subsets ("random" queries, max_input_points)
 
     def validate(self):
         if self.width % self.heads:
             raise ValueError(f"encoder.width={self.width} is not divisible by encoder.heads={self.heads}")
         if self.num_latents < 1:
             raise ValueError("encoder.num_latents must be >= 1")
+        if self.num_layers < 0 or self.num_freqs < 0 or self.max_input_points < 0:
+            raise ValueError("encoder.num_layers, num_freqs and max_input_points must be >= 0")
+        if (
+            self.max_input_points
+            and self.query_sampling != "learned"
+            and self.max_input_points < self.num_latents
+        ):
+            raise ValueError(
+                f"encoder.max_input_points={self.max_input_points} < num_latents={self.num_latents} "
+                f"with query_sampling={self.query_sampling!r}"
+            )
 
 
 @dataclasses.dataclass
@@ -60,5 +73,11 @@ class ModelConfig:
             raise ValueError(f"shortening factors must be >= 1, got {self.shortening}")
         if self.width % self.heads:
             raise ValueError(f"width={self.width} is not divisible by heads={self.heads}")
+        if (self.width // self.heads) % 2:
+            raise ValueError(f"head dim width/heads={self.width // self.heads} must be even for RoPE")
+        if any(n < 0 for n in self.levels):
+            raise ValueError(f"levels must be >= 0 blocks each, got {self.levels}")
+        if self.mlp_ratio <= 0:
+            raise ValueError(f"mlp_ratio must be > 0, got {self.mlp_ratio}")
         if self.vocab_size < vocab.VOCAB_SIZE:
             raise ValueError(f"vocab_size={self.vocab_size} < {vocab.VOCAB_SIZE} real token ids")

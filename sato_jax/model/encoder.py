@@ -1,0 +1,109 @@
+"""Point-cloud encoder (Hunyuan3D ShapeVAE-style), trained from scratch.
+
+points [B, P, 6] (xyz, normal) → Fourier features (``num_freqs`` log-spaced frequencies
++ the input, per coordinate) → linear to ``width`` → ``num_latents`` query tokens that
+cross-attend to all (optionally subsampled) point features → ``num_layers``
+bidirectional self-attention blocks → RMSNorm → cond [B, M, width].
+
+Queries (``query_sampling``): ``fps`` — farthest-point-sampled input points (Hunyuan3D;
+starts at point 0, deterministic); ``random`` — a fixed, seeded subset of point indices,
+the same for every example (the data pipeline samples points i.i.d. per example, so
+this is a uniform random subset); ``learned`` — ``num_latents`` learned vectors.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sato_jax.model.config import EncoderConfig
+from sato_jax.model.layers import Dense, EncoderBlock, RMSNorm, logical_param
+
+
+def fourier_features(points: jax.Array, num_freqs: int) -> jax.Array:
+    """points [B, P, C] float → [B, P, C·(2F+1)] float32: (x, sin(2^i π x), cos(2^i π x))."""
+    x = points.astype(jnp.float32)
+    freqs = (2.0 ** jnp.arange(num_freqs, dtype=jnp.float32)) * jnp.pi  # [F]
+    angles = (x[..., None] * freqs).reshape(*x.shape[:-1], -1)  # [B, P, C·F]
+    return jnp.concatenate([x, jnp.sin(angles), jnp.cos(angles)], axis=-1)
+
+
+def fixed_subset(num_points: int, count: int, seed: int) -> np.ndarray:
+    """``count`` distinct indices of [0, num_points), sorted, from a seeded permutation (static)."""
+    if count > num_points:
+        raise ValueError(f"cannot pick {count} points out of {num_points}")
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.permutation(num_points)[:count]).astype(np.int32)
+
+
+def farthest_point_indices(xyz: jax.Array, count: int) -> jax.Array:
+    """Farthest-point sampling. xyz [B, P, 3] → indices [B, count] int32, starting at point 0."""
+    xyz = jax.lax.stop_gradient(xyz.astype(jnp.float32))
+    batch = xyz.shape[0]
+
+    def step(carry, _):
+        min_dist, last = carry
+        last_xyz = jnp.take_along_axis(xyz, last[:, None, None], axis=1)  # [B, 1, 3]
+        min_dist = jnp.minimum(min_dist, jnp.sum((xyz - last_xyz) ** 2, axis=-1))
+        nxt = jnp.argmax(min_dist, axis=-1).astype(jnp.int32)
+        return (min_dist, nxt), last
+
+    init = (jnp.full(xyz.shape[:2], jnp.inf, jnp.float32), jnp.zeros((batch,), jnp.int32))
+    _, picked = jax.lax.scan(step, init, None, length=count)
+    return picked.T  # [B, count]
+
+
+class PointEncoder(nn.Module):
+    """points [B, P, 6] float32 → condition tokens [B, num_latents, width] (compute dtype)."""
+
+    cfg: EncoderConfig
+    dtype: jnp.dtype = jnp.float32
+    param_dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, points: jax.Array) -> jax.Array:
+        cfg = self.cfg
+        if points.ndim != 3 or points.shape[-1] != 6:
+            raise ValueError(f"points must be [B, P, 6] (xyz, normal), got shape {points.shape}")
+        num_points = points.shape[1]
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        if cfg.query_sampling != "learned" and cfg.num_latents > num_points:
+            raise ValueError(
+                f"encoder.query_sampling={cfg.query_sampling!r} needs at least num_latents="
+                f"{cfg.num_latents} points, got {num_points}"
+            )
+        if cfg.max_input_points and num_points > cfg.max_input_points:
+            points = points[:, fixed_subset(num_points, cfg.max_input_points, cfg.subsample_seed + 1)]
+        feats = fourier_features(points, cfg.num_freqs)
+        x = Dense(cfg.width, ("fourier", "embed"), name="point_proj", **kw)(feats)  # [B, P', D]
+        if cfg.query_sampling == "learned":
+            latents = logical_param(
+                self,
+                "latents",
+                nn.initializers.normal(1.0),
+                (cfg.num_latents, cfg.width),
+                ("latents", "embed"),
+                self.param_dtype,
+            )
+            queries = jnp.broadcast_to(latents.astype(self.dtype), (x.shape[0],) + latents.shape)
+        elif cfg.query_sampling == "random":
+            queries = x[:, fixed_subset(x.shape[1], cfg.num_latents, cfg.subsample_seed)]
+        else:  # fps
+            idx = farthest_point_indices(points[..., :3], cfg.num_latents)
+            queries = jnp.take_along_axis(x, idx[..., None], axis=1)
+        h = EncoderBlock(
+            cfg.width, cfg.heads, cross=True, mlp=cfg.mlp, mlp_ratio=cfg.mlp_ratio, name="cross", **kw
+        )(queries, x)
+        for i in range(cfg.num_layers):
+            h = EncoderBlock(
+                cfg.width,
+                cfg.heads,
+                cross=False,
+                mlp=cfg.mlp,
+                mlp_ratio=cfg.mlp_ratio,
+                name=f"layer{i}",
+                **kw,
+            )(h)
+        return RMSNorm(name="out_norm", **kw)(h)

@@ -1,0 +1,385 @@
+"""Transformer layers with logical axis names on every parameter (Flax linen).
+
+All modules keep parameters in ``param_dtype`` and compute in ``dtype`` (the compute
+dtype); softmax and norms run in float32. Attention is written as pure pieces that the
+cached sampler calls with the same parameters:
+
+* :meth:`SelfAttention.project_qkv` — x [B, T, D] + absolute positions [B, T] →
+  q, k, v [B, T, H, Dh] (RoPE applied to q and k);
+* :func:`attend` — q [B, T, H, Dh] against k, v [B, S, H, Dh] with query / key positions
+  (causal, optional sliding window, key position −1 = empty cache slot);
+* :meth:`SelfAttention.project_out` — [B, T, H, Dh] → [B, T, D].
+
+Sliding window ``W``: a query at position p sees keys at positions p−W < s ≤ p (``W``
+keys including itself, the Gemma convention).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from sato_jax.model.partitioning import constrain
+
+Dtype = Any
+ACT_AXES = ("batch", "length", "embed")
+
+
+def _fan_in_init(in_axis, out_axis):
+    return nn.initializers.variance_scaling(
+        1.0, "fan_in", "truncated_normal", in_axis=in_axis, out_axis=out_axis
+    )
+
+
+def logical_param(module: nn.Module, name: str, init, shape: tuple[int, ...], axes, dtype) -> jax.Array:
+    """A parameter annotated with logical axes (returned unboxed)."""
+    return module.param(name, nn.with_logical_partitioning(init, axes), shape, dtype)
+
+
+class RMSNorm(nn.Module):
+    """Root-mean-square norm over the last axis, in float32, with a learned scale ("embed")."""
+
+    eps: float = 1e-6
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        scale = logical_param(
+            self, "scale", nn.initializers.ones, (x.shape[-1],), ("embed",), self.param_dtype
+        )
+        x32 = x.astype(jnp.float32)
+        y = x32 * jax.lax.rsqrt(jnp.mean(x32 * x32, axis=-1, keepdims=True) + self.eps)
+        return (y * scale.astype(jnp.float32)).astype(self.dtype)
+
+
+class Dense(nn.Module):
+    """y = x @ W for 2-D kernels with logical axes ``axes = (in, out)`` (no bias)."""
+
+    features: int
+    axes: tuple[str, str]
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = logical_param(
+            self, "kernel", _fan_in_init(0, 1), (x.shape[-1], self.features), self.axes, self.param_dtype
+        )
+        return jnp.einsum("...d,df->...f", x.astype(self.dtype), kernel.astype(self.dtype))
+
+
+def rope(x: jax.Array, positions: jax.Array, theta: float) -> jax.Array:
+    """Rotary position embedding (half-split convention).
+
+    x: [B, T, H, Dh] (Dh even); positions: [B, T] int32 absolute positions.
+    Returns x rotated, same shape and dtype; the angles are computed in float32.
+    """
+    half = x.shape[-1] // 2
+    freq = theta ** (-jnp.arange(half, dtype=jnp.float32) / half)  # [Dh/2]
+    angle = positions.astype(jnp.float32)[..., None, None] * freq  # [B, T, 1, Dh/2]
+    sin, cos = jnp.sin(angle), jnp.cos(angle)
+    x1, x2 = jnp.split(x.astype(jnp.float32), 2, axis=-1)
+    out = jnp.concatenate([x1 * cos - x2 * sin, x2 * cos + x1 * sin], axis=-1)
+    return out.astype(x.dtype)
+
+
+def attend(
+    q: jax.Array,
+    k: jax.Array,
+    v: jax.Array,
+    q_positions: jax.Array | None = None,
+    k_positions: jax.Array | None = None,
+    *,
+    causal: bool = True,
+    sliding_window: int | None = None,
+) -> jax.Array:
+    """Scaled dot-product attention.
+
+    q: [B, T, H, Dh]; k, v: [B, S, H, Dh]; returns [B, T, H, Dh] in q's dtype (softmax in float32).
+    Without positions and with ``causal`` the keys are the queries' own sequence (S == T)
+    and the mask is the plain causal (optionally banded) one. With ``q_positions`` [B, T]
+    and ``k_positions`` [B, S] (int32, −1 = empty slot) the mask is computed from positions:
+    key visible iff 0 ≤ k_pos ≤ q_pos and q_pos − k_pos < sliding_window — the cached path.
+    ``causal=False`` and no positions: full (cross / encoder) attention.
+    """
+    if q_positions is None and k_positions is None:
+        window = None if sliding_window is None else (int(sliding_window) - 1, 0)
+        return jax.nn.dot_product_attention(
+            q, k, v, is_causal=causal, local_window_size=window if causal else None
+        ).astype(q.dtype)
+    if q_positions is None or k_positions is None:
+        raise ValueError("attend: give both q_positions and k_positions, or neither")
+    qp = q_positions[:, None, :, None]  # [B, 1, T, 1]
+    kp = k_positions[:, None, None, :]  # [B, 1, 1, S]
+    mask = (kp >= 0) & (kp <= qp)
+    if sliding_window is not None:
+        mask = mask & (qp - kp < sliding_window)
+    return jax.nn.dot_product_attention(q, k, v, mask=mask).astype(q.dtype)
+
+
+def init_kv_cache(batch: int, cache_len: int, heads: int, head_dim: int, dtype: Dtype = jnp.float32) -> dict:
+    """An empty self-attention cache: k, v [B, C, H, Dh] zeros, positions [B, C] int32 = −1."""
+    return {
+        "k": jnp.zeros((batch, cache_len, heads, head_dim), dtype),
+        "v": jnp.zeros((batch, cache_len, heads, head_dim), dtype),
+        "positions": jnp.full((batch, cache_len), -1, jnp.int32),
+    }
+
+
+def update_kv_cache(cache: dict, k: jax.Array, v: jax.Array, positions: jax.Array) -> dict:
+    """Write T new entries into a ring-buffer cache at slots ``positions % C``.
+
+    k, v: [B, T, H, Dh]; positions: [B, T] int32. Exact for attention when T ≤ C and the
+    sliding window W satisfies W + T − 1 ≤ C (no entry a new query still needs is overwritten).
+    """
+    cache_len = cache["k"].shape[1]
+    slots = positions % cache_len  # [B, T]
+    rows = jnp.arange(k.shape[0])[:, None]
+    return {
+        "k": cache["k"].at[rows, slots].set(k.astype(cache["k"].dtype)),
+        "v": cache["v"].at[rows, slots].set(v.astype(cache["v"].dtype)),
+        "positions": cache["positions"].at[rows, slots].set(positions.astype(jnp.int32)),
+    }
+
+
+class SelfAttention(nn.Module):
+    """Multi-head self-attention with RoPE; causal (decoder) or bidirectional (encoder).
+
+    Parameters: ``qkv`` [3, D, H, Dh] ("embed", "heads", "kv"), ``out`` [H, Dh, D].
+    """
+
+    width: int
+    heads: int
+    causal: bool = True
+    use_rope: bool = True
+    rope_theta: float = 10000.0
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    def setup(self):
+        head_dim = self.width // self.heads
+        self.qkv = logical_param(
+            self,
+            "qkv",
+            _fan_in_init(1, (2, 3)),
+            (3, self.width, self.heads, head_dim),
+            (None, "embed", "heads", "kv"),
+            self.param_dtype,
+        )
+        self.out = logical_param(
+            self,
+            "out",
+            _fan_in_init((0, 1), 2),
+            (self.heads, head_dim, self.width),
+            ("heads", "kv", "embed"),
+            self.param_dtype,
+        )
+
+    def project_qkv(
+        self, x: jax.Array, positions: jax.Array | None
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """x [B, T, D], positions [B, T] int32 (ignored without RoPE) → q, k, v [B, T, H, Dh]."""
+        qkv = jnp.einsum("btd,sdhk->sbthk", x.astype(self.dtype), self.qkv.astype(self.dtype))
+        q, k, v = qkv[0], qkv[1], qkv[2]
+        if self.use_rope:
+            q, k = rope(q, positions, self.rope_theta), rope(k, positions, self.rope_theta)
+        return q, k, v
+
+    def project_out(self, o: jax.Array) -> jax.Array:
+        """o [B, T, H, Dh] → [B, T, D]."""
+        return jnp.einsum("bthk,hkd->btd", o.astype(self.dtype), self.out.astype(self.dtype))
+
+    def __call__(
+        self,
+        x: jax.Array,
+        positions: jax.Array | None = None,
+        *,
+        sliding_window: int | None = None,
+        cache: dict | None = None,
+    ):
+        """Full pass: x [B, T, D] → [B, T, D]; the rows are their own causal sequence 0..T−1.
+
+        ``positions`` [B, T] int32 are the absolute positions used by RoPE. With ``cache``
+        (from :func:`init_kv_cache`) the T new tokens are first written into the cache at
+        ``positions`` and then attend to everything in it (position-masked); returns
+        (y, new_cache).
+        """
+        q, k, v = self.project_qkv(x, positions)
+        if cache is None:
+            o = attend(q, k, v, causal=self.causal, sliding_window=sliding_window)
+            return self.project_out(o)
+        cache = update_kv_cache(cache, k, v, positions)
+        o = attend(
+            q,
+            cache["k"].astype(q.dtype),
+            cache["v"].astype(q.dtype),
+            positions,
+            cache["positions"],
+            sliding_window=sliding_window,
+        )
+        return self.project_out(o), cache
+
+
+class CrossAttention(nn.Module):
+    """Multi-head attention from x [B, T, D] to condition tokens [B, M, Dc] (no mask, no RoPE).
+
+    Parameters: ``q`` [D, H, Dh], ``kv`` [2, Dc, H, Dh], ``out`` [H, Dh, D].
+    """
+
+    width: int
+    cond_width: int
+    heads: int
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    def setup(self):
+        head_dim = self.width // self.heads
+        self.q = logical_param(
+            self,
+            "q",
+            _fan_in_init(0, (1, 2)),
+            (self.width, self.heads, head_dim),
+            ("embed", "heads", "kv"),
+            self.param_dtype,
+        )
+        self.kv = logical_param(
+            self,
+            "kv",
+            _fan_in_init(1, (2, 3)),
+            (2, self.cond_width, self.heads, head_dim),
+            (None, "embed", "heads", "kv"),
+            self.param_dtype,
+        )
+        self.out = logical_param(
+            self,
+            "out",
+            _fan_in_init((0, 1), 2),
+            (self.heads, head_dim, self.width),
+            ("heads", "kv", "embed"),
+            self.param_dtype,
+        )
+
+    def project_kv(self, cond: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """cond [B, M, Dc] → k, v [B, M, H, Dh]: computed once per sequence when sampling."""
+        kv = jnp.einsum("bmc,schk->sbmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
+        return kv[0], kv[1]
+
+    def __call__(self, x: jax.Array, cond) -> jax.Array:
+        """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D]."""
+        k, v = cond if isinstance(cond, tuple) else self.project_kv(cond)
+        q = jnp.einsum("btd,dhk->bthk", x.astype(self.dtype), self.q.astype(self.dtype))
+        o = attend(q, k.astype(q.dtype), v.astype(q.dtype), causal=False)
+        return jnp.einsum("bthk,hkd->btd", o, self.out.astype(self.dtype))
+
+
+class Mlp(nn.Module):
+    """SwiGLU (hidden = mlp_ratio·D, two input projections) or GELU MLP."""
+
+    kind: str = "swiglu"
+    mlp_ratio: float = 4.0
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        width = x.shape[-1]
+        hidden = int(round(width * self.mlp_ratio))
+        n_in = 2 if self.kind == "swiglu" else 1
+        wi = logical_param(
+            self, "wi", _fan_in_init(1, 2), (n_in, width, hidden), (None, "embed", "mlp"), self.param_dtype
+        )
+        wo = logical_param(
+            self, "wo", _fan_in_init(0, 1), (hidden, width), ("mlp", "embed"), self.param_dtype
+        )
+        h = jnp.einsum("btd,sdf->sbtf", x.astype(self.dtype), wi.astype(self.dtype))
+        if self.kind == "swiglu":
+            h = nn.silu(h[0]) * h[1]
+        elif self.kind == "gelu":
+            h = nn.gelu(h[0])
+        else:
+            raise ValueError(f"unknown mlp kind {self.kind!r} (expected 'swiglu' or 'gelu')")
+        h = constrain(h, ("batch", "length", "mlp"))
+        return jnp.einsum("btf,fd->btd", h, wo.astype(self.dtype))
+
+
+class DecoderBlock(nn.Module):
+    """Pre-norm block: causal self-attention (RoPE) → cross-attention to cond → MLP."""
+
+    width: int
+    cond_width: int
+    heads: int
+    mlp: str = "swiglu"
+    mlp_ratio: float = 4.0
+    rope_theta: float = 10000.0
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    def setup(self):
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        self.self_norm = RMSNorm(**kw)
+        self.self_attn = SelfAttention(self.width, self.heads, causal=True, rope_theta=self.rope_theta, **kw)
+        self.cross_norm = RMSNorm(**kw)
+        self.cross_attn = CrossAttention(self.width, self.cond_width, self.heads, **kw)
+        self.mlp_norm = RMSNorm(**kw)
+        self.mlp_block = Mlp(self.mlp, self.mlp_ratio, **kw)
+
+    def cond_kv(self, cond: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """This block's cross-attention K/V [B, M, H, Dh] of the condition tokens (precompute once)."""
+        return self.cross_attn.project_kv(cond)
+
+    def __call__(
+        self,
+        x: jax.Array,
+        positions: jax.Array | None,
+        cond,
+        sliding_window: int | None = None,
+        cache: dict | None = None,
+    ):
+        """x [B, T, D] → [B, T, D]; cond: [B, M, Dc] tokens or this block's (k, v).
+
+        ``sliding_window`` is positional (static argnum 4 under ``cfg.remat``).
+
+        With ``cache`` returns (y, new_cache) — see :meth:`SelfAttention.__call__`.
+        """
+        x = constrain(x, ACT_AXES)
+        h = self.self_norm(x)
+        if cache is None:
+            x = x + self.self_attn(h, positions, sliding_window=sliding_window)
+        else:
+            a, cache = self.self_attn(h, positions, sliding_window=sliding_window, cache=cache)
+            x = x + a
+        x = x + self.cross_attn(self.cross_norm(x), cond)
+        x = x + self.mlp_block(self.mlp_norm(x))
+        x = constrain(x, ACT_AXES)
+        return x if cache is None else (x, cache)
+
+
+class EncoderBlock(nn.Module):
+    """Pre-norm encoder block: (cross-attention to points | bidirectional self-attention) → MLP."""
+
+    width: int
+    heads: int
+    cross: bool = False
+    mlp: str = "gelu"
+    mlp_ratio: float = 4.0
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array, context: jax.Array | None = None) -> jax.Array:
+        """x [B, M, D] (queries); context [B, P, D] (point features, cross blocks only)."""
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        x = constrain(x, ("batch", "latents", "embed"))
+        h = RMSNorm(name="attn_norm", **kw)(x)
+        if self.cross:
+            ctx = RMSNorm(name="context_norm", **kw)(context)
+            x = x + CrossAttention(self.width, self.width, self.heads, name="attn", **kw)(h, ctx)
+        else:
+            attn = SelfAttention(self.width, self.heads, causal=False, use_rope=False, name="attn", **kw)
+            x = x + attn(h, None)
+        x = x + Mlp(self.mlp, self.mlp_ratio, name="mlp", **kw)(RMSNorm(name="mlp_norm", **kw)(x))
+        return constrain(x, ("batch", "latents", "embed"))

@@ -1,0 +1,161 @@
+"""The full model: point encoder + hourglass decoder, exposed as pure functions.
+
+``init, apply = create(cfg.model)``:
+
+* ``params = init(rng, tokens, points)`` — tokens [B, L] int32, points [B, P, 6] float32;
+  returns a plain (unboxed) pytree ``{"encoder": ..., "decoder": ...}`` of arrays in
+  ``cfg.param_dtype``;
+* ``logits = apply(params, tokens, points, *, sliding_window=None)`` — [B, L, V] float32,
+  logits at t predict token t+1; any L ≥ 1.
+
+:func:`build` returns those plus ``encode_points(params, points) -> cond [B, M, Dc]`` and
+``decode_tokens(params, tokens, cond, *, sliding_window=None) -> logits`` so the sampler
+encodes once and decodes many times; ``module`` is the linen module (for
+``module.apply({"params": params}, ..., method=...)``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from sato_jax.model.config import ModelConfig
+from sato_jax.model.encoder import PointEncoder
+from sato_jax.model.hourglass import HourglassDecoder, SlidingWindow, dtype_of
+
+
+class SatoModel(nn.Module):
+    """Point-cloud encoder + hourglass decoder (SPEC §4)."""
+
+    cfg: ModelConfig
+
+    def setup(self):
+        cfg = self.cfg
+        self.encoder = PointEncoder(
+            cfg.encoder, dtype=dtype_of(cfg.compute_dtype), param_dtype=dtype_of(cfg.param_dtype)
+        )
+        self.decoder = HourglassDecoder(cfg, cond_width=cfg.encoder.width)
+
+    def encode(self, points: jax.Array) -> jax.Array:
+        return self.encoder(points)
+
+    def decode(self, tokens: jax.Array, cond: jax.Array, sliding_window: SlidingWindow = None) -> jax.Array:
+        return self.decoder(tokens, cond, sliding_window)
+
+    def __call__(
+        self, tokens: jax.Array, points: jax.Array, sliding_window: SlidingWindow = None
+    ) -> jax.Array:
+        return self.decode(tokens, self.encode(points), sliding_window)
+
+
+class ModelFunctions(NamedTuple):
+    init: Callable[..., Any]
+    apply: Callable[..., jax.Array]
+    encode_points: Callable[..., jax.Array]
+    decode_tokens: Callable[..., jax.Array]
+    module: SatoModel
+
+
+def _check_tokens(tokens: Any) -> None:
+    shape = jnp.shape(tokens)
+    if len(shape) != 2 or shape[1] < 1:
+        raise ValueError(f"tokens must be [B, L] with L >= 1, got shape {shape}")
+    if not jnp.issubdtype(jnp.result_type(tokens), jnp.integer):
+        raise ValueError(f"tokens must be integer ids, got dtype {jnp.result_type(tokens)}")
+
+
+def _check_points(points: Any, batch: int | None = None) -> None:
+    shape = jnp.shape(points)
+    if len(shape) != 3 or shape[-1] != 6:
+        raise ValueError(f"points must be [B, P, 6] (xyz, normal), got shape {shape}")
+    if batch is not None and shape[0] != batch:
+        raise ValueError(f"points batch {shape[0]} != tokens batch {batch}")
+
+
+def _check_token_range(tokens: Any, vocab_size: int) -> None:
+    """Out-of-range ids would silently gather a clamped row; refuse them when values are known."""
+    if isinstance(tokens, jax.core.Tracer):
+        return
+    lo, hi = int(jnp.min(tokens)), int(jnp.max(tokens))
+    if lo < 0 or hi >= vocab_size:
+        raise ValueError(f"tokens must lie in [0, {vocab_size}), got values in [{lo}, {hi}]")
+
+
+def build(cfg: ModelConfig) -> ModelFunctions:
+    """All pure functions of the model for config ``cfg`` (see module docstring)."""
+    module = SatoModel(cfg)
+
+    def init(rng: jax.Array, tokens: jax.Array, points: jax.Array) -> Any:
+        _check_tokens(tokens)
+        _check_points(points, jnp.shape(tokens)[0])
+        variables = module.init(rng, jnp.asarray(tokens, jnp.int32), jnp.asarray(points, jnp.float32))
+        return nn.unbox(variables)["params"]
+
+    def apply(params: Any, tokens: jax.Array, points: jax.Array, *, sliding_window: SlidingWindow = None):
+        _check_tokens(tokens)
+        _check_points(points, jnp.shape(tokens)[0])
+        _check_token_range(tokens, cfg.vocab_size)
+        return module.apply(
+            {"params": params},
+            jnp.asarray(tokens, jnp.int32),
+            jnp.asarray(points, jnp.float32),
+            sliding_window,
+        )
+
+    def encode_points(params: Any, points: jax.Array) -> jax.Array:
+        _check_points(points)
+        return module.apply({"params": params}, jnp.asarray(points, jnp.float32), method=SatoModel.encode)
+
+    def decode_tokens(
+        params: Any, tokens: jax.Array, cond: jax.Array, *, sliding_window: SlidingWindow = None
+    ):
+        _check_tokens(tokens)
+        _check_token_range(tokens, cfg.vocab_size)
+        return module.apply(
+            {"params": params},
+            jnp.asarray(tokens, jnp.int32),
+            cond,
+            sliding_window,
+            method=SatoModel.decode,
+        )
+
+    return ModelFunctions(init, apply, encode_points, decode_tokens, module)
+
+
+def create(cfg: ModelConfig) -> tuple[Callable[..., Any], Callable[..., jax.Array]]:
+    """``init, apply = create(cfg)`` — the public API (see module docstring)."""
+    fns = build(cfg)
+    return fns.init, fns.apply
+
+
+def example_inputs(
+    cfg: ModelConfig, batch: int = 1, length: int | None = None, num_points: int | None = None
+):
+    """ShapeDtypeStructs of (tokens [B, L] int32, points [B, P, 6] float32) valid for ``cfg``."""
+    length = length or math.prod(cfg.shortening)
+    num_points = num_points or max(cfg.encoder.num_latents, cfg.encoder.max_input_points, 1)
+    return (
+        jax.ShapeDtypeStruct((batch, length), jnp.int32),
+        jax.ShapeDtypeStruct((batch, num_points, 6), jnp.float32),
+    )
+
+
+def abstract_params(cfg: ModelConfig) -> Any:
+    """Boxed abstract variables (``nn.LogicallyPartitioned`` of ShapeDtypeStructs), no allocation."""
+    tokens, points = example_inputs(cfg)
+    return jax.eval_shape(SatoModel(cfg).init, jax.random.key(0), tokens, points)["params"]
+
+
+def param_shapes(cfg: ModelConfig) -> Any:
+    """Pytree matching ``params`` of ShapeDtypeStructs (via ``jax.eval_shape``)."""
+    return nn.unbox(abstract_params(cfg))
+
+
+def param_logical_axes(cfg: ModelConfig) -> Any:
+    """Pytree matching ``params`` whose leaves are PartitionSpecs of logical axis names."""
+    return nn.get_partition_spec(abstract_params(cfg))

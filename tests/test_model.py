@@ -1,0 +1,208 @@
+"""Model tests: causality through the hourglass, equivalences, conditioning, shapes, axes, grads."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import sato_jax.model as model_lib
+from sato_jax.config import load_config
+from sato_jax.model.layers import DecoderBlock
+from sato_jax.tokenizer import vocab
+
+TINY_OVERRIDES = [
+    "model.width=32",
+    "model.heads=2",
+    "model.mlp_ratio=2.0",
+    "model.encoder.width=32",
+    "model.encoder.heads=2",
+    "model.encoder.num_latents=8",
+    "model.encoder.num_layers=0",
+    "model.encoder.mlp_ratio=2.0",
+]
+
+
+def small_cfg(levels, shortening, *extra):
+    overrides = TINY_OVERRIDES + [f"model.levels={list(levels)}", f"model.shortening={list(shortening)}"]
+    return load_config(None, overrides + list(extra)).model
+
+
+def random_inputs(batch, length, num_points=16, seed=0):
+    rng = np.random.default_rng(seed)
+    tokens = jnp.asarray(rng.integers(0, vocab.VOCAB_SIZE, (batch, length)), jnp.int32)
+    points = jnp.asarray(rng.normal(size=(batch, num_points, 6)) * 0.3, jnp.float32)
+    return tokens, points
+
+
+@pytest.mark.parametrize(
+    "shortening",
+    [[2], [3], [2, 2], [3, 3], [2, 2, 2], [3, 3, 3]],
+    ids=lambda s: "k" + "x".join(map(str, s)),
+)
+def test_logits_before_a_perturbed_token_are_unchanged_and_after_change(shortening):
+    depth = len(shortening)
+    cfg = small_cfg([1] * (2 * depth + 1), shortening)
+    init, apply = model_lib.create(cfg)
+    product = math.prod(shortening)
+    length = 2 * product + 2  # not a multiple: exercises the end padding too
+    tokens, points = random_inputs(1, length)
+    params = init(jax.random.key(0), tokens, points)
+    # Perturb around every shortening boundary: multiples of each cumulative product ±1.
+    boundaries = set()
+    for cum in np.cumprod(shortening):
+        for m in range(0, length, int(cum)):
+            boundaries.update({m - 1, m, m + 1})
+    ts = sorted(t for t in boundaries if 0 <= t < length)
+    perturbed = np.repeat(np.asarray(tokens), len(ts), axis=0)
+    perturbed[np.arange(len(ts)), ts] = (perturbed[np.arange(len(ts)), ts] + 1 + np.arange(len(ts))) % 4800
+    batch = jnp.concatenate([tokens, jnp.asarray(perturbed)], axis=0)
+    logits = np.asarray(jax.jit(apply)(params, batch, jnp.repeat(points, len(ts) + 1, axis=0)))
+    base = logits[0]
+    for row, t in enumerate(ts, start=1):
+        np.testing.assert_allclose(
+            logits[row, :t], base[:t], rtol=0, atol=1e-6, err_msg=f"position < {t} changed"
+        )
+        assert not np.allclose(logits[row, t], base[t]), f"perturbing token {t} did not change logits at {t}"
+
+
+def test_one_level_hourglass_equals_plain_transformer_of_same_blocks():
+    cfg = small_cfg([3], [])
+    fns = model_lib.build(cfg)
+    tokens, points = random_inputs(2, 11)
+    params = fns.init(jax.random.key(1), tokens, points)
+    got = fns.apply(params, tokens, points)
+
+    dec = params["decoder"]
+    cond = fns.encode_points(params, points)
+    x = dec["embed"][tokens]
+    positions = jnp.broadcast_to(jnp.arange(tokens.shape[1]), tokens.shape)
+    block = DecoderBlock(cfg.width, cfg.encoder.width, cfg.heads, cfg.mlp, cfg.mlp_ratio, cfg.rope_theta)
+    for j in range(3):
+        x = block.apply({"params": dec[f"level0_block{j}"]}, x, positions, cond)
+    h = x * jax.lax.rsqrt(jnp.mean(x * x, -1, keepdims=True) + 1e-6) * dec["final_norm"]["scale"]
+    want = h @ dec["head"]
+    want = jnp.where(jnp.arange(cfg.vocab_size) < vocab.VOCAB_SIZE, want, -jnp.inf)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=2e-5, atol=2e-5)
+
+
+def test_different_point_clouds_give_different_logits():
+    cfg = small_cfg([1, 1, 1], [3])
+    init, apply = model_lib.create(cfg)
+    tokens, points = random_inputs(1, 9)
+    _, other_points = random_inputs(1, 9, seed=7)
+    params = init(jax.random.key(0), tokens, points)
+    a, b = apply(params, tokens, points), apply(params, tokens, other_points)
+    real = slice(0, vocab.VOCAB_SIZE)
+    assert np.abs(np.asarray(a[..., real] - b[..., real])).max() > 1e-3
+
+
+@pytest.mark.parametrize("length", [1, 2, 5, 9])
+def test_apply_shapes_dtype_and_padded_ids_are_neg_inf(length):
+    cfg = small_cfg([1, 1, 1], [3])
+    init, apply = model_lib.create(cfg)
+    tokens, points = random_inputs(2, length)
+    params = init(jax.random.key(0), tokens, points)
+    logits = apply(params, tokens, points)
+    assert logits.shape == (2, length, cfg.vocab_size) and logits.dtype == jnp.float32
+    assert np.all(np.isneginf(np.asarray(logits[..., vocab.VOCAB_SIZE :])))
+    assert np.all(np.isfinite(np.asarray(logits[..., : vocab.VOCAB_SIZE])))
+    assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(params))
+
+
+def test_bfloat16_compute_runs_and_stays_close_to_float32():
+    cfg32 = small_cfg([1, 1, 1], [3])
+    cfg16 = small_cfg([1, 1, 1], [3], "model.compute_dtype=bfloat16")
+    tokens, points = random_inputs(1, 12)
+    init32, apply32 = model_lib.create(cfg32)
+    _, apply16 = model_lib.create(cfg16)
+    params = init32(jax.random.key(0), tokens, points)
+    a = np.asarray(apply32(params, tokens, points))[..., : vocab.VOCAB_SIZE]
+    b = apply16(params, tokens, points)
+    assert b.dtype == jnp.float32
+    b = np.asarray(b)[..., : vocab.VOCAB_SIZE]
+    assert np.all(np.isfinite(b))
+    assert np.abs(a - b).max() < 0.25 * np.abs(a).max()
+
+
+def test_bfloat16_params_are_stored_in_bfloat16():
+    cfg = small_cfg([1, 1, 1], [3], "model.param_dtype=bfloat16", "model.compute_dtype=bfloat16")
+    tokens, points = random_inputs(1, 3)
+    params = model_lib.create(cfg)[0](jax.random.key(0), tokens, points)
+    assert {leaf.dtype for leaf in jax.tree.leaves(params)} == {jnp.dtype(jnp.bfloat16)}
+
+
+def test_param_logical_axes_cover_every_parameter_with_known_names():
+    cfg = small_cfg([1, 1, 1], [3], "model.encoder.num_layers=1", "model.encoder.query_sampling=learned")
+    tokens, points = random_inputs(1, 3)
+    params = model_lib.create(cfg)[0](jax.random.key(0), tokens, points)
+    axes = model_lib.param_logical_axes(cfg)
+    is_spec = lambda x: isinstance(x, jax.sharding.PartitionSpec)  # noqa: E731
+    assert jax.tree.structure(axes, is_leaf=is_spec) == jax.tree.structure(
+        jax.tree.map(lambda _: jax.sharding.PartitionSpec(), params), is_leaf=is_spec
+    )
+    known = {name for name, _ in model_lib.LOGICAL_AXIS_RULES}
+    for spec, leaf in zip(jax.tree.leaves(axes, is_leaf=is_spec), jax.tree.leaves(params)):
+        assert is_spec(spec) and len(spec) == leaf.ndim
+        assert all(name is None or name in known for name in spec), spec
+        assert any(name is not None for name in spec), f"parameter of shape {leaf.shape} has no logical name"
+
+
+def test_logical_to_mesh_spec_follows_rule_priority():
+    spec = model_lib.logical_to_mesh_spec(jax.sharding.PartitionSpec("batch", "length", "embed"))
+    assert spec == jax.sharding.PartitionSpec(("data", "fsdp"), None, None)
+    assert model_lib.logical_to_mesh_spec(("embed", "mlp")) == jax.sharding.PartitionSpec("fsdp", "tensor")
+
+
+def test_tiny_config_jitted_forward_backward_gives_finite_nonzero_gradients():
+    cfg = load_config("configs/tiny.yaml").model
+    init, apply = model_lib.create(cfg)
+    tokens, points = random_inputs(2, 33, num_points=64)
+    params = init(jax.random.key(0), tokens, points)
+    assert sum(leaf.size for leaf in jax.tree.leaves(params)) <= 5_000_000
+
+    def loss_fn(p):
+        logits = apply(p, tokens[:, :-1], points)
+        logp = jax.nn.log_softmax(logits, axis=-1)
+        return -jnp.mean(jnp.take_along_axis(logp, tokens[:, 1:, None], axis=-1))
+
+    loss, grads = jax.jit(jax.value_and_grad(loss_fn))(params)
+    assert np.isfinite(float(loss))
+    leaves = jax.tree.leaves(grads)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in leaves)
+    assert sum(float(jnp.abs(g).sum()) > 0 for g in leaves) == len(leaves)
+
+
+def test_sliding_window_limits_receptive_field_of_one_block():
+    cfg = small_cfg([1], [])
+    init, apply = model_lib.create(cfg)
+    tokens, points = random_inputs(1, 12)
+    params = init(jax.random.key(0), tokens, points)
+    window, t = 4, 10
+    base = apply(params, tokens, points, sliding_window=window)
+    inside = tokens.at[0, t - window + 1].add(1)
+    outside = tokens.at[0, t - window].add(1)
+    assert not np.allclose(apply(params, inside, points, sliding_window=window)[0, t], base[0, t])
+    np.testing.assert_allclose(
+        apply(params, outside, points, sliding_window=window)[0, t], base[0, t], atol=1e-5
+    )
+    full = apply(params, tokens, points, sliding_window=64)
+    np.testing.assert_allclose(full, apply(params, tokens, points), atol=1e-5)
+
+
+def test_bad_inputs_raise_clear_errors():
+    cfg = small_cfg([1, 1, 1], [3])
+    init, apply = model_lib.create(cfg)
+    tokens, points = random_inputs(1, 3)
+    params = init(jax.random.key(0), tokens, points)
+    with pytest.raises(ValueError, match="points must be"):
+        apply(params, tokens, points[..., :3])
+    with pytest.raises(ValueError, match="tokens must be"):
+        apply(params, tokens[0], points)
+    with pytest.raises(ValueError, match="tokens must lie"):
+        apply(params, tokens.at[0, 0].set(cfg.vocab_size), points)
+    with pytest.raises(ValueError, match="batch"):
+        apply(params, jnp.concatenate([tokens, tokens]), points)
