@@ -1,0 +1,243 @@
+"""Preprocess a folder of meshes once: filter, normalize, write ArrayRecord shards + report.json.
+
+    python -m sato_jax.data.preprocess --input DIR --output OUT [--num-shards N] [--shard-index I]
+        [--workers W] [--config CFG.yaml] [--set data.filters.min_faces=100 ...] [--force]
+
+The sorted file list is split round-robin: shard s holds files s, s+N, s+2N, … so a cluster
+array job can run one ``--shard-index`` per task (e.g. ``--shard-index $SLURM_ARRAY_TASK_ID``).
+Each shard writes ``shard-SSSSS-of-NNNNN.array_record`` and, last, its
+``shard-SSSSS-of-NNNNN.report.json``; a shard whose report exists is skipped on a re-run
+(``--force`` redoes it). After every shard the merged ``report.json`` (counts by reject
+reason, face-count histograms, which shards are done) is rewritten from the shard reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from sato_jax.data.config import DataConfig
+from sato_jax.data.filters import add_counts, empty_counts, face_count, filter_mesh
+from sato_jax.data.records import mesh_to_record, shard_name, write_shard
+from sato_jax.data.sources import list_mesh_files
+
+# Face-count histogram bin edges (in the filter's unit, data.filters.count_faces_as).
+HIST_EDGES: tuple[int, ...] = (0, 100, 250, 500, 1000, 2000, 4000, 8000, 16000, 32000, 64000)
+
+
+def histogram(values: Sequence[int]) -> dict[str, int]:
+    """Counts per bin '[lo, hi)' of HIST_EDGES, plus '>=last'."""
+    edges = np.asarray(HIST_EDGES)
+    idx = np.searchsorted(edges, np.asarray(values, np.int64), side="right") - 1
+    out = {f"[{lo}, {hi})": 0 for lo, hi in zip(HIST_EDGES[:-1], HIST_EDGES[1:])}
+    out[f">={HIST_EDGES[-1]}"] = 0
+    keys = list(out)
+    for i in idx:
+        out[keys[int(i)]] += 1
+    return out
+
+
+def process_file(args: tuple[str, str, DataConfig]) -> dict:
+    """Load + filter one file (runs in a worker). Returns {record | None, reason, detail, faces}."""
+    path, root, cfg = args
+    from sato_jax.data import load_mesh
+
+    rel = os.path.relpath(path, root) if os.path.isdir(root) else os.path.basename(path)
+    try:
+        mesh = load_mesh(path)
+    except Exception as err:  # MeshLoadError or anything a broken file provokes: counted, not fatal
+        return {"path": rel, "record": None, "reason": "unreadable", "detail": str(err), "faces": None}
+    faces = face_count(mesh.faces, cfg.filters.count_faces_as) if len(mesh.faces) else 0
+    result = filter_mesh(mesh, cfg.filters, uv=cfg.uv)
+    if not result.accepted:
+        return {"path": rel, "record": None, "reason": result.reason, "detail": result.detail, "faces": faces}
+    return {
+        "path": rel,
+        "record": mesh_to_record(result.mesh, rel),
+        "reason": None,
+        "detail": "",
+        "faces": faces,
+    }
+
+
+def _shard_report_path(output: str, index: int, count: int) -> str:
+    return os.path.join(output, shard_name(index, count).replace(".array_record", ".report.json"))
+
+
+def _write_json(path: str, obj) -> None:
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, path)
+
+
+def run_shard(
+    files: Sequence[str],
+    root: str,
+    output: str,
+    index: int,
+    count: int,
+    cfg: DataConfig,
+    pool,
+    progress: bool,
+) -> dict:
+    """Process one shard's files (in order) and write its ArrayRecord file and shard report."""
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    counts, faces_all, faces_kept, rejects = empty_counts(), [], [], []
+
+    def records():
+        jobs = [(f, root, cfg) for f in files]
+        results = pool.imap(process_file, jobs, chunksize=4) if pool else map(process_file, jobs)
+        bar = tqdm(results, total=len(jobs), desc=f"shard {index}/{count}", unit="mesh", disable=not progress)
+        for res in bar:
+            if res["faces"] is not None:
+                faces_all.append(res["faces"])
+            if res["reason"] is None:
+                counts["accepted"] += 1
+                faces_kept.append(res["faces"])
+                yield res["record"]
+            else:
+                counts[res["reason"]] += 1
+                rejects.append({"path": res["path"], "reason": res["reason"], "detail": res["detail"]})
+
+    written = write_shard(os.path.join(output, shard_name(index, count)), records())
+    report = {
+        "shard_index": index,
+        "num_shards": count,
+        "files": len(files),
+        "records": written,
+        "counts": counts,
+        "face_histogram_accepted": histogram(faces_kept),
+        "face_histogram_readable": histogram(faces_all),
+        "seconds": round(time.perf_counter() - start, 3),
+        "rejects": rejects,
+    }
+    _write_json(_shard_report_path(output, index, count), report)
+    return report
+
+
+def merge_reports(output: str, count: int, total_files: int, cfg: DataConfig) -> dict:
+    """Combine the shard reports present in ``output`` into ``report.json``."""
+    done, counts = [], empty_counts()
+    hist_kept, hist_all = histogram([]), histogram([])
+    records = 0
+    for s in range(count):
+        path = _shard_report_path(output, s, count)
+        if not os.path.exists(path):
+            continue
+        with open(path) as f:
+            rep = json.load(f)
+        done.append(s)
+        counts = add_counts(counts, rep["counts"])
+        hist_kept = add_counts(hist_kept, rep["face_histogram_accepted"])
+        hist_all = add_counts(hist_all, rep["face_histogram_readable"])
+        records += rep["records"]
+    report = {
+        "num_shards": count,
+        "shards_done": done,
+        "shards_missing": [s for s in range(count) if s not in done],
+        "files": total_files,
+        "records": records,
+        "counts": counts,
+        "face_unit": cfg.filters.count_faces_as,
+        "face_histogram_accepted": hist_kept,
+        "face_histogram_readable": hist_all,
+        "filters": {**cfg.filters.__dict__, "uv": cfg.uv},
+    }
+    _write_json(os.path.join(output, "report.json"), report)
+    return report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sato_jax.data.preprocess",
+        description="Filter and normalize a folder of meshes into ArrayRecord shards plus report.json.",
+    )
+    p.add_argument(
+        "--input", required=True, help="folder of .obj/.glb/.gltf/.ply/.stl/.off files (searched recursively)"
+    )
+    p.add_argument("--output", required=True, help="output folder for shard-*.array_record and report.json")
+    p.add_argument(
+        "--num-shards", type=int, default=1, help="split the sorted file list round-robin into N shards"
+    )
+    p.add_argument(
+        "--shard-index",
+        type=int,
+        default=None,
+        help="process only this shard (0-based; e.g. $SLURM_ARRAY_TASK_ID); default: all shards",
+    )
+    p.add_argument("--workers", type=int, default=1, help="worker processes loading and filtering meshes")
+    p.add_argument(
+        "--config", default=None, help="YAML config whose data.filters / data.uv set the thresholds"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. data.filters.min_faces=100",
+    )
+    p.add_argument("--force", action="store_true", help="redo shards that already have a report")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from sato_jax.config import load_config
+
+    cfg = load_config(args.config, overrides=args.set).data
+    if args.num_shards < 1:
+        raise SystemExit("--num-shards must be >= 1")
+    if args.shard_index is not None and not 0 <= args.shard_index < args.num_shards:
+        raise SystemExit(f"--shard-index must be in [0, {args.num_shards}), got {args.shard_index}")
+    if args.workers < 1:
+        raise SystemExit("--workers must be >= 1")
+    try:
+        files = list_mesh_files(args.input)
+    except FileNotFoundError as err:
+        raise SystemExit(str(err)) from None
+    os.makedirs(args.output, exist_ok=True)
+    shards = [args.shard_index] if args.shard_index is not None else list(range(args.num_shards))
+    todo = [
+        s
+        for s in shards
+        if args.force or not os.path.exists(_shard_report_path(args.output, s, args.num_shards))
+    ]
+    for s in sorted(set(shards) - set(todo)):
+        print(f"shard {s}: already done, skipped (use --force to redo)", file=sys.stderr)
+    pool = multiprocessing.get_context("spawn").Pool(args.workers) if args.workers > 1 and todo else None
+    try:
+        for s in todo:
+            rep = run_shard(
+                files[s :: args.num_shards],
+                args.input,
+                args.output,
+                s,
+                args.num_shards,
+                cfg,
+                pool,
+                not args.no_progress,
+            )
+            rejected = {k: v for k, v in rep["counts"].items() if v and k != "accepted"}
+            print(f"shard {s}: {rep['records']}/{rep['files']} kept, rejected {rejected}", file=sys.stderr)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    report = merge_reports(args.output, args.num_shards, len(files), cfg)
+    print(json.dumps({k: report[k] for k in ("files", "records", "shards_done", "shards_missing", "counts")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
