@@ -74,6 +74,8 @@ def lscm_chart(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
         + scipy.sparse.identity(len(free), format="csc") * 1e-12 * normal_matrix.diagonal().mean()
     )
     solution = scipy.sparse.linalg.spsolve(normal_matrix, a_free.T @ rhs)
+    if not np.all(np.isfinite(solution)):
+        raise ValueError(f"LSCM system of a {len(triangles)}-triangle chart is singular")
     x = np.empty(2 * n)
     x[pinned_idx] = pinned_val
     x[free] = solution

@@ -164,3 +164,22 @@ def loss_curve(workdir: str | pathlib.Path, size_px: tuple[int, int] = (800, 500
     ax.legend()
     fig.tight_layout()
     return fig
+
+
+def contact_sheet(
+    rows: Sequence[tuple[Mesh | None, Mesh | None, str]], view: str = "iso", panel_px: int = 300
+) -> plt.Figure:
+    """One row per pair: prediction | ground truth from one view, the row label (e.g. the file name
+    and its metrics) as the panel titles. A None mesh (failed to load) draws an empty panel."""
+    if not rows:
+        raise ValueError("contact_sheet needs at least one row")
+    fig = plt.figure(figsize=(2 * panel_px / DPI, len(rows) * panel_px / DPI), dpi=DPI, facecolor=BACKGROUND)
+    empty = Mesh(np.zeros((0, 3)), np.zeros((0, 4), dtype=np.int64))
+    for r, (pred, gt, label) in enumerate(rows):
+        for c, mesh in enumerate((pred, gt)):
+            ax = fig.add_subplot(len(rows), 2, 2 * r + c + 1, projection="3d")
+            draw_mesh(
+                ax, mesh if mesh is not None else empty, view, title=f"pred: {label}" if c == 0 else "gt"
+            )
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.97, wspace=0, hspace=0.08)
+    return fig

@@ -1,0 +1,119 @@
+"""Compare predicted meshes with ground truth the way the paper does (Sec. 5.1/5.2, SPEC §7).
+
+    python -m sato_jax.evaluate --pred PRED --gt GT [--uv] [--json] [--sheet PNG]
+
+PRED and GT are two mesh files, or two directories whose meshes are paired by file stem
+(gt/chair.obj with pred/chair.obj). Geometry: NC, CD, HD, F1@0.003 from 100K seeded samples per
+mesh after SPEC §2.1 normalization. `--uv` adds the prediction's UV distortion (its islands
+unwrapped one chart each) and the same for the ground truth's islands (`gt_` keys). Bad, empty or
+missing predictions are reported and counted as failures; they never stop the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+from tqdm import tqdm
+
+from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS
+from sato_jax.eval.pairing import pair_paths
+from sato_jax.eval.report import EvalOptions, evaluate_pair, format_table, summarize
+from sato_jax.eval.unwrap import BACKENDS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m sato_jax.evaluate",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--pred", required=True, help="predicted mesh file, or a directory of them")
+    parser.add_argument(
+        "--gt", required=True, help="ground-truth mesh file, or a directory (paired by file stem)"
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object per pair, then a summary object"
+    )
+    parser.add_argument("--points", type=int, default=DEFAULT_NUM_POINTS, help="surface samples per mesh")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="sampling seed (pred and gt get independent streams)"
+    )
+    parser.add_argument("--threshold", type=float, default=DEFAULT_F1_THRESHOLD, help="F1 distance threshold")
+    parser.add_argument(
+        "--same-samples",
+        action="store_true",
+        help="draw pred and gt samples from the same stream (a mesh vs itself then gives CD = 0; "
+        "the paper's protocol uses independent samples)",
+    )
+    parser.add_argument("--uv", action="store_true", help="also unwrap the islands and report UV distortion")
+    parser.add_argument(
+        "--uv-backend",
+        default="lscm",
+        choices=BACKENDS + ("auto",),
+        help="unwrapper: lscm (one conformal chart per island), xatlas (may cut islands further), "
+        "bpy (Blender angle-based, when installed), auto (bpy if importable, else lscm)",
+    )
+    parser.add_argument(
+        "--uv-out", type=pathlib.Path, help="write each prediction's unwrap as DIR/<name>_uv.obj"
+    )
+    parser.add_argument("--sheet", type=pathlib.Path, help="write a pred | gt contact sheet PNG here")
+    parser.add_argument(
+        "--sheet-max", type=int, default=16, help="pairs shown on the contact sheet (the first N)"
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.points < 1:
+        parser.error(f"--points must be >= 1, got {args.points}")
+    if not args.threshold > 0:
+        parser.error(f"--threshold must be > 0, got {args.threshold}")
+    if args.sheet_max < 1:
+        parser.error(f"--sheet-max must be >= 1, got {args.sheet_max}")
+    try:
+        pairing = pair_paths(args.pred, args.gt)
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
+    options = EvalOptions(
+        num_points=args.points,
+        seed=args.seed,
+        threshold=args.threshold,
+        same_samples=args.same_samples,
+        uv=args.uv,
+        uv_backend=args.uv_backend,
+        uv_out=args.uv_out,
+    )
+    records, sheet_rows = [], []
+    for pred_path, gt_path in tqdm(
+        pairing.pairs, desc="evaluate", unit="pair", disable=None, file=sys.stderr
+    ):
+        record, pred, gt = evaluate_pair(pred_path, gt_path, options)
+        records.append(record)
+        if args.json:
+            print(json.dumps(record), flush=True)
+        if args.sheet is not None and len(sheet_rows) < args.sheet_max:
+            name = gt_path.stem
+            label = (
+                f"{name} FAILED" if record["error"] else f"{name} CD {record['cd']:.4f} F1 {record['f1']:.3f}"
+            )
+            sheet_rows.append((pred, gt, label))
+    summary = summarize(records, pairing.unmatched_pred, options)
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        print(format_table(records, summary, args.uv))
+    if args.sheet is not None and sheet_rows:
+        from sato_jax.eval.pictures import contact_sheet, save_png  # matplotlib only when asked
+
+        save_png(contact_sheet(sheet_rows), args.sheet)
+        print(f"contact sheet: {args.sheet}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""`python -m sato_jax.render`: mesh grids and loss curves as headless PNGs."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sato_jax.data.mesh import Mesh
+from sato_jax.eval.pictures import _polygons, island_colors, read_metrics_jsonl
+from sato_jax.render import main
+from test_eval_cli import write_box
+
+
+def _pixels(path):
+    return np.asarray(Image.open(path).convert("RGB"), dtype=np.int32)
+
+
+def test_rendered_png_has_the_grid_size_and_drawn_pixels(tmp_path):
+    a, b = write_box(tmp_path / "a.obj"), write_box(tmp_path / "b.obj", scale=(1, 2, 1))
+    out = tmp_path / "pics" / "grid.png"
+    assert main([str(a), str(b), "--out", str(out), "--views", "front,iso", "--panel", "120"]) == 0
+    pixels = _pixels(out)
+    assert pixels.shape == (240, 240, 3)  # 2 views (rows) x 2 meshes (columns)
+    non_background = np.any(pixels != 255, axis=2)
+    assert non_background.mean() > 0.05
+    # Both columns hold a drawing.
+    assert non_background[:, :120].any() and non_background[:, 120:].any()
+
+
+def test_island_colours_are_distinct_per_island_and_deterministic():
+    colors = island_colors(np.array([4, 4, 9, 2]), 4)
+    np.testing.assert_array_equal(colors[0], colors[1])
+    assert len({tuple(c) for c in colors}) == 3
+    np.testing.assert_array_equal(colors, island_colors(np.array([4, 4, 9, 2]), 4))
+    assert np.all(island_colors(None, 3) == island_colors(None, 3)[0])
+
+
+def test_quads_are_drawn_as_four_corner_polygons():
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]], dtype=float)
+    faces = np.array([[0, 1, 2, 3], [1, 4, 2, -1]])
+    polygons, normals = _polygons(v, faces)
+    assert [len(p) for p in polygons] == [4, 3]
+    np.testing.assert_allclose(np.abs(normals[:, 2]), 1.0)
+
+
+def test_metrics_curve_png_and_skipped_lines_are_counted(tmp_path):
+    lines = [json.dumps({"step": s, "loss": 5.0 / (s + 1)}) for s in range(20)]
+    lines += [json.dumps({"step": 10, "eval_loss": 0.6}), "not json", json.dumps({"step": 3, "lr": 1e-4})]
+    (tmp_path / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    series, skipped = read_metrics_jsonl(tmp_path / "metrics.jsonl")
+    assert series["loss"].shape == (20, 2) and series["eval_loss"].tolist() == [[10.0, 0.6]]
+    assert skipped == 2
+    assert main(["--metrics", str(tmp_path)]) == 0
+    pixels = _pixels(tmp_path / "loss.png")
+    assert pixels.shape == (500, 800, 3) and np.any(pixels != 255)
+
+
+def test_missing_metrics_or_mesh_file_is_an_error_not_a_crash(tmp_path, capsys):
+    assert main(["--metrics", str(tmp_path)]) == 2
+    assert "no metrics.jsonl" in capsys.readouterr().err
+    (tmp_path / "bad.obj").write_text("f 1 2 3\n")
+    assert main([str(tmp_path / "bad.obj"), "--out", str(tmp_path / "x.png")]) == 2
+    assert "bad.obj" in capsys.readouterr().err
+
+
+def test_unknown_view_is_a_usage_error(tmp_path):
+    a = write_box(tmp_path / "a.obj")
+    with pytest.raises(SystemExit):
+        main([str(a), "--out", str(tmp_path / "x.png"), "--views", "sideways"])
+
+
+def test_empty_mesh_panel_is_drawn_without_error(tmp_path):
+    from sato_jax.eval.pictures import mesh_grid, save_png
+
+    empty = Mesh(np.zeros((0, 3)), np.zeros((0, 4), dtype=np.int64))
+    out = save_png(mesh_grid([empty], ["empty"], ["iso"], panel_px=100), tmp_path / "e.png")
+    assert _pixels(out).shape == (100, 100, 3)
