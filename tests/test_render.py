@@ -9,7 +9,19 @@ from PIL import Image
 from sato_jax.data.mesh import Mesh
 from sato_jax.eval.pictures import _polygons, island_colors, read_metrics_jsonl
 from sato_jax.render import main
-from test_eval_cli import write_box
+
+BOX_V = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)]
+BOX_Q = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+
+
+def write_box(path, scale=(1.0, 1.0, 1.0)):
+    """A quad box OBJ, one UV island per side."""
+    lines = [f"v {x * scale[0]} {y * scale[1]} {z * scale[2]}" for x, y, z in BOX_V]
+    for k, quad in enumerate(BOX_Q):
+        lines += ["vt 0 0", "vt 1 0", "vt 1 1", "vt 0 1"]
+        lines.append("f " + " ".join(f"{v + 1}/{4 * k + c + 1}" for c, v in enumerate(quad)))
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def _pixels(path):
