@@ -107,3 +107,13 @@ def test_mismatched_shapes_raise_naming_the_arrays():
         uv_distortion(_embed(pts), tris, pts, tris[:-1])
     with pytest.raises(ValueError, match="triangle_island"):
         uv_distortion(_embed(pts), tris, pts, tris, np.zeros(2))
+
+
+def test_mirrored_chart_is_not_flipped_but_a_folded_triangle_is():
+    pts, tris = _flat_grid(3)
+    mirrored = pts * np.array([-1.0, 1.0])
+    got = uv_distortion(_embed(pts), tris, mirrored, tris)
+    assert got.flipped == 0 and got.angle_distortion == pytest.approx(1.0)
+    folded = pts.copy()
+    folded[5] = [2.0 / 3.0 + 0.5, 1.0 / 3.0]  # push an interior vertex across its neighbours
+    assert uv_distortion(_embed(pts), tris, folded, tris).flipped >= 1

@@ -18,6 +18,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 
 METRIC_NAMES = ("l2_stretch", "area_distortion", "angle_distortion", "sym_dirichlet")
 
@@ -29,7 +31,8 @@ class UVDistortion:
     degenerate_3d: triangles with (near) zero 3-D area, excluded from the medians.
     degenerate_uv: triangles with zero UV area (s2 = 0: infinite angle/area/Dirichlet values,
       kept in the medians; they only move a median when they hold half the area).
-    flipped: triangles whose UV orientation is opposite to their island's dominant orientation.
+    flipped: triangles whose UV orientation is opposite to the dominant (by area) orientation of
+      their UV chart (triangles connected through shared UV vertices); a mirrored chart is not a flip.
     """
 
     l2_stretch: float
@@ -141,6 +144,19 @@ def normalize_island_uv_scale(
     return uv_corners * scale[inverse][:, None, None]
 
 
+def uv_chart_labels(uv_triangles: np.ndarray) -> np.ndarray:
+    """(T, 3) int UV corner indices → (T,) int64 chart id: triangles sharing a UV vertex connect."""
+    uv_triangles = np.asarray(uv_triangles, dtype=np.int64)
+    t = len(uv_triangles)
+    if t == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, corner = np.unique(uv_triangles.ravel(), return_inverse=True)
+    owner = np.repeat(np.arange(t), 3)
+    size = t + int(corner.max()) + 1
+    graph = scipy.sparse.coo_matrix((np.ones(3 * t), (owner, t + corner.ravel())), shape=(size, size))
+    return scipy.sparse.csgraph.connected_components(graph, directed=False)[1][:t].astype(np.int64)
+
+
 def uv_distortion(
     vertices: np.ndarray,
     triangles: np.ndarray,
@@ -179,9 +195,9 @@ def uv_distortion(
     islands = triangle_island[valid]
     uv_corners = normalize_island_uv_scale(uv_corners, areas, islands)
     signed = signed_uv_areas(uv_corners)
-    # The flip reference is each island's dominant UV orientation, by area.
-    _, inverse = np.unique(islands, return_inverse=True)
-    orientation = np.sign(np.bincount(inverse, weights=signed))[inverse]
+    # The flip reference is each UV chart's dominant orientation, by area.
+    chart = uv_chart_labels(uv_triangles[valid])
+    orientation = np.sign(np.bincount(chart, weights=signed))[chart]
     flipped = int(np.sum(signed * np.where(orientation == 0, 1.0, orientation) < 0))
     s1, s2 = singular_values_2x2(jacobians(corners, uv_corners))
     per_triangle = distortion_per_triangle(s1, s2)

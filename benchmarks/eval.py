@@ -1,0 +1,161 @@
+"""Evaluation benchmarks: metric speed on one core, the sampling floor, unwrap and render cost.
+
+    python -m benchmarks.eval [--repeats 5] [--quick]
+
+One JSON object per line on stdout. Uses ../shared/meshes (SATO_SHARED_MESHES) when present,
+procedural spheres otherwise. Threads are pinned to one (the issue's target is one core).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before NumPy/SciPy load their BLAS
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from sato_jax.data import Mesh, load_mesh  # noqa: E402
+from sato_jax.eval.metrics import mesh_metrics  # noqa: E402
+from sato_jax.eval.unwrap import unwrap, unwrap_distortion  # noqa: E402
+
+SHARED = pathlib.Path(
+    os.environ.get("SATO_SHARED_MESHES", pathlib.Path(__file__).resolve().parents[2] / "shared" / "meshes")
+)
+
+
+def _emit(**record) -> None:
+    print(json.dumps(record), flush=True)
+
+
+def _timed(fn, repeats: int) -> tuple[float, object]:
+    result = fn()  # warm-up: first calls pay for imports and caches
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), result
+
+
+def _sphere(subdivisions: int) -> Mesh:
+    import trimesh
+
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    faces = np.full((len(ico.faces), 4), -1, dtype=np.int64)
+    faces[:, :3] = ico.faces
+    return Mesh(np.asarray(ico.vertices), faces, None)
+
+
+def _mesh(name: str, fallback_subdivisions: int) -> tuple[str, Mesh]:
+    path = SHARED / name
+    if path.is_file():
+        return name, load_mesh(path)
+    return f"icosphere{fallback_subdivisions}", _sphere(fallback_subdivisions)
+
+
+def bench_metrics(repeats: int) -> None:
+    """Target: a pair of 10K-face meshes, 100K points each, < 2 s on one core."""
+    name, mesh = _mesh("bob_tri.obj", 5)
+    noisy = Mesh(mesh.vertices + np.random.default_rng(0).normal(0, 1e-3, mesh.vertices.shape), mesh.faces)
+    seconds, got = _timed(lambda: mesh_metrics(noisy, mesh, num_points=100_000, seed=0), repeats)
+    _emit(
+        bench="metrics_pair",
+        mesh=name,
+        faces=mesh.num_faces,
+        points=100_000,
+        seconds_median=round(seconds, 4),
+        target_seconds=2.0,
+        meets_target=seconds < 2.0,
+        repeats=repeats,
+        **{k: round(v, 6) for k, v in got.as_dict().items()},
+    )
+    path = SHARED / "bob_tri.obj"
+    if path.is_file():
+        seconds, _ = _timed(
+            lambda: mesh_metrics(load_mesh(path), load_mesh(path), num_points=100_000), repeats
+        )
+        _emit(
+            bench="metrics_pair_with_obj_loading",
+            mesh=name,
+            seconds_median=round(seconds, 4),
+            repeats=repeats,
+        )
+
+
+def bench_sampling_floor(seeds: int) -> None:
+    """Same mesh against itself with independent 100K samples: the protocol's floor."""
+    for filename, sub in (("spot_triangulated.obj", 4), ("bob_tri.obj", 5)):
+        name, mesh = _mesh(filename, sub)
+        runs = [mesh_metrics(mesh, mesh, num_points=100_000, seed=s).as_dict() for s in range(seeds)]
+        stats = {}
+        for key in ("nc", "cd", "hd", "f1"):
+            vals = np.array([r[key] for r in runs])
+            stats[key] = round(float(vals.mean()), 6)
+            stats[f"{key}_std"] = round(float(vals.std()), 6)
+        _emit(bench="sampling_floor", mesh=name, faces=mesh.num_faces, points=100_000, seeds=seeds, **stats)
+
+
+def bench_unwrap(repeats: int) -> None:
+    for filename, sub in (("spot_triangulated.obj", 4), ("spot_quadrangulated.obj", 4), ("bob_tri.obj", 5)):
+        name, mesh = _mesh(filename, sub)
+        for backend in ("lscm", "xatlas"):
+            seconds, layout = _timed(lambda mesh=mesh, backend=backend: unwrap(mesh, backend), repeats)
+            got = unwrap_distortion(mesh, layout).as_dict()
+            _emit(
+                bench="unwrap",
+                mesh=name,
+                backend=backend,
+                faces=mesh.num_faces,
+                islands=layout.num_islands,
+                charts=layout.num_charts,
+                seconds_median=round(seconds, 4),
+                **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in got.items()},
+            )
+
+
+def bench_render() -> None:
+    import tempfile
+
+    from sato_jax.eval.pictures import mesh_grid, save_png
+
+    name, mesh = _mesh("spot_quadrangulated.obj", 4)
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        save_png(
+            mesh_grid([mesh, mesh], ["pred", "gt"], ("front", "side", "iso"), 400),
+            pathlib.Path(tmp) / "x.png",
+        )
+        seconds = time.perf_counter() - start
+    _emit(
+        bench="render_grid",
+        mesh=name,
+        faces=mesh.num_faces,
+        panels=6,
+        panel_px=400,
+        seconds=round(seconds, 3),
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.eval", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=5, help="timed repetitions (median reported)")
+    parser.add_argument("--seeds", type=int, default=5, help="independent seeds for the sampling floor")
+    parser.add_argument("--quick", action="store_true", help="only the metric-speed benchmark")
+    args = parser.parse_args(argv)
+    bench_metrics(args.repeats)
+    if not args.quick:
+        bench_sampling_floor(args.seeds)
+        bench_unwrap(max(1, args.repeats // 2))
+        bench_render()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
