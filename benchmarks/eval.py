@@ -120,6 +120,20 @@ def bench_unwrap(repeats: int) -> None:
             )
 
 
+def bench_artist_uv() -> None:
+    """The files' own (artist) UV layouts, scored the same way: the paper's Ground Truth row."""
+    from sato_jax.eval.obj_uv import artist_uv_distortion
+
+    for filename in ("spot_triangulated.obj", "bob_tri.obj", "avocado.obj", "makehuman_hair_bob01.obj"):
+        if (SHARED / filename).is_file():
+            got = artist_uv_distortion(SHARED / filename).as_dict()
+            _emit(
+                bench="artist_uv",
+                mesh=filename,
+                **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in got.items()},
+            )
+
+
 def bench_render() -> None:
     import tempfile
 
@@ -153,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.quick:
         bench_sampling_floor(args.seeds)
         bench_unwrap(max(1, args.repeats // 2))
+        bench_artist_uv()
         bench_render()
     return 0
 
