@@ -38,35 +38,39 @@ class Strips:
 def _half_edge_groups(tail, head, island, valid):
     """Pair each valid half-edge with the half-edges of the same undirected edge (and island).
 
-    Returns (other (H,) int64: the single partner, _BOUNDARY or _NON_MANIFOLD; group_start,
-    group_end (H,) into `members`; members (M,) half-edges sorted by (island, edge, half-edge id))."""
+    Returns (other (H,) int64: the single partner, _BOUNDARY or _NON_MANIFOLD; candidates: dict
+    half-edge → list of the half-edges of its edge in face order, for non-manifold edges only)."""
     n_half = len(tail)
     lo, hi = np.minimum(tail, head), np.maximum(tail, head)
     stride = int(max(hi.max(initial=0), 0)) + 1
     edge_key = lo * stride + hi  # < 2**54: vertex ids are < 2**27
     idx = np.flatnonzero(valid)
-    order = idx[np.lexsort((idx, edge_key[idx], island[idx]))]
+    n_islands = int(island.max(initial=0)) + 1
+    if n_islands * stride * stride < 2**62:  # one packed key: a stable argsort keeps half-edge order
+        order = idx[np.argsort(island[idx] * (stride * stride) + edge_key[idx], kind="stable")]
+    else:
+        order = idx[np.lexsort((idx, edge_key[idx], island[idx]))]
     k_sorted, i_sorted = edge_key[order], island[order]
     new_group = np.ones(len(order), bool)
     new_group[1:] = (k_sorted[1:] != k_sorted[:-1]) | (i_sorted[1:] != i_sorted[:-1])
     starts = np.flatnonzero(new_group)
-    ends = np.append(starts[1:], len(order))
-    size = ends - starts
+    size = np.diff(np.append(starts, len(order)))
     group_of = np.cumsum(new_group) - 1
-    other = np.full(n_half, _BOUNDARY, np.int64)
-    group_start = np.zeros(n_half, np.int64)
-    group_end = np.zeros(n_half, np.int64)
-    group_start[order] = starts[group_of]
-    group_end[order] = ends[group_of]
     size_of = size[group_of]
-    pair = size_of == 2
-    first = starts[group_of] == np.arange(len(order))
-    partner = np.where(
-        first, np.minimum(np.arange(len(order)) + 1, len(order) - 1), np.arange(len(order)) - 1
-    )
-    other[order[pair]] = order[partner[pair]]
-    other[order[size_of > 2]] = _NON_MANIFOLD
-    return other, group_start, group_end, order
+    other = np.full(n_half, _BOUNDARY, np.int64)
+    pair_first = starts[size == 2]
+    other[order[pair_first]] = order[pair_first + 1]
+    other[order[pair_first + 1]] = order[pair_first]
+    candidates: dict[int, list[int]] = {}
+    many = np.flatnonzero(size_of > 2)
+    if len(many):
+        other[order[many]] = _NON_MANIFOLD
+        members = order.tolist()
+        for g in np.flatnonzero(size > 2).tolist():
+            group = members[starts[g] : starts[g] + size[g]]
+            for h in group:
+                candidates[h] = group
+    return other, candidates
 
 
 def extract_strips(mesh: CleanMesh, mode: str) -> Strips:
@@ -96,24 +100,19 @@ def _walk_tri(tris: np.ndarray, island: np.ndarray):
     tail = tris.reshape(-1)
     head = tris[:, (slot + 1) % 3].reshape(-1)
     third = tris[:, (slot + 2) % 3].reshape(-1)
-    face_base = np.repeat(np.arange(n_faces) * 3, 3)
-    slot_of = np.tile(slot, n_faces)
-    next_if_head = face_base + (slot_of + 1) % 3  # last vertex w is this edge's head: front (w, x)
-    next_if_tail = face_base + (slot_of + 2) % 3  # w is the tail: front (x, w) as an edge
-    other, g_start, g_end, members = _half_edge_groups(
-        tail, head, np.repeat(island, 3), np.ones(3 * n_faces, bool)
-    )
+    other, candidates = _half_edge_groups(tail, head, np.repeat(island, 3), np.ones(3 * n_faces, bool))
+    # Entering face g through half-edge h2 with last strip vertex w, the new front (w, x) is the
+    # slot after h2 when w is h2's head, else the slot before it.
+    base = np.repeat(np.arange(n_faces) * 3, 3)
+    after = base + np.tile((slot + 1) % 3, n_faces)
+    before = base + np.tile((slot + 2) % 3, n_faces)
 
     # Seed: corners sorted by key (= by id); front (b, c) is the slot not touching a = min corner.
-    lowest = np.argmin(tris, axis=1)
-    seed_sorted = np.sort(tris, axis=1)
-    seed_front = np.arange(n_faces) * 3 + (lowest + 1) % 3
+    seed = np.sort(tris, axis=1)
+    seed_front = np.arange(n_faces) * 3 + (np.argmin(tris, axis=1) + 1) % 3
 
-    other, third, head = other.tolist(), third.tolist(), head.tolist()
-    next_if_head, next_if_tail = next_if_head.tolist(), next_if_tail.tolist()
-    g_start, g_end, members = g_start.tolist(), g_end.tolist(), members.tolist()
-    seed_a, seed_b, seed_c = (seed_sorted[:, i].tolist() for i in range(3))
-    seed_front = seed_front.tolist()
+    other, third, head, after, before = (a.tolist() for a in (other, third, head, after, before))
+    seed, seed_front = seed.reshape(-1).tolist(), seed_front.tolist()
 
     visited = [False] * n_faces
     seq: list[int] = []
@@ -126,10 +125,9 @@ def _walk_tri(tris: np.ndarray, island: np.ndarray):
         visited[f] = True
         starts.append(len(seq))
         seeds.append(f)
-        w = seed_c[f]
-        append(seed_a[f])
-        append(seed_b[f])
-        append(w)
+        b = 3 * f
+        w = seed[b + 2]
+        seq += seed[b : b + 3]
         h = seed_front[f]
         while True:
             h2 = other[h]
@@ -140,61 +138,45 @@ def _walk_tri(tris: np.ndarray, island: np.ndarray):
             elif h2 == _BOUNDARY:
                 break
             else:  # non-manifold: first unvisited face in face order
-                for i in range(g_start[h], g_end[h]):
-                    c = members[i]
-                    if not visited[c // 3]:
-                        h2 = c
-                        break
+                h2 = next((c for c in candidates[h] if not visited[c // 3]), -1)
                 if h2 < 0:
                     break
                 g = h2 // 3
             visited[g] = True
             x = third[h2]
-            h = next_if_head[h2] if head[h2] == w else next_if_tail[h2]
+            h = after[h2] if head[h2] == w else before[h2]
             append(x)
             w = x
     return seq, starts, seeds
 
 
 def _walk_quad(faces: np.ndarray, island: np.ndarray):
-    """Quad strips over mixed quads/triangles. faces: (F, 4) ids, -1 in column 3 for triangles."""
+    """Quad strips over mixed quads/triangles. faces: (F, 4) ids, -1 in column 3 for triangles.
+
+    Half-edge h = 4f + s. For a quad, slot s runs corner s → s+1; the opposite slot is h ^ 2, and
+    corner s+2 is its tail. A triangle uses slots 0..2 over its 3 corners."""
     n_faces = len(faces)
     is_tri = faces[:, 3] < 0
     slot = np.arange(4)
-    # Triangles use slots 0..2 cyclically over 3 corners; quads all 4 slots over 4 corners.
     n_corner = np.where(is_tri, 3, 4)[:, None]
-    corner = lambda offset: np.take_along_axis(faces, (slot[None, :] + offset) % n_corner, axis=1)  # noqa: E731
-    tail = corner(0).reshape(-1)
-    head = corner(1).reshape(-1)
-    far_of_head = corner(2).reshape(-1)  # quad: corner adjacent to head; triangle: the third vertex
-    far_of_tail = corner(3).reshape(-1)  # quad: corner adjacent to tail
+    tail = faces.reshape(-1)
+    head = np.take_along_axis(faces, (slot[None, :] + 1) % n_corner, axis=1).reshape(-1)
     valid = ~(is_tri[:, None] & (slot[None, :] == 3)).reshape(-1)
-    next_front = (np.arange(n_faces)[:, None] * 4 + (slot[None, :] + 2) % 4).reshape(-1)
-    other, g_start, g_end, members = _half_edge_groups(tail, head, np.repeat(island, 4), valid)
+    other, candidates = _half_edge_groups(tail, head, np.repeat(island, 4), valid)
 
     # Quad seed (a, b, c, d): cyclic from the lowest corner towards its lower neighbour; emitted
     # (a, b, d, c); front edge (d, c) is slot i+2 walking forward, slot i+1 walking backward.
+    # A triangle seed is its sorted corners (its own strip; slot 3 stays -1).
     low = np.argmin(np.where(faces < 0, np.iinfo(np.int64).max, faces), axis=1)
-    rows = np.arange(n_faces)[:, None]
-    nxt = faces[rows[:, 0], (low + 1) % 4]
-    prv = faces[rows[:, 0], (low + 3) % 4]
-    forward = nxt < prv
+    rows = np.arange(n_faces)
+    forward = faces[rows, (low + 1) % 4] < faces[rows, (low + 3) % 4]
     step = np.where(forward, 1, -1)[:, None]
-    walk = faces[rows, (low[:, None] + step * np.arange(4)[None, :]) % 4]  # (a, b, c, d)
-    seed_quad = walk[:, [0, 1, 3, 2]]
-    seed_front = np.arange(n_faces) * 4 + np.where(forward, (low + 2) % 4, (low + 1) % 4)
-    seed_tri = np.sort(faces[:, :3], axis=1)
+    walk = faces[rows[:, None], (low[:, None] + step * slot[None, :]) % 4]  # (a, b, c, d)
+    seed = np.where(is_tri[:, None], np.sort(faces, axis=1)[:, [1, 2, 3, 0]], walk[:, [0, 1, 3, 2]])
+    seed_front = rows * 4 + np.where(forward, (low + 2) % 4, (low + 1) % 4)
 
-    other, tail, far_of_head, far_of_tail = (
-        other.tolist(),
-        tail.tolist(),
-        far_of_head.tolist(),
-        far_of_tail.tolist(),
-    )
-    next_front = next_front.tolist()
-    g_start, g_end, members = g_start.tolist(), g_end.tolist(), members.tolist()
-    is_tri = is_tri.tolist()
-    seed_quad, seed_tri, seed_front = seed_quad.tolist(), seed_tri.tolist(), seed_front.tolist()
+    other, corners = other.tolist(), faces.reshape(-1).tolist()
+    seed, seed_front = seed.reshape(-1).tolist(), seed_front.tolist()
 
     visited = [False] * n_faces
     seq: list[int] = []
@@ -207,12 +189,12 @@ def _walk_quad(faces: np.ndarray, island: np.ndarray):
         visited[f] = True
         starts.append(len(seq))
         seeds.append(f)
-        if is_tri[f]:  # a triangle seed is its own 3-vertex strip
-            seq.extend(seed_tri[f])
+        b = 4 * f
+        if seed[b + 3] < 0:  # a triangle seed is its own 3-vertex strip
+            seq += seed[b : b + 3]
             continue
-        a, b, d, c = seed_quad[f]
-        seq.extend((a, b, d, c))
-        u = d
+        seq += seed[b : b + 4]
+        u, w = seed[b + 2], seed[b + 3]
         h = seed_front[f]
         while True:
             h2 = other[h]
@@ -223,24 +205,22 @@ def _walk_quad(faces: np.ndarray, island: np.ndarray):
             elif h2 == _BOUNDARY:
                 break
             else:
-                for i in range(g_start[h], g_end[h]):
-                    cand = members[i]
-                    if not visited[cand >> 2]:
-                        h2 = cand
-                        break
+                h2 = next((c for c in candidates[h] if not visited[c >> 2]), -1)
                 if h2 < 0:
                     break
                 g = h2 >> 2
             visited[g] = True
-            if is_tri[g]:  # a triangle across the front adds its vertex and ends the strip
-                append(far_of_head[h2])
+            b = h2 & -4
+            if corners[b + 3] < 0:  # a triangle across the front adds its vertex and ends the strip
+                append(corners[b] + corners[b + 1] + corners[b + 2] - u - w)
                 break
-            if tail[h2] == u:
-                p, r = far_of_tail[h2], far_of_head[h2]
+            far_head = corners[h2 ^ 2]  # corner s+2, adjacent to the entry edge's head
+            far_tail = corners[b | ((h2 + 3) & 3)]  # corner s+3, adjacent to its tail
+            if corners[h2] == u:
+                u, w = far_tail, far_head
             else:
-                p, r = far_of_head[h2], far_of_tail[h2]
-            append(p)
-            append(r)
-            u = p
-            h = next_front[h2]
+                u, w = far_head, far_tail
+            append(u)
+            append(w)
+            h = h2 ^ 2
     return seq, starts, seeds
