@@ -59,10 +59,12 @@ def test_quads_are_drawn_as_four_corner_polygons():
 def test_metrics_curve_png_and_skipped_lines_are_counted(tmp_path):
     lines = [json.dumps({"step": s, "loss": 5.0 / (s + 1)}) for s in range(20)]
     lines += [json.dumps({"step": 10, "eval_loss": 0.6}), "not json", json.dumps({"step": 3, "lr": 1e-4})]
+    lines += [json.dumps({"step": 5, "loss": 9.0})]  # a resumed run re-logs step 5: last one wins
     (tmp_path / "metrics.jsonl").write_text("\n".join(lines) + "\n")
     series, skipped = read_metrics_jsonl(tmp_path / "metrics.jsonl")
     assert series["loss"].shape == (20, 2) and series["eval_loss"].tolist() == [[10.0, 0.6]]
     assert skipped == 2
+    assert series["loss"][5].tolist() == [5.0, 9.0] and np.all(np.diff(series["loss"][:, 0]) > 0)
     assert main(["--metrics", str(tmp_path)]) == 0
     pixels = _pixels(tmp_path / "loss.png")
     assert pixels.shape == (500, 800, 3) and np.any(pixels != 255)

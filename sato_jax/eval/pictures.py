@@ -119,7 +119,8 @@ def save_png(fig: plt.Figure, path: str | pathlib.Path) -> pathlib.Path:
 def read_metrics_jsonl(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], int]:
     """Parse a training metrics.jsonl: lines with "step" and any of "loss", "eval_loss".
 
-    Returns ({name: (K, 2) float64 array of (step, value)} for "loss" and "eval_loss" when present,
+    Returns ({name: (K, 2) float64 array of (step, value), sorted by step, the last line winning
+    for a repeated step} for "loss" and "eval_loss" when present,
     number of skipped lines: blank, not JSON, no numeric step, or no numeric loss value).
     """
     series: dict[str, list[tuple[float, float]]] = {"loss": [], "eval_loss": []}
@@ -138,7 +139,8 @@ def read_metrics_jsonl(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray],
                 series[name].append((step, float(value)))
                 found = True
         skipped += not found
-    return {k: np.array(v, dtype=np.float64) for k, v in series.items() if v}, skipped
+    # A resumed run re-logs steps: keep the last value per step, in step order.
+    return {k: np.array(sorted(dict(v).items()), dtype=np.float64) for k, v in series.items() if v}, skipped
 
 
 def loss_curve(workdir: str | pathlib.Path, size_px: tuple[int, int] = (800, 500)) -> plt.Figure:
