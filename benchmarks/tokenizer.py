@@ -1,0 +1,170 @@
+"""Tokenizer benchmark: encode/decode throughput, compression, strips, peak memory.
+
+    python -m benchmarks.tokenizer [PATH ...] [--repeats N] [--sizes 1000,10000,100000] [--no-uv]
+
+PATHs are mesh files or directories (default: ../shared/meshes). Besides the real meshes it times
+synthetic closed quad tori of the given face counts (tri mode splits each quad, so a tri-mode torus
+of F faces has F/2 quads) to show linearity. Prints one JSON object per line: one per (mesh, mode,
+uv) and a final summary. Times are the best of --repeats runs, as wall-clock seconds and as process
+CPU seconds (the CPU figure is the one-core throughput even when other processes share the
+machine). Peak memory is tracemalloc's peak over one encode + decode (a separate, untimed run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+import tracemalloc
+
+import numpy as np
+
+from sato_jax.data import MESH_SUFFIXES, MeshLoadError, load_mesh
+from sato_jax.tokenizer import decode, encode_with_report, mesh_stats, roundtrip_exact
+
+DEFAULT_MESHES = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+
+
+def torus(num_quads: int) -> tuple[np.ndarray, np.ndarray]:
+    """Closed quad torus with about `num_quads` faces: (V, 3) float64, (F, 4) int64."""
+    nv = max(int(round(np.sqrt(num_quads / 1.25))), 3)
+    nu = max(int(round(num_quads / nv)), 3)
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    a, b = 2 * np.pi * i / nu, 2 * np.pi * j / nv
+    v = np.stack([(2 + np.cos(b)) * np.cos(a), (2 + np.cos(b)) * np.sin(a), np.sin(b)], -1).reshape(-1, 3)
+    f = np.stack(
+        [i * nv + j, ((i + 1) % nu) * nv + j, ((i + 1) % nu) * nv + (j + 1) % nv, i * nv + (j + 1) % nv], -1
+    ).reshape(-1, 4)
+    return v, f.astype(np.int64)
+
+
+def _best(fn, repeats: int):
+    """(best wall s, best CPU s, last result) over `repeats` calls."""
+    wall, cpu, out = [], [], None
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return min(wall), min(cpu), out
+
+
+def _peak_mb(fn) -> float:
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+
+
+def bench_mesh(name: str, vertices, faces, mode: str, face_island, repeats: int) -> dict:
+    enc_wall, enc_cpu, (tokens, report) = _best(
+        lambda: encode_with_report(vertices, faces, mode=mode, face_island=face_island), repeats
+    )
+    dec_wall, dec_cpu, decoded = _best(lambda: decode(tokens, mode=mode), repeats)
+    n_faces = report.cleanup.faces_encoded
+    stats = mesh_stats(tokens, n_faces)
+    peak = _peak_mb(
+        lambda: decode(encode_with_report(vertices, faces, mode=mode, face_island=face_island)[0], mode=mode)
+    )
+    return {
+        "bench": "tokenizer",
+        "mesh": name,
+        "mode": mode,
+        "uv": face_island is not None,
+        "faces_in": int(len(faces)),
+        "faces": n_faces,
+        "tokens": stats["tokens"],
+        "comp_rate": round(stats["comp_rate"], 4),
+        "strips": stats["strips"],
+        "islands": stats["islands"],
+        "frac_c1": round(stats["frac_c1"], 4),
+        "frac_c2": round(stats["frac_c2"], 4),
+        "frac_c3": round(stats["frac_c3"], 4),
+        "encode_s": round(enc_wall, 5),
+        "encode_cpu_s": round(enc_cpu, 5),
+        "encode_faces_per_s": round(n_faces / enc_wall),
+        "encode_faces_per_s_cpu": round(n_faces / max(enc_cpu, 1e-9)),
+        "decode_s": round(dec_wall, 5),
+        "decode_tokens_per_s": round(len(tokens) / dec_wall),
+        "decode_tokens_per_s_cpu": round(len(tokens) / max(dec_cpu, 1e-9)),
+        "decoded_faces": int(len(decoded.faces)),
+        "peak_mem_mb": round(peak, 2),
+        "roundtrip": bool(roundtrip_exact(vertices, faces, mode=mode, face_island=face_island)),
+    }
+
+
+def _mesh_files(paths: list[str]) -> list[pathlib.Path]:
+    files: list[pathlib.Path] = []
+    for p in map(pathlib.Path, paths):
+        if p.is_dir():
+            files += sorted(f for f in p.rglob("*") if f.suffix.lower() in MESH_SUFFIXES)
+        elif p.exists():
+            files.append(p)
+    return files
+
+
+def _summary(rows: list[dict]) -> dict:
+    real = [r for r in rows if not r["mesh"].startswith("torus_")]
+    tri_real = [r for r in real if r["mode"] == "tri" and not r["uv"]]
+    big = [r for r in rows if r["faces"] >= 10_000]
+    out = {"bench": "tokenizer", "summary": True, "meshes": len({r["mesh"] for r in real})}
+    if tri_real:
+        for k in ("comp_rate", "frac_c1", "frac_c2", "frac_c3"):
+            out[f"mean_{k}_tri_real"] = round(float(np.mean([r[k] for r in tri_real])), 4)
+    for mode in ("tri", "quad"):
+        sel = [r for r in big if r["mode"] == mode]
+        if sel:
+            out[f"min_encode_faces_per_s_cpu_{mode}_10k+"] = min(r["encode_faces_per_s_cpu"] for r in sel)
+            out[f"min_encode_faces_per_s_wall_{mode}_10k+"] = min(r["encode_faces_per_s"] for r in sel)
+        tori = sorted(
+            (r for r in rows if r["mesh"].startswith("torus_") and r["mode"] == mode),
+            key=lambda r: r["faces"],
+        )
+        if len(tori) >= 2:  # linearity: CPU µs per face at each size
+            out[f"encode_cpu_us_per_face_{mode}"] = {
+                str(r["faces"]): round(1e6 * r["encode_cpu_s"] / r["faces"], 3) for r in tori
+            }
+    if rows:
+        out["min_decode_tokens_per_s_cpu"] = min(
+            r["decode_tokens_per_s_cpu"] for r in rows if r["tokens"] > 10_000
+        )
+        out["roundtrip_exact_fraction"] = float(np.mean([r["roundtrip"] for r in rows]))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.tokenizer", description=__doc__.split("\n\n")[0])
+    p.add_argument("paths", nargs="*", default=[str(DEFAULT_MESHES)], help="mesh files/directories")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (best is kept)")
+    p.add_argument("--sizes", default="1000,10000,100000", help="synthetic torus face counts ('' for none)")
+    p.add_argument("--no-uv", action="store_true", help="skip the UV-mode rows of meshes with UV islands")
+    args = p.parse_args(argv)
+    rows = []
+    for size in [int(s) for s in args.sizes.split(",") if s]:
+        v, f = torus(size // 2)
+        rows.append(bench_mesh(f"torus_{size}", v, f, "tri", None, args.repeats))
+        v, f = torus(size)
+        rows.append(bench_mesh(f"torus_{size}", v, f, "quad", None, args.repeats))
+        for r in rows[-2:]:
+            print(json.dumps(r), flush=True)
+    for path in _mesh_files(args.paths):
+        try:
+            mesh = load_mesh(path)
+        except MeshLoadError as err:
+            print(json.dumps({"bench": "tokenizer", "mesh": path.name, "error": str(err)}), flush=True)
+            continue
+        variants = [None] if args.no_uv or mesh.face_island is None else [None, mesh.face_island]
+        for mode in ("tri", "quad"):
+            for islands in variants:
+                row = bench_mesh(path.name, mesh.vertices, mesh.faces, mode, islands, args.repeats)
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    print(json.dumps(_summary(rows)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
