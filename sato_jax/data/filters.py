@@ -48,24 +48,31 @@ def merge_duplicate_vertices(mesh: Mesh, tolerance: float = 1e-8) -> Mesh:
     """Weld vertices closer than ``tolerance`` × (bbox longest side) and drop unreferenced ones.
 
     Positions are snapped to a grid of that pitch, so merging is transitive and order-free;
-    the kept position is the first occurrence. Faces keep their order and corner order.
+    the kept position is the first occurrence and merged vertices keep their input order.
+    Faces keep their order and corner order (degenerate faces are left to the tokenizer).
     """
     verts = np.asarray(mesh.vertices, np.float64)
     faces = np.asarray(mesh.faces, np.int64)
     if len(verts) == 0:
         return mesh
-    extent = float(np.max(verts.max(0) - verts.min(0)))
-    pitch = tolerance * extent if extent > 0 else 1.0
-    keys = np.round(verts / pitch).astype(np.int64) if pitch > 0 else verts
     used = np.zeros(len(verts), bool)
     used[faces[faces >= 0]] = True
-    # Unreferenced vertices get unique keys so they do not absorb referenced ones, then are dropped.
-    _, first, inverse = np.unique(keys[used], axis=0, return_index=True, return_inverse=True)
     used_idx = np.flatnonzero(used)
+    if len(used_idx) == 0:
+        return Mesh(vertices=verts[:0], faces=faces, face_island=mesh.face_island)
+    kept = verts[used_idx]
+    extent = float(np.max(kept.max(0) - kept.min(0)))
+    pitch = tolerance * extent
+    keys = np.round(kept / pitch).astype(np.int64) if pitch > 0 else kept
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    # Renumber merged vertices in order of first use, so vertex order stays the input's.
+    order = np.argsort(first)
+    rank = np.empty(len(first), np.int64)
+    rank[order] = np.arange(len(first))
     remap = np.full(len(verts), -1, np.int64)
-    remap[used_idx] = inverse.reshape(-1)
+    remap[used_idx] = rank[inverse.reshape(-1)]
     new_faces = np.where(faces >= 0, remap[np.maximum(faces, 0)], -1)
-    return Mesh(vertices=verts[used_idx[first]], faces=new_faces, face_island=mesh.face_island)
+    return Mesh(vertices=kept[first[order]], faces=new_faces, face_island=mesh.face_island)
 
 
 def face_sides(faces: np.ndarray) -> np.ndarray:

@@ -158,7 +158,7 @@ class ExampleFn:
         try:
             mesh = self.source.load(example_id)
         except Exception as err:  # MeshLoadError, or anything a broken file makes a loader raise
-            log.warning("data: skipping unreadable %s: %s", self.source.name(example_id), err)
+            log.warning("data: skipping an unreadable mesh: %s", err)
             return {"reject": "unreadable"}
         result = filter_mesh(mesh, cfg.filters, uv=cfg.uv)
         if not result.accepted:
@@ -178,7 +178,7 @@ class MeshBatchIterator(grain.DatasetIterator):
     """Stacks examples into batches; drops rejects (train) or turns them into padding (eval).
 
     ``counts``: examples accepted / rejected by reason since the start (checkpointed with the
-    state). Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6]}.
+    state). Call ``close()`` (or use it as a context manager) to stop worker processes. Call ``close()`` (or use it as a context manager) to stop worker processes. Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6]}.
     """
 
     def __init__(
@@ -233,6 +233,13 @@ class MeshBatchIterator(grain.DatasetIterator):
         rows.extend([self._padding] * (self._batch_size - len(rows)))  # only the last eval batch
         return {key: np.stack([row[key] for row in rows]) for key in BATCH_KEYS}
 
+    def __enter__(self) -> MeshBatchIterator:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        # Stops prefetch threads / worker processes now rather than at interpreter shutdown.
+        self.close()
+
     def get_state(self) -> dict[str, Any]:
         return {
             "parent": self._parent.get_state(),
@@ -256,6 +263,30 @@ def resolve_batch_size(cfg, process_count: int) -> int:
             "set data.batch_size (per process) or change train.batch_size"
         )
     return cfg.train.batch_size // process_count
+
+
+def example_id_dataset(
+    ids: np.ndarray, *, split: str, seed: int, process_index: int, process_count: int
+) -> grain.MapDataset:
+    """The source indices one process visits, as a Grain MapDataset.
+
+    train: this process's shard ``ids[process_index::process_count]``, shuffled with ``seed``
+    and repeated forever (Grain folds the epoch into the shuffle seed: a new order per epoch).
+    eval: the shard of ``ids`` padded with -1 to ``ceil(len(ids) / process_count)`` per process,
+    in order, once.
+    """
+    if split == "train":
+        shard = ids[process_index::process_count]
+        if len(shard) == 0:
+            raise ValueError(
+                f"data: {len(ids)} training items cannot feed {process_count} processes "
+                f"(process {process_index} would get none)"
+            )
+        return grain.MapDataset.source(shard.tolist()).shuffle(seed=seed).repeat(None)
+    per_process = math.ceil(len(ids) / process_count)
+    padded = np.full(per_process * process_count, -1, np.int64)
+    padded[: len(ids)] = ids
+    return grain.MapDataset.source(padded[process_index::process_count].tolist())
 
 
 def _allow_grain_workers() -> None:
@@ -292,21 +323,11 @@ def make_dataset(
         raise ValueError(
             f"data: the {split} split is empty ({len(source)} source items, eval_fraction={data.eval_fraction})"
         )
-    if split == "train":
-        shard = ids[process_index::process_count]
-        if len(shard) == 0:
-            raise ValueError(
-                f"data: {len(ids)} training items cannot feed {process_count} processes (process {process_index} "
-                "would get none)"
-            )
-        ds = grain.MapDataset.source(shard.tolist()).shuffle(seed=data.seed).repeat(None)
-    else:
-        per_process = math.ceil(len(ids) / process_count)
-        padded = np.full(per_process * process_count, -1, np.int64)
-        padded[: len(ids)] = ids
-        shard = padded[process_index::process_count]
-        ds = grain.MapDataset.source(shard.tolist())
-    ds = ds.map_with_index(ExampleFn(source, data, split=split, shard_len=len(shard)))
+    ds = example_id_dataset(
+        ids, split=split, seed=data.seed, process_index=process_index, process_count=process_count
+    )
+    shard_len = len(ids[process_index::process_count]) if split == "train" else len(ds)
+    ds = ds.map_with_index(ExampleFn(source, data, split=split, shard_len=shard_len))
     read = grain.ReadOptions(num_threads=data.read_threads, prefetch_buffer_size=data.prefetch)
     it_ds = ds.to_iter_dataset(read)
     if data.worker_count > 0:
@@ -322,5 +343,5 @@ def make_dataset(
         window=data.window,
         num_points=data.num_points,
         pad_rejects=split == "eval",
-        max_consecutive_rejects=data.max_consecutive_rejects or len(shard),
+        max_consecutive_rejects=data.max_consecutive_rejects or shard_len,
     )
