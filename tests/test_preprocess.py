@@ -1,0 +1,128 @@
+"""Preprocessing CLI: shards + report.json, reject counts, re-runs skip finished shards, shard split."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sato_jax.config import load_config
+from sato_jax.data.pipeline import make_dataset
+from sato_jax.data.preprocess import histogram, main
+from sato_jax.data.procedural import generate
+from sato_jax.data.records import list_shards
+from sato_jax.data.sources import ArrayRecordSource
+
+RELAXED = ["data.filters.min_faces=100", "data.filters.max_faces=3000"]
+
+
+def _write_obj(path, mesh):
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in mesh.vertices]
+    lines += ["f " + " ".join(str(i + 1) for i in row if i >= 0) for row in mesh.faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture
+def mesh_dir(tmp_path):
+    src = tmp_path / "in"
+    (src / "sub").mkdir(parents=True)
+    for i, fam in enumerate(["torus", "gear", "tube", "lathe", "stairs"]):
+        _write_obj((src / "sub" if i % 2 else src) / f"m{i}.obj", generate(fam, i))
+    (src / "empty.obj").write_text("")
+    (src / "broken.obj").write_text("v 1 2\n")
+    tiny = generate("cylinder", 0)
+    tiny.faces = tiny.faces[:10]
+    _write_obj(src / "tiny.obj", tiny)
+    (src / "notes.txt").write_text("not a mesh, not listed")
+    return src
+
+
+def _set_args():
+    return [arg for kv in RELAXED for arg in ("--set", kv)]
+
+
+def test_preprocess_writes_shards_and_a_report_counting_rejects_by_reason(mesh_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["--input", str(mesh_dir), "--output", str(out), "--num-shards", "2", "--no-progress", *_set_args()]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["files"] == 8 and report["records"] == 5
+    assert report["shards_done"] == [0, 1] and report["shards_missing"] == []
+    counts = report["counts"]
+    assert counts["accepted"] == 5 and counts["unreadable"] == 2 and counts["too_few_faces"] == 1
+    assert sum(report["face_histogram_accepted"].values()) == 5
+    assert sum(report["face_histogram_readable"].values()) == 6  # the unreadable two have no face count
+    shard0 = json.loads((out / "shard-00000-of-00002.report.json").read_text())
+    assert {r["reason"] for r in shard0["rejects"]} | {
+        r["reason"] for r in json.loads((out / "shard-00001-of-00002.report.json").read_text())["rejects"]
+    } == {"unreadable", "too_few_faces"}
+    source = ArrayRecordSource(str(out))
+    assert len(source) == 5
+    assert len(list_shards(str(out))) == 2
+    # Records are normalized: bbox centred, longest side 1.
+    v = source.load(0).vertices
+    assert np.isclose((v.max(0) - v.min(0)).max(), 1.0, atol=1e-6)
+    # And the training pipeline reads them.
+    cfg = load_config(
+        None,
+        overrides=[
+            "data.source=arrayrecord",
+            f"data.path={out}",
+            "data.window=32",
+            "data.num_points=64",
+            "data.batch_size=2",
+            *RELAXED,
+        ],
+    )
+    with make_dataset(cfg, process_index=0, process_count=1) as it:
+        batch = next(it)
+    assert batch["inputs"].shape == (2, 32) and it.counts["accepted"] == 2
+
+
+def test_rerun_skips_finished_shards_and_shard_index_runs_one(mesh_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    base = ["--input", str(mesh_dir), "--output", str(out), "--num-shards", "3", "--no-progress", *_set_args()]
+    main([*base, "--shard-index", "1"])
+    report = json.loads((out / "report.json").read_text())
+    assert report["shards_done"] == [1] and report["shards_missing"] == [0, 2]
+    mtime = (out / "shard-00001-of-00003.array_record").stat().st_mtime_ns
+    capsys.readouterr()
+    main(base)
+    assert "shard 1: already done" in capsys.readouterr().err
+    assert (out / "shard-00001-of-00003.array_record").stat().st_mtime_ns == mtime
+    report = json.loads((out / "report.json").read_text())
+    assert report["shards_done"] == [0, 1, 2] and report["records"] == 5
+    main([*base, "--force", "--shard-index", "1"])
+    assert (out / "shard-00001-of-00003.array_record").stat().st_mtime_ns != mtime
+
+
+def test_worker_pool_gives_the_same_records_as_one_process(mesh_dir, tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    main(["--input", str(mesh_dir), "--output", str(one), "--no-progress", *_set_args()])
+    main(["--input", str(mesh_dir), "--output", str(two), "--workers", "2", "--no-progress", *_set_args()])
+    a, b = ArrayRecordSource(str(one)), ArrayRecordSource(str(two))
+    assert len(a) == len(b) == 5
+    for i in range(5):
+        np.testing.assert_array_equal(a.load(i).vertices, b.load(i).vertices)
+
+
+def test_bad_arguments_exit_with_a_message(tmp_path):
+    with pytest.raises(SystemExit, match="shard-index"):
+        main(["--input", str(tmp_path), "--output", str(tmp_path / "o"), "--num-shards", "2", "--shard-index", "2"])
+    with pytest.raises(SystemExit, match="no such mesh directory"):
+        main(["--input", str(tmp_path / "missing"), "--output", str(tmp_path / "o")])
+
+
+def test_help_documents_every_flag():
+    res = subprocess.run(
+        [sys.executable, "-m", "sato_jax.data.preprocess", "--help"], capture_output=True, text=True, timeout=60
+    )
+    assert res.returncode == 0
+    for flag in ("--input", "--output", "--num-shards", "--shard-index", "--workers", "--config", "--set", "--force"):
+        assert flag in res.stdout
+
+
+def test_histogram_bins_every_value_once():
+    h = histogram([0, 99, 100, 500, 15999, 16000, 10**6])
+    assert sum(h.values()) == 7
+    assert h["[0, 100)"] == 2 and h["[100, 250)"] == 1 and h["[8000, 16000)"] == 1 and h[">=64000"] == 1
