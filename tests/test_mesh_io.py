@@ -11,27 +11,7 @@ import trimesh
 from sato_jax.data import Mesh, MeshLoadError, load_mesh
 from sato_jax.data.mesh_io import uv_islands
 from tests.conftest import shared_mesh_paths
-
-QUAD_OBJ = """\
-mtllib missing.mtl
-o two_quads
-v 0 0 0
-v 1 0 0
-v 1 1 0
-v 0 1 0
-v 2 0 0
-v 2 1 0
-vt 0 0
-vt 1 0
-vt 1 1
-vt 0 1
-vt 0.5 0
-vt 0.5 1
-vn 0 0 1
-usemtl none
-f 1/1/1 2/2/1 3/3/1 4/4/1
-f -5/5/1 -2/2/1 -1/3/1 -4/6/1
-"""
+from tests.tokenizer_meshes import QUAD_OBJ
 
 
 def _write(tmp_path, text, name="m.obj"):

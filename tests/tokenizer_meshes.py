@@ -76,3 +76,26 @@ def fin():
     )
     f = np.array([[0, 1, 2, -1], [1, 0, 3, -1], [0, 1, 4, -1], [2, 1, 5, 6]], np.int64)
     return v, f
+
+
+# Two quads sharing an edge, UV seam between them, a missing mtllib, negative indices, v/vt/vn corners.
+QUAD_OBJ = """\
+mtllib missing.mtl
+o two_quads
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 2 0 0
+v 2 1 0
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+vt 0.5 0
+vt 0.5 1
+vn 0 0 1
+usemtl none
+f 1/1/1 2/2/1 3/3/1 4/4/1
+f -5/5/1 -2/2/1 -1/3/1 -4/6/1
+"""
