@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS
 from sato_jax.eval.pairing import pair_paths
-from sato_jax.eval.report import EvalOptions, evaluate_pair, format_table, summarize
+from sato_jax.eval.report import ISLAND_SOURCES, EvalOptions, evaluate_pair, format_table, summarize
 from sato_jax.eval.unwrap import BACKENDS
 
 
@@ -57,6 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
         "bpy (Blender angle-based, when installed), auto (bpy if importable, else lscm)",
     )
     parser.add_argument(
+        "--islands",
+        default="vt",
+        choices=ISLAND_SOURCES,
+        help="where island ids come from: vt (faces joined by edges sharing texture coordinates) "
+        "or groups (the OBJ's g/o lines)",
+    )
+    parser.add_argument(
         "--uv-out", type=pathlib.Path, help="write each prediction's unwrap as DIR/<name>_uv.obj"
     )
     parser.add_argument("--sheet", type=pathlib.Path, help="write a pred | gt contact sheet PNG here")
@@ -87,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         uv=args.uv,
         uv_backend=args.uv_backend,
         uv_out=args.uv_out,
+        islands=args.islands,
     )
     records, sheet_rows = [], []
     for pred_path, gt_path in tqdm(

@@ -83,6 +83,22 @@ def test_uv_flag_adds_distortion_and_writes_unwrapped_objs(dirs, capsys, tmp_pat
     assert len(np.unique(written.face_island)) == 6 and np.all(written.faces[:, 3] >= 0)
 
 
+def test_islands_from_groups_replace_the_vt_islands(tmp_path, capsys):
+    path = write_box(tmp_path / "box.obj")
+    lines = path.read_text().splitlines()
+    # Two groups of three sides meeting at a box corner (bottom/front/right, top/back/left).
+    faces = [ln for ln in lines if ln.startswith("f ")]
+    rest = [ln for ln in lines if not ln.startswith("f ")]
+    one, two = [faces[i] for i in (0, 2, 3)], [faces[i] for i in (1, 4, 5)]
+    path.write_text("\n".join(rest + ["g one"] + one + ["g two"] + two) + "\n")
+    args = ["--pred", str(path), "--gt", str(path), "--points", "500", "--uv"]
+    assert run_json(capsys, *args)[0]["uv_islands"] == 6
+    grouped = run_json(capsys, *args, "--islands", "groups")[0]
+    assert grouped["uv_islands"] == 2 and grouped["error"] is None
+    # Three sides around a corner (a cone point) cannot be flattened without area distortion.
+    assert grouped["area_distortion"] > 0.01
+
+
 def test_table_output_shows_rows_failures_and_means(dirs, capsys):
     pred, gt = dirs
     assert main(["--pred", str(pred), "--gt", str(gt), "--points", "1000"]) == 0
@@ -153,6 +169,7 @@ def test_help_describes_every_flag():
         "--same-samples",
         "--uv",
         "--uv-backend",
+        "--islands",
         "--uv-out",
         "--sheet",
         "--sheet-max",

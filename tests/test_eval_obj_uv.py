@@ -47,3 +47,18 @@ def test_faces_without_texture_coordinates_are_a_load_error(tmp_path):
 def test_spot_artist_uvs_have_plausible_distortion(shared_meshes_dir):
     got = artist_uv_distortion(shared_meshes_dir / "spot_triangulated.obj")
     assert 0.8 < got.l2_stretch < 1.2 and 1.0 < got.angle_distortion < 2.0 and got.sym_dirichlet > 4.0
+
+
+def test_group_islands_follow_load_mesh_face_order_including_fans(tmp_path):
+    from sato_jax.data import load_mesh
+    from sato_jax.eval.obj_uv import obj_group_islands
+
+    path = tmp_path / "g.obj"
+    verts = "\n".join(f"v {np.cos(a)} {np.sin(a)} 0" for a in np.linspace(0, 5, 6)) + "\nv 0 0 1\n"
+    # A face before any group, a pentagon (3 fan triangles) in group "b", then a group "a" and back to "b".
+    path.write_text(verts + "f 1 2 7\ng b\nf 1 2 3 4 5\ng a\nf 2 3 7\ng b\nf 3 4 7\n")
+    mesh = load_mesh(path)
+    got = obj_group_islands(path, mesh.num_faces)
+    np.testing.assert_array_equal(got, [0, 1, 1, 1, 2, 1])
+    with pytest.raises(MeshLoadError, match="found 6 faces"):
+        obj_group_islands(path, 5)

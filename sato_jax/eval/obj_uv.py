@@ -81,3 +81,33 @@ def artist_uv_distortion(path: str | pathlib.Path) -> UVDistortion:
     """Table 7 distortion of an OBJ's own UV layout (per-island normalization, area-weighted medians)."""
     vertices, triangles, uvs, uv_triangles, island = read_obj_uv(path)
     return uv_distortion(vertices, triangles, uvs, uv_triangles, island)
+
+
+def obj_group_islands(path: str | pathlib.Path, num_faces: int | None = None) -> np.ndarray:
+    """Island id per face from an OBJ's `g` / `o` lines, in `load_mesh`'s face order (a polygon of
+    more than 4 corners is one fan face per triangle, in place). Ids follow the order in which
+    groups first hold a face; faces before any `g`/`o` line form a group of their own.
+
+    Returns (F,) int64. Raises MeshLoadError naming the file when it cannot be read or when
+    `num_faces` is given and differs from the number of faces found.
+    """
+    path = pathlib.Path(path)
+    try:
+        text = path.read_text(errors="replace")
+    except OSError as err:
+        raise MeshLoadError(path, f"cannot read file: {err}") from err
+    ids: dict[str | None, int] = {}
+    current: str | None = None  # faces before any g/o line form their own group
+    out: list[int] = []
+    for line in text.splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] in ("g", "o"):
+            current = " ".join(parts[1:]) or "default"
+        elif parts[0] == "f":
+            corners = len(parts) - 1
+            out.extend([ids.setdefault(current, len(ids))] * (corners - 2 if corners > 4 else 1))
+    if num_faces is not None and len(out) != num_faces:
+        raise MeshLoadError(path, f"found {len(out)} faces for groups but the mesh has {num_faces}")
+    return np.array(out, dtype=np.int64)

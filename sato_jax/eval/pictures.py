@@ -62,9 +62,12 @@ def _polygons(vertices: np.ndarray, faces: np.ndarray) -> tuple[list[np.ndarray]
     return polygons, normal
 
 
-def draw_mesh(ax, mesh: Mesh, view: str = "iso", wire_width: float = 0.25, title: str | None = None) -> None:
+def draw_mesh(
+    ax, mesh: Mesh, view: str = "iso", wire_width: float | None = None, title: str | None = None
+) -> None:
     """Draw `mesh` (normalized to the unit box) into a 3-D axes `ax` from the named view: faces in
-    island colours shaded by |normal . view| (two-sided: winding is not trusted), dark edges."""
+    island colours shaded by |normal . view| (two-sided: winding is not trusted), dark edges.
+    wire_width None thins the edges as the face count grows, so dense meshes do not turn black."""
     if view not in VIEWS:
         raise ValueError(f"unknown view {view!r}; choose from {sorted(VIEWS)}")
     elev, azim = VIEWS[view]
@@ -82,6 +85,8 @@ def draw_mesh(ax, mesh: Mesh, view: str = "iso", wire_width: float = 0.25, title
         return
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     vertices = (vertices - (lo + hi) / 2) / max(float(np.max(hi - lo)), 1e-300)
+    if wire_width is None:
+        wire_width = float(np.clip(0.3 * np.sqrt(3000.0 / len(faces)), 0.05, 0.3))
     polygons, normals = _polygons(vertices, faces)
     shade = 0.35 + 0.65 * np.abs(normals @ _view_direction(elev, azim))
     colors = island_colors(mesh.face_island, len(faces)) * shade[:, None]

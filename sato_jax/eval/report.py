@@ -17,6 +17,7 @@ import numpy as np
 from sato_jax.data import Mesh, MeshLoadError, load_mesh
 from sato_jax.eval.distortion import METRIC_NAMES
 from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS, mesh_metrics
+from sato_jax.eval.obj_uv import obj_group_islands
 from sato_jax.eval.unwrap import unwrap, unwrap_distortion, write_uv_obj
 
 GEOMETRY_KEYS = ("nc", "cd", "hd", "f1")
@@ -35,6 +36,22 @@ class EvalOptions:
     uv: bool = False
     uv_backend: str = "lscm"
     uv_out: pathlib.Path | None = None
+    islands: str = "vt"  # where island ids come from: "vt" (load_mesh) or "groups" (OBJ g/o lines)
+
+
+ISLAND_SOURCES = ("vt", "groups")
+
+
+def load_with_islands(path: pathlib.Path, islands: str) -> Mesh:
+    """load_mesh, with face_island taken from the OBJ's g/o groups when islands == "groups"."""
+    mesh = load_mesh(path)
+    if islands == "vt":
+        return mesh
+    if islands != "groups":
+        raise ValueError(f"unknown island source {islands!r}; choose from {ISLAND_SOURCES}")
+    if path.suffix.lower() != ".obj":
+        raise MeshLoadError(path, "island ids from groups need an OBJ file")
+    return dataclasses.replace(mesh, face_island=obj_group_islands(path, mesh.num_faces))
 
 
 def _uv_record(mesh: Mesh, options: EvalOptions, out_path: pathlib.Path | None) -> dict:
@@ -60,11 +77,11 @@ def evaluate_pair(
     pred = gt = None
     stage = "gt"
     try:
-        gt = load_mesh(gt_path)
+        gt = load_with_islands(gt_path, options.islands)
         if pred_path is None:
             raise ValueError(f"no prediction named {gt_path.stem}.* in the pred directory")
         stage = "pred"
-        pred = load_mesh(pred_path)
+        pred = load_with_islands(pred_path, options.islands)
         stage = "metrics"
         got = mesh_metrics(
             pred, gt, options.num_points, options.seed, options.threshold, options.same_samples
