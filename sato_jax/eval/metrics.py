@@ -67,6 +67,8 @@ def referenced_submesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     used_mask = faces >= 0
+    if faces.ndim != 2 or faces.shape[1] not in (3, 4) or np.any(faces[:, :3] < 0):
+        raise ValueError(f"faces must be (F, 3|4) with only a 4th corner -1, got shape {faces.shape}")
     if np.any(faces[used_mask] >= len(vertices)):
         raise ValueError(f"face index {int(faces.max())} out of range for {len(vertices)} vertices")
     used = np.unique(faces[used_mask])

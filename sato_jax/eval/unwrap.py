@@ -70,8 +70,8 @@ def _validated(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     faces = np.asarray(mesh.faces, dtype=np.int64)
     if len(faces) == 0:
         raise ValueError("mesh has no faces to unwrap")
-    if faces.max() >= len(vertices):
-        raise ValueError(f"face index {int(faces.max())} out of range for {len(vertices)} vertices")
+    if faces.max() >= len(vertices) or faces[:, :3].min() < 0:
+        raise ValueError(f"face indices must lie in [0, {len(vertices)}) (only a 4th corner may be -1)")
     if not np.all(np.isfinite(vertices)):
         raise ValueError("mesh vertices contain NaN or infinite coordinates")
     island = None
