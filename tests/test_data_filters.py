@@ -125,3 +125,15 @@ def test_real_meshes_get_the_expected_verdicts(shared_meshes_dir):
     assert res.accepted and res.mesh.num_faces == 2928
     cage = load_mesh(shared_meshes_dir / "spot_control_mesh.obj")  # 180 polygons
     assert filter_mesh(cage, paper).reason == "too_few_faces"
+
+
+def test_merging_a_mesh_split_into_two_vertex_copies_restores_its_geometry():
+    mesh = generate("table", 0)
+    n = mesh.num_vertices
+    copy = np.where(np.arange(mesh.num_faces) % 2 == 1, n, 0)[:, None]  # odd faces use the second copy
+    split = Mesh(np.vstack([mesh.vertices, mesh.vertices]), np.where(mesh.faces >= 0, mesh.faces + copy, -1))
+    merged = merge_duplicate_vertices(split)
+    real = mesh.faces >= 0
+    assert merged.num_vertices == n
+    np.testing.assert_array_equal(merged.vertices[merged.faces[real]], mesh.vertices[mesh.faces[real]])
+    assert non_manifold_edge_count(merged.faces) == 0

@@ -64,15 +64,22 @@ def merge_duplicate_vertices(mesh: Mesh, tolerance: float = 1e-8) -> Mesh:
     extent = float(np.max(kept.max(0) - kept.min(0)))
     pitch = tolerance * extent
     keys = np.round(kept / pitch).astype(np.int64) if pitch > 0 else kept
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    # Renumber merged vertices in order of first use, so vertex order stays the input's.
-    order = np.argsort(first)
-    rank = np.empty(len(first), np.int64)
-    rank[order] = np.arange(len(first))
+    # Group equal key rows with a lexsort (much faster than np.unique(axis=0)); group id = rank
+    # of its first member in input order, so merged vertices keep their input order.
+    order = np.lexsort(keys.T[::-1])
+    sorted_keys = keys[order]
+    new_group = np.ones(len(order), bool)
+    new_group[1:] = np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)
+    group_of_sorted = np.cumsum(new_group) - 1
+    first_member = np.minimum.reduceat(order, np.flatnonzero(new_group))
+    rank = np.empty(len(first_member), np.int64)
+    rank[np.argsort(first_member)] = np.arange(len(first_member))
+    group = np.empty(len(order), np.int64)
+    group[order] = rank[group_of_sorted]
     remap = np.full(len(verts), -1, np.int64)
-    remap[used_idx] = rank[inverse.reshape(-1)]
+    remap[used_idx] = group
     new_faces = np.where(faces >= 0, remap[np.maximum(faces, 0)], -1)
-    return Mesh(vertices=kept[first[order]], faces=new_faces, face_island=mesh.face_island)
+    return Mesh(vertices=kept[np.sort(first_member)], faces=new_faces, face_island=mesh.face_island)
 
 
 def face_sides(faces: np.ndarray) -> np.ndarray:
@@ -89,7 +96,8 @@ def non_manifold_edge_count(faces: np.ndarray) -> int:
     sides = face_sides(faces)
     if len(sides) == 0:
         return 0
-    _, counts = np.unique(sides, axis=0, return_counts=True)
+    keys = sides[:, 0] * (int(sides.max()) + 1) + sides[:, 1]  # one int64 per edge: 1-D unique is fast
+    _, counts = np.unique(keys, return_counts=True)
     return int((counts > 2).sum())
 
 

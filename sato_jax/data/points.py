@@ -29,13 +29,21 @@ def sample_surface(
         normals = np.tile([0.0, 0.0, 1.0], (num_points, 1))
         return pts, normals
     cdf = np.cumsum(double_area)
-    face_idx = np.searchsorted(cdf, rng.random(num_points) * cdf[-1], side="right")
-    face_idx = np.minimum(face_idx, len(tris) - 1)
+    # Sorted uniforms from normalized exponential spacings (exact order statistics, O(P)):
+    # searchsorted and the per-face gathers then walk memory in order, ~3x faster than random
+    # queries. A final random permutation restores i.i.d. order (an encoder may take a prefix).
+    spacings = np.cumsum(rng.exponential(size=num_points + 1))
+    targets = spacings[:-1] * (cdf[-1] / spacings[-1])
+    face_idx = np.minimum(np.searchsorted(cdf, targets, side="right"), len(tris) - 1)
     # Uniform barycentrics by folding the unit square.
     u, v = rng.random(num_points), rng.random(num_points)
     fold = u + v > 1.0
     u[fold], v[fold] = 1.0 - u[fold], 1.0 - v[fold]
-    c = corners[face_idx]
-    points = c[:, 0] + u[:, None] * (c[:, 1] - c[:, 0]) + v[:, None] * (c[:, 2] - c[:, 0])
-    normals = cross[face_idx] / np.maximum(double_area[face_idx], 1e-300)[:, None]
-    return points, normals
+    origin = corners[:, 0]
+    unit_normals = cross / np.maximum(double_area, 1e-300)[:, None]
+    # One (T, 12) table and np.take (much faster than fancy indexing) for all per-face data.
+    table = np.concatenate([origin, corners[:, 1] - origin, corners[:, 2] - origin, unit_normals], axis=1)
+    per_point = np.take(table, face_idx, axis=0)
+    points = per_point[:, 0:3] + u[:, None] * per_point[:, 3:6] + v[:, None] * per_point[:, 6:9]
+    order = rng.permutation(num_points)
+    return np.take(points, order, axis=0), np.take(per_point[:, 9:12], order, axis=0)

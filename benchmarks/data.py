@@ -1,0 +1,161 @@
+"""Data-pipeline benchmark: examples/s per worker core on 5K-face meshes with 81,920 points.
+
+    python -m benchmarks.data [--faces 5000] [--num-points 81920] [--window 9216] [--examples 48]
+                              [--batch-size 4] [--mode tri|quad] [--workers 0]
+
+Builds 16 distinct bumpy quad tori of ``--faces`` triangles (``--faces / 2`` quads; tri mode
+encodes the fan split, so the tokenizer sees exactly ``--faces`` faces), writes them to a temporary
+ArrayRecord shard (as the preprocessing CLI would) and measures:
+
+- ``stages``: the per-example time split (record decode, filters, rotate + normalize, tokenize,
+  point sampling, crop), mean milliseconds of process CPU time;
+- ``pipeline``: the real ``make_dataset`` iterator (Grain, shuffle, prefetch thread, batching)
+  over ``--examples`` examples. ``examples_per_s_per_core`` = examples / process CPU seconds (all
+  threads of this process), the figure that does not depend on what else runs on the machine;
+  ``examples_per_s_wall`` is plain wall-clock. With ``--workers W`` the CPU time of worker
+  processes is not visible here, so the per-core figure is wall throughput / W instead.
+
+One JSON object per line on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from sato_jax.config import load_config
+from sato_jax.data.config import FilterConfig
+from sato_jax.data.filters import filter_mesh
+from sato_jax.data.mesh import Mesh
+from sato_jax.data.pipeline import crop_start, crop_window, make_dataset, rotate_z
+from sato_jax.data.points import sample_surface
+from sato_jax.data.records import mesh_to_record, normalize_vertices, record_to_mesh, shard_name, write_shard
+
+
+def bumpy_torus(num_tris: int, seed: int) -> Mesh:
+    """A closed quad torus of num_tris / 2 quads with random radii and smooth radial bumps."""
+    rng = np.random.default_rng(seed)
+    quads = num_tris // 2
+    n_minor = int(round(np.sqrt(quads / 4)))
+    n_major = quads // n_minor
+    i, j = np.meshgrid(np.arange(n_major), np.arange(n_minor), indexing="ij")
+    a, b = 2 * np.pi * i / n_major, 2 * np.pi * j / n_minor
+    major, minor = rng.uniform(1.5, 3.0), 1.0
+    bump = 1 + 0.15 * np.sin(rng.integers(2, 7) * a + rng.uniform(0, 6)) * np.cos(rng.integers(1, 4) * b)
+    r = minor * bump
+    v = np.stack(
+        [(major + r * np.cos(b)) * np.cos(a), (major + r * np.cos(b)) * np.sin(a), r * np.sin(b)], -1
+    )
+    nxt_i, nxt_j = (i + 1) % n_major, (j + 1) % n_minor
+    f = np.stack([i * n_minor + j, nxt_i * n_minor + j, nxt_i * n_minor + nxt_j, i * n_minor + nxt_j], -1)
+    return Mesh(v.reshape(-1, 3), f.reshape(-1, 4).astype(np.int64), None)
+
+
+def stage_split(records: list[bytes], args, filters: FilterConfig) -> dict:
+    """Mean CPU ms per example of each stage, over every record once per repeat."""
+    from sato_jax.tokenizer import encode
+
+    totals = dict.fromkeys(("decode", "filter", "rotate_normalize", "tokenize", "sample", "crop"), 0.0)
+    tokens_seen, n = 0, 0
+    clock = time.process_time
+    for rep in range(2):
+        for k, rec in enumerate(records):
+            rng = np.random.default_rng([rep, k])
+            t0 = clock()
+            mesh, _ = record_to_mesh(rec)
+            t1 = clock()
+            mesh = filter_mesh(mesh, filters).mesh
+            t2 = clock()
+            verts = normalize_vertices(rotate_z(mesh.vertices, int(rng.integers(4))))
+            t3 = clock()
+            tokens = encode(verts, mesh.faces, mode=args.mode)
+            t4 = clock()
+            xyz, normals = sample_surface(verts, mesh.faces, args.num_points, rng)
+            points = np.concatenate([xyz, normals], 1).astype(np.float32)
+            t5 = clock()
+            crop_window(tokens, crop_start(len(tokens), args.window, rng), args.window)
+            t6 = clock()
+            del points
+            for key, dt in zip(totals, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)):
+                totals[key] += dt
+            tokens_seen += len(tokens)
+            n += 1
+    out = {f"{k}_ms": round(1e3 * v / n, 3) for k, v in totals.items()}
+    out["total_ms"] = round(1e3 * sum(totals.values()) / n, 3)
+    out["tokens_per_mesh"] = tokens_seen // n
+    return out
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.data", description=__doc__.split("\n\n")[0])
+    p.add_argument("--faces", type=int, default=5000, help="triangles per benchmark mesh")
+    p.add_argument("--num-points", type=int, default=81920, help="surface points per example")
+    p.add_argument("--window", type=int, default=9216, help="training window (tokens)")
+    p.add_argument("--examples", type=int, default=48, help="examples pulled through the pipeline")
+    p.add_argument("--batch-size", type=int, default=4, help="examples per batch")
+    p.add_argument("--mode", choices=("tri", "quad"), default="tri", help="tokenizer mode")
+    p.add_argument("--workers", type=int, default=0, help="data.worker_count (Grain worker processes)")
+    args = p.parse_args(argv)
+
+    meshes = [bumpy_torus(args.faces, s) for s in range(16)]
+    records = [mesh_to_record(m, f"torus{s}") for s, m in enumerate(meshes)]
+    filters = FilterConfig(min_faces=100, max_faces=10**6)
+    faces = int(meshes[0].faces.shape[0] * 2)
+    common = {"faces": faces, "num_points": args.num_points, "window": args.window, "mode": args.mode}
+    print(json.dumps({"name": "stages", **common, **stage_split(records, args, filters)}), flush=True)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        write_shard(os.path.join(tmp, shard_name(0, 1)), records)
+        cfg = load_config(
+            None,
+            overrides=[
+                "data.source=arrayrecord",
+                f"data.path={tmp}",
+                f"data.mode={args.mode}",
+                f"data.window={args.window}",
+                f"data.num_points={args.num_points}",
+                f"data.batch_size={args.batch_size}",
+                f"data.worker_count={args.workers}",
+                "data.eval_fraction=0",
+                "data.filters.min_faces=100",
+                "data.filters.max_faces=1000000",
+            ],
+        )
+        n_batches = max(1, args.examples // args.batch_size)
+        with make_dataset(cfg, process_index=0, process_count=1) as it:
+            next(it)  # warm-up: worker start, first reads
+            w0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(n_batches):
+                next(it)
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        examples = n_batches * args.batch_size
+        per_core = examples / cpu if args.workers == 0 else examples / wall / args.workers
+        split = stage_split(records[:4], args, filters)
+        print(
+            json.dumps(
+                {
+                    "name": "pipeline",
+                    **common,
+                    "workers": args.workers,
+                    "examples": examples,
+                    "examples_per_s_per_core": round(per_core, 2),
+                    "examples_per_s_wall": round(examples / wall, 2),
+                    "cpu_s": round(cpu, 3),
+                    "wall_s": round(wall, 3),
+                    "target_examples_per_s_per_core": 20,
+                    "time_split_ms": {k: v for k, v in split.items() if k.endswith("_ms")},
+                    "cpu_count": os.cpu_count(),
+                    "load_avg_1m": round(os.getloadavg()[0], 2),
+                }
+            ),
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
