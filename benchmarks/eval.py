@@ -134,6 +134,34 @@ def bench_artist_uv() -> None:
             )
 
 
+def bench_tokenizer_roundtrip() -> None:
+    """encode → decode (512^3 quantization, repaired winding) against the original: the
+    tokenizer's own cost on the metrics, next to the sampling floor of the same mesh."""
+    from sato_jax.tokenizer import decode, encode
+
+    for filename, mode in (("spot_triangulated.obj", "tri"), ("spot_quadrangulated.obj", "quad")):
+        if not (SHARED / filename).is_file():
+            continue
+        mesh = load_mesh(SHARED / filename)
+        tokens = encode(mesh.vertices, mesh.faces, mode=mode, face_island=mesh.face_island)
+        decoded = decode(tokens, mode=mode).to_mesh(repair=True)
+        got = mesh_metrics(decoded, mesh, num_points=100_000, seed=0).as_dict()
+        uv = unwrap_distortion(decoded, unwrap(decoded)).as_dict()
+        _emit(
+            bench="tokenizer_roundtrip",
+            mesh=filename,
+            mode=mode,
+            tokens=int(len(tokens)),
+            faces=decoded.num_faces,
+            islands=int(len(np.unique(decoded.face_island))),
+            **{k: round(v, 6) for k, v in got.items()},
+            **{
+                f"uv_{k}": round(uv[k], 4)
+                for k in ("l2_stretch", "area_distortion", "angle_distortion", "sym_dirichlet")
+            },
+        )
+
+
 def bench_render() -> None:
     import tempfile
 
@@ -168,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_sampling_floor(args.seeds)
         bench_unwrap(max(1, args.repeats // 2))
         bench_artist_uv()
+        bench_tokenizer_roundtrip()
         bench_render()
     return 0
 
