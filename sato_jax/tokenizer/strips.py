@@ -46,10 +46,12 @@ def _half_edge_groups(tail, head, island, valid):
     edge_key = lo * stride + hi  # < 2**54: vertex ids are < 2**27
     idx = np.flatnonzero(valid)
     n_islands = int(island.max(initial=0)) + 1
-    if n_islands * stride * stride < 2**62:  # one packed key: a stable argsort keeps half-edge order
-        order = idx[np.argsort(island[idx] * (stride * stride) + edge_key[idx], kind="stable")]
+    # Within-group order only matters for non-manifold groups, which are re-sorted below, so the
+    # faster unstable sort is fine for the packed key.
+    if n_islands * stride * stride < 2**62:
+        order = idx[np.argsort(island[idx] * (stride * stride) + edge_key[idx])]
     else:
-        order = idx[np.lexsort((idx, edge_key[idx], island[idx]))]
+        order = idx[np.lexsort((edge_key[idx], island[idx]))]
     k_sorted, i_sorted = edge_key[order], island[order]
     new_group = np.ones(len(order), bool)
     new_group[1:] = (k_sorted[1:] != k_sorted[:-1]) | (i_sorted[1:] != i_sorted[:-1])
@@ -67,7 +69,7 @@ def _half_edge_groups(tail, head, island, valid):
         other[order[many]] = _NON_MANIFOLD
         members = order.tolist()
         for g in np.flatnonzero(size > 2).tolist():
-            group = members[starts[g] : starts[g] + size[g]]
+            group = sorted(members[starts[g] : starts[g] + size[g]])  # face order
             for h in group:
                 candidates[h] = group
     return other, candidates
