@@ -11,8 +11,6 @@ from __future__ import annotations
 import pathlib
 
 import numpy as np
-import scipy.sparse
-from scipy.sparse.csgraph import connected_components
 
 from sato_jax.data.mesh import Mesh, MeshLoadError
 
@@ -169,6 +167,9 @@ def uv_islands(faces, faces_vt) -> np.ndarray:
 
 
 def _uv_islands(faces: np.ndarray, faces_vt: np.ndarray) -> np.ndarray | None:
+    import scipy.sparse  # lazy: keeps `import sato_jax.data` light
+    from scipy.sparse.csgraph import connected_components
+
     n_faces = len(faces)
     if n_faces == 0:
         return np.zeros(0, np.int64)

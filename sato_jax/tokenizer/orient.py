@@ -7,8 +7,6 @@ a strip. `orient_faces` makes it consistent per edge-connected component and out
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse
-from scipy.sparse.csgraph import connected_components
 
 
 def _flip(faces: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -31,6 +29,9 @@ def orient_faces(faces, vertices, position_keys=None) -> np.ndarray:
     (Möbius-like) keeps its input winding; a component is closed when it has no boundary or
     non-manifold edge, and is flipped when its signed volume is negative. Returns (F, 4) int64.
     """
+    import scipy.sparse  # lazy: keeps `import sato_jax.data` / the tokenizer light
+    from scipy.sparse.csgraph import connected_components
+
     faces = np.asarray(faces, dtype=np.int64)
     vertices = np.asarray(vertices, dtype=np.float64)
     n_faces = len(faces)
