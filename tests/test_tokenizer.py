@@ -144,6 +144,13 @@ def test_roundtrip_is_exact_on_random_manifold_meshes(nx, ny, split, n_islands, 
     isl = _islands(f, n_islands, seed) if n_islands else None
     v, f, isl = shuffle_mesh(v, f, rng, isl)
     assert roundtrip_exact(v, f, mode=mode, face_island=isl)
+    tokens, report = encode_with_report(v, f, mode=mode, face_island=isl)
+    starts = _strip_starts(tokens)
+    assert len(starts) == report.strips and starts[0] == 1
+    assert ((tokens[starts + 1] >= vocab.C2_OFFSET) & (tokens[starts + 1] < vocab.C3_OFFSET)).all()
+    assert (tokens[starts + 2] >= vocab.C3_OFFSET).all()
+    n_uv = int(((tokens >= vocab.C1UV_OFFSET) & (tokens < vocab.C2_OFFSET)).sum())
+    assert n_uv == (report.cleanup.islands if isl is not None else 0)
 
 
 @pytest.mark.parametrize("name", sorted(PROCEDURAL))
