@@ -105,3 +105,14 @@ def test_procedural_mesh_cycles_through_families_in_order():
 def test_unknown_family_is_an_error_naming_it():
     with pytest.raises(ValueError, match="'teapot'"):
         generate("teapot", 0)
+
+
+def test_preview_cli_writes_a_png(tmp_path):
+    from PIL import Image
+
+    from sato_jax.data.procedural import main
+
+    out = tmp_path / "families.png"
+    main(["--preview", str(out), "--seed", "1"])
+    with Image.open(out) as img:
+        assert img.size[0] > 500 and img.size[1] > 400
