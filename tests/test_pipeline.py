@@ -78,6 +78,11 @@ def test_same_seed_gives_identical_batches_and_another_seed_does_not():
     assert any(not np.array_equal(x["inputs"], y["inputs"]) for x, y in zip(a, c))
 
 
+def test_process_index_and_count_default_to_jax():
+    with make_dataset(_cfg()) as default, make_dataset(_cfg(), process_index=0, process_count=1) as explicit:
+        _assert_same(_batches(default, 2), _batches(explicit, 2))
+
+
 def test_batch_size_defaults_to_global_batch_over_processes_and_must_divide():
     cfg = load_config(None, overrides=[*TINY, "data.batch_size=null", "train.batch_size=4"])
     assert next(make_dataset(cfg, process_index=1, process_count=2))["inputs"].shape[0] == 2
