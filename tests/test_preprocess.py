@@ -42,9 +42,13 @@ def _set_args():
     return [arg for kv in RELAXED for arg in ("--set", kv)]
 
 
+def _args(src, out, *extra):
+    return ["--input", str(src), "--output", str(out), "--no-progress", *_set_args(), *extra]
+
+
 def test_preprocess_writes_shards_and_a_report_counting_rejects_by_reason(mesh_dir, tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["--input", str(mesh_dir), "--output", str(out), "--num-shards", "2", "--no-progress", *_set_args()]) == 0
+    assert main(_args(mesh_dir, out, "--num-shards", "2")) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["files"] == 8 and report["records"] == 5
     assert report["shards_done"] == [0, 1] and report["shards_missing"] == []
@@ -81,7 +85,7 @@ def test_preprocess_writes_shards_and_a_report_counting_rejects_by_reason(mesh_d
 
 def test_rerun_skips_finished_shards_and_shard_index_runs_one(mesh_dir, tmp_path, capsys):
     out = tmp_path / "out"
-    base = ["--input", str(mesh_dir), "--output", str(out), "--num-shards", "3", "--no-progress", *_set_args()]
+    base = _args(mesh_dir, out, "--num-shards", "3")
     main([*base, "--shard-index", "1"])
     report = json.loads((out / "report.json").read_text())
     assert report["shards_done"] == [1] and report["shards_missing"] == [0, 2]
@@ -98,8 +102,8 @@ def test_rerun_skips_finished_shards_and_shard_index_runs_one(mesh_dir, tmp_path
 
 def test_worker_pool_gives_the_same_records_as_one_process(mesh_dir, tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
-    main(["--input", str(mesh_dir), "--output", str(one), "--no-progress", *_set_args()])
-    main(["--input", str(mesh_dir), "--output", str(two), "--workers", "2", "--no-progress", *_set_args()])
+    main(_args(mesh_dir, one))
+    main(_args(mesh_dir, two, "--workers", "2"))
     a, b = ArrayRecordSource(str(one)), ArrayRecordSource(str(two))
     assert len(a) == len(b) == 5
     for i in range(5):
@@ -108,17 +112,17 @@ def test_worker_pool_gives_the_same_records_as_one_process(mesh_dir, tmp_path):
 
 def test_bad_arguments_exit_with_a_message(tmp_path):
     with pytest.raises(SystemExit, match="shard-index"):
-        main(["--input", str(tmp_path), "--output", str(tmp_path / "o"), "--num-shards", "2", "--shard-index", "2"])
+        main(_args(tmp_path, tmp_path / "o", "--num-shards", "2", "--shard-index", "2"))
     with pytest.raises(SystemExit, match="no such mesh directory"):
         main(["--input", str(tmp_path / "missing"), "--output", str(tmp_path / "o")])
 
 
 def test_help_documents_every_flag():
-    res = subprocess.run(
-        [sys.executable, "-m", "sato_jax.data.preprocess", "--help"], capture_output=True, text=True, timeout=60
-    )
+    cmd = [sys.executable, "-m", "sato_jax.data.preprocess", "--help"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert res.returncode == 0
-    for flag in ("--input", "--output", "--num-shards", "--shard-index", "--workers", "--config", "--set", "--force"):
+    flags = "--input --output --num-shards --shard-index --workers --config --set --force --no-progress"
+    for flag in flags.split():
         assert flag in res.stdout
 
 
