@@ -7,11 +7,11 @@ import re
 import numpy as np
 import pytest
 import trimesh
+from conftest import shared_mesh_paths
+from tokenizer_meshes import QUAD_OBJ
 
 from sato_jax.data import Mesh, MeshLoadError, load_mesh
 from sato_jax.data.mesh_io import uv_islands
-from tests.conftest import shared_mesh_paths
-from tests.tokenizer_meshes import QUAD_OBJ
 
 
 def _write(tmp_path, text, name="m.obj"):

@@ -7,6 +7,8 @@ import pytest
 import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from tokenizer_meshes import fin, grid, shuffle_mesh, split_some_quads, torus
+from tokenizer_reference import compact, ref_decode, ref_encode
 
 from sato_jax.tokenizer import (
     canonical_faces,
@@ -28,8 +30,6 @@ from sato_jax.tokenizer.quantize import (
     normalize_vertices,
     quantize,
 )
-from tests.tokenizer_meshes import fin, grid, shuffle_mesh, split_some_quads, torus
-from tests.tokenizer_reference import compact, ref_decode, ref_encode
 
 SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -6,8 +6,9 @@ import json
 import subprocess
 import sys
 
+from tokenizer_meshes import QUAD_OBJ
+
 from sato_jax.tokenizer.cli import ROW_KEYS, main
-from tests.tokenizer_meshes import QUAD_OBJ
 
 EXPECTED_KEYS = [
     "path", "mode", "uv", "faces", "vertices", "tokens", "comp_rate", "strips", "islands",
