@@ -79,6 +79,8 @@ class DataConfig:
             raise ValueError(f"data.path must be set when data.source={self.source!r}")
         if self.window < 2:
             raise ValueError("data.window must be >= 2")
+        if not 0 <= self.seed < 2**32:
+            raise ValueError(f"data.seed must be in [0, 2**32), got {self.seed}")
         if self.num_points < 1:
             raise ValueError("data.num_points must be >= 1")
         if self.batch_size is not None and self.batch_size < 1:

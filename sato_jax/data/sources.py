@@ -77,8 +77,8 @@ class ArrayRecordSource:
     def __init__(self, path: str):
         self.path = path
         self.shards = list_shards(path)
-        self._reader = None
-        self._len = len(read_records(self.shards))
+        self._reader = read_records(self.shards)
+        self._len = len(self._reader)
 
     def __len__(self) -> int:
         return self._len
