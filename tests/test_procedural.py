@@ -116,3 +116,16 @@ def test_preview_cli_writes_a_png(tmp_path):
     main(["--preview", str(out), "--seed", "1"])
     with Image.open(out) as img:
         assert img.size[0] > 500 and img.size[1] > 400
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_family_round_trips_through_the_tokenizer_in_every_mode(family):
+    from sato_jax.tokenizer import roundtrip_exact
+
+    mesh = generate(family, 1)
+    for mode in ("tri", "quad"):
+        for island in (None, mesh.face_island):
+            assert roundtrip_exact(mesh.vertices, mesh.faces, mode=mode, face_island=island), (
+                mode,
+                island is None,
+            )
