@@ -278,7 +278,7 @@ def test_worker_processes_give_the_same_batches_as_in_process_loading(tmp_path):
                 for w in (0, 2):
                     cfg = load_config(None, overrides={TINY!r} + [f"data.worker_count={{w}}"])
                     it = make_dataset(cfg, process_index=0, process_count=1)
-                    out.append([next(it) for _ in range(4)])
+                    out.append([next(it) for _ in range(7)])  # 21 examples: past the 18-mesh epoch
                     state = it.get_state()
                     nxt = next(it)
                     fresh = make_dataset(cfg, process_index=0, process_count=1)
