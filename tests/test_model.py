@@ -12,6 +12,7 @@ import pytest
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
 from sato_jax.model.layers import DecoderBlock
+from sato_jax.model.testing import quick_params
 from sato_jax.tokenizer import vocab
 
 TINY_OVERRIDES = [
@@ -46,11 +47,11 @@ def random_inputs(batch, length, num_points=16, seed=0):
 def test_logits_before_a_perturbed_token_are_unchanged_and_after_change(shortening):
     depth = len(shortening)
     cfg = small_cfg([1] * (2 * depth + 1), shortening)
-    init, apply = model_lib.create(cfg)
+    _, apply = model_lib.create(cfg)
     product = math.prod(shortening)
     length = 2 * product + 2  # not a multiple: exercises the end padding too
     tokens, points = random_inputs(1, length)
-    params = init(jax.random.key(0), tokens, points)
+    params = quick_params(cfg, seed=depth)  # causality must hold for any parameters
     # Perturb around every shortening boundary: multiples of each cumulative product ±1.
     boundaries = set()
     for cum in np.cumprod(shortening):
@@ -73,39 +74,46 @@ def test_one_level_hourglass_equals_plain_transformer_of_same_blocks():
     cfg = small_cfg([3], [])
     fns = model_lib.build(cfg)
     tokens, points = random_inputs(2, 11)
-    params = fns.init(jax.random.key(1), tokens, points)
+    params = quick_params(cfg, seed=1)
     got = fns.apply(params, tokens, points)
 
-    dec = params["decoder"]
-    cond = fns.encode_points(params, points)
-    x = dec["embed"][tokens]
-    positions = jnp.broadcast_to(jnp.arange(tokens.shape[1]), tokens.shape)
     block = DecoderBlock(cfg.width, cfg.encoder.width, cfg.heads, cfg.mlp, cfg.mlp_ratio, cfg.rope_theta)
-    for j in range(3):
-        x = block.apply({"params": dec[f"level0_block{j}"]}, x, positions, cond)
-    h = x * jax.lax.rsqrt(jnp.mean(x * x, -1, keepdims=True) + 1e-6) * dec["final_norm"]["scale"]
-    want = h @ dec["head"]
-    want = jnp.where(jnp.arange(cfg.vocab_size) < vocab.VOCAB_SIZE, want, -jnp.inf)
+
+    @jax.jit
+    def plain_transformer(dec, tokens, cond):
+        x = dec["embed"][tokens]
+        positions = jnp.broadcast_to(jnp.arange(tokens.shape[1]), tokens.shape)
+        for j in range(3):
+            x = block.apply({"params": dec[f"level0_block{j}"]}, x, positions, cond)
+        h = x * jax.lax.rsqrt(jnp.mean(x * x, -1, keepdims=True) + 1e-6) * dec["final_norm"]["scale"]
+        return jnp.where(jnp.arange(cfg.vocab_size) < vocab.VOCAB_SIZE, h @ dec["head"], -jnp.inf)
+
+    want = plain_transformer(params["decoder"], tokens, fns.encode_points(params, points))
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=2e-5, atol=2e-5)
 
 
-def test_different_point_clouds_give_different_logits():
+@pytest.fixture(scope="module")
+def base_model():
+    """A 1+1+1 (k=3) model initialised with the real ``init`` (compiled once per module)."""
     cfg = small_cfg([1, 1, 1], [3])
     init, apply = model_lib.create(cfg)
-    tokens, points = random_inputs(1, 9)
-    _, other_points = random_inputs(1, 9, seed=7)
-    params = init(jax.random.key(0), tokens, points)
+    tokens, points = random_inputs(2, 9)
+    return cfg, init(jax.random.key(0), tokens, points), apply, init
+
+
+def test_different_point_clouds_give_different_logits(base_model):
+    _, params, apply, _ = base_model
+    tokens, points = random_inputs(2, 9)
+    _, other_points = random_inputs(2, 9, seed=7)
     a, b = apply(params, tokens, points), apply(params, tokens, other_points)
     real = slice(0, vocab.VOCAB_SIZE)
     assert np.abs(np.asarray(a[..., real] - b[..., real])).max() > 1e-3
 
 
 @pytest.mark.parametrize("length", [1, 2, 5, 9])
-def test_apply_shapes_dtype_and_padded_ids_are_neg_inf(length):
-    cfg = small_cfg([1, 1, 1], [3])
-    init, apply = model_lib.create(cfg)
+def test_apply_shapes_dtype_and_padded_ids_are_neg_inf(base_model, length):
+    cfg, params, apply, _ = base_model
     tokens, points = random_inputs(2, length)
-    params = init(jax.random.key(0), tokens, points)
     logits = apply(params, tokens, points)
     assert logits.shape == (2, length, cfg.vocab_size) and logits.dtype == jnp.float32
     assert np.all(np.isneginf(np.asarray(logits[..., vocab.VOCAB_SIZE :])))
@@ -113,13 +121,22 @@ def test_apply_shapes_dtype_and_padded_ids_are_neg_inf(length):
     assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(params))
 
 
-def test_bfloat16_compute_runs_and_stays_close_to_float32():
-    cfg32 = small_cfg([1, 1, 1], [3])
+def test_init_is_deterministic_and_params_match_param_shapes(base_model):
+    cfg, params, _, init = base_model
+    tokens, points = random_inputs(2, 9)
+    again = init(jax.random.key(0), tokens, points)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), params, again))
+    shapes = model_lib.param_shapes(cfg)
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), params) == jax.tree.map(
+        lambda x: (x.shape, x.dtype), shapes
+    )
+
+
+def test_bfloat16_compute_runs_and_stays_close_to_float32(base_model):
+    cfg32, params, apply32, _ = base_model
     cfg16 = small_cfg([1, 1, 1], [3], "model.compute_dtype=bfloat16")
-    tokens, points = random_inputs(1, 12)
-    init32, apply32 = model_lib.create(cfg32)
+    tokens, points = random_inputs(2, 9)
     _, apply16 = model_lib.create(cfg16)
-    params = init32(jax.random.key(0), tokens, points)
     a = np.asarray(apply32(params, tokens, points))[..., : vocab.VOCAB_SIZE]
     b = apply16(params, tokens, points)
     assert b.dtype == jnp.float32
@@ -128,17 +145,18 @@ def test_bfloat16_compute_runs_and_stays_close_to_float32():
     assert np.abs(a - b).max() < 0.25 * np.abs(a).max()
 
 
-def test_bfloat16_params_are_stored_in_bfloat16():
+def test_bfloat16_param_dtype_gives_bfloat16_params_that_run():
     cfg = small_cfg([1, 1, 1], [3], "model.param_dtype=bfloat16", "model.compute_dtype=bfloat16")
-    tokens, points = random_inputs(1, 3)
-    params = model_lib.create(cfg)[0](jax.random.key(0), tokens, points)
-    assert {leaf.dtype for leaf in jax.tree.leaves(params)} == {jnp.dtype(jnp.bfloat16)}
+    shapes = model_lib.param_shapes(cfg)  # what init returns, without compiling init
+    assert {leaf.dtype for leaf in jax.tree.leaves(shapes)} == {jnp.dtype(jnp.bfloat16)}
+    tokens, points = random_inputs(1, 4)
+    logits = model_lib.create(cfg)[1](quick_params(cfg), tokens, points)
+    assert logits.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(logits[..., : vocab.VOCAB_SIZE])))
 
 
 def test_param_logical_axes_cover_every_parameter_with_known_names():
     cfg = small_cfg([1, 1, 1], [3], "model.encoder.num_layers=1", "model.encoder.query_sampling=learned")
-    tokens, points = random_inputs(1, 3)
-    params = model_lib.create(cfg)[0](jax.random.key(0), tokens, points)
+    params = model_lib.param_shapes(cfg)
     axes = model_lib.param_logical_axes(cfg)
     is_spec = lambda x: isinstance(x, jax.sharding.PartitionSpec)  # noqa: E731
     assert jax.tree.structure(axes, is_leaf=is_spec) == jax.tree.structure(
@@ -178,9 +196,9 @@ def test_tiny_config_jitted_forward_backward_gives_finite_nonzero_gradients():
 
 def test_sliding_window_limits_receptive_field_of_one_block():
     cfg = small_cfg([1], [])
-    init, apply = model_lib.create(cfg)
+    _, apply = model_lib.create(cfg)
     tokens, points = random_inputs(1, 12)
-    params = init(jax.random.key(0), tokens, points)
+    params = quick_params(cfg)
     window, t = 4, 10
     base = apply(params, tokens, points, sliding_window=window)
     inside = tokens.at[0, t - window + 1].add(1)
@@ -193,11 +211,9 @@ def test_sliding_window_limits_receptive_field_of_one_block():
     np.testing.assert_allclose(full, apply(params, tokens, points), atol=1e-5)
 
 
-def test_bad_inputs_raise_clear_errors():
-    cfg = small_cfg([1, 1, 1], [3])
-    init, apply = model_lib.create(cfg)
+def test_bad_inputs_raise_clear_errors(base_model):
+    cfg, params, apply, _ = base_model
     tokens, points = random_inputs(1, 3)
-    params = init(jax.random.key(0), tokens, points)
     with pytest.raises(ValueError, match="points must be"):
         apply(params, tokens, points[..., :3])
     with pytest.raises(ValueError, match="tokens must be"):

@@ -16,6 +16,7 @@ encodes once and decodes many times; ``module`` is the linen module (for
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -86,43 +87,64 @@ def _check_token_range(tokens: Any, vocab_size: int) -> None:
         raise ValueError(f"tokens must lie in [0, {vocab_size}), got values in [{lo}, {hi}]")
 
 
+def _static_window(sliding_window: SlidingWindow) -> SlidingWindow:
+    """A hashable sliding-window spec (jit static argument)."""
+    if sliding_window is None or isinstance(sliding_window, int):
+        return sliding_window
+    return tuple(sliding_window)
+
+
 def build(cfg: ModelConfig) -> ModelFunctions:
-    """All pure functions of the model for config ``cfg`` (see module docstring)."""
+    """All pure functions of the model for config ``cfg`` (see module docstring).
+
+    Each is a thin Python wrapper (input checks naming the bad input) around a jitted
+    function, so calling them eagerly is fast and calling them under an outer ``jit`` is
+    the same computation.
+    """
     module = SatoModel(cfg)
+
+    @jax.jit
+    def _init(rng, tokens, points):
+        return nn.unbox(module.init(rng, tokens, points))["params"]
+
+    @functools.partial(jax.jit, static_argnames=("sliding_window",))
+    def _apply(params, tokens, points, sliding_window):
+        return module.apply({"params": params}, tokens, points, sliding_window)
+
+    @jax.jit
+    def _encode(params, points):
+        return module.apply({"params": params}, points, method=SatoModel.encode)
+
+    @functools.partial(jax.jit, static_argnames=("sliding_window",))
+    def _decode(params, tokens, cond, sliding_window):
+        return module.apply({"params": params}, tokens, cond, sliding_window, method=SatoModel.decode)
 
     def init(rng: jax.Array, tokens: jax.Array, points: jax.Array) -> Any:
         _check_tokens(tokens)
         _check_points(points, jnp.shape(tokens)[0])
-        variables = module.init(rng, jnp.asarray(tokens, jnp.int32), jnp.asarray(points, jnp.float32))
-        return nn.unbox(variables)["params"]
+        return _init(rng, jnp.asarray(tokens, jnp.int32), jnp.asarray(points, jnp.float32))
 
     def apply(params: Any, tokens: jax.Array, points: jax.Array, *, sliding_window: SlidingWindow = None):
         _check_tokens(tokens)
         _check_points(points, jnp.shape(tokens)[0])
         _check_token_range(tokens, cfg.vocab_size)
-        return module.apply(
-            {"params": params},
+        return _apply(
+            params,
             jnp.asarray(tokens, jnp.int32),
             jnp.asarray(points, jnp.float32),
-            sliding_window,
+            _static_window(sliding_window),
         )
 
     def encode_points(params: Any, points: jax.Array) -> jax.Array:
         _check_points(points)
-        return module.apply({"params": params}, jnp.asarray(points, jnp.float32), method=SatoModel.encode)
+        return _encode(params, jnp.asarray(points, jnp.float32))
 
     def decode_tokens(
         params: Any, tokens: jax.Array, cond: jax.Array, *, sliding_window: SlidingWindow = None
     ):
         _check_tokens(tokens)
         _check_token_range(tokens, cfg.vocab_size)
-        return module.apply(
-            {"params": params},
-            jnp.asarray(tokens, jnp.int32),
-            cond,
-            sliding_window,
-            method=SatoModel.decode,
-        )
+        return _decode(params, jnp.asarray(tokens, jnp.int32), cond, _static_window(sliding_window))
 
     return ModelFunctions(init, apply, encode_points, decode_tokens, module)
 
