@@ -16,8 +16,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
 
 from sato_jax.data.mesh import Mesh, triangulate_faces
 
@@ -95,6 +93,9 @@ def _assemble(pieces: Sequence[Piece]) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def _islands_as_components(faces: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """Split every label into its edge-connected face sets; renumber densely by first face."""
+    import scipy.sparse  # lazy: loading a config (which validates family names) stays light
+    import scipy.sparse.csgraph
+
     nf = len(faces)
     corners = np.where(faces >= 0, faces, faces[:, :1])  # pad triangles with a repeat of v0
     nxt = np.roll(corners, -1, axis=1)
