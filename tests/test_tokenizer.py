@@ -7,7 +7,7 @@ import pytest
 import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from tokenizer_meshes import fin, grid, shuffle_mesh, split_some_quads, torus
+from tokenizer_meshes import edge_fan, fin, grid, shuffle_mesh, split_some_quads, torus
 from tokenizer_reference import compact, ref_decode, ref_encode
 
 from sato_jax.tokenizer import (
@@ -51,6 +51,7 @@ PROCEDURAL = {
     "icosphere": _icosphere,
     "mixed_torus": _mixed_torus,
     "fin": fin,
+    "edge_fan": edge_fan,
 }
 
 

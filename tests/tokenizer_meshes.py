@@ -99,3 +99,17 @@ usemtl none
 f 1/1/1 2/2/1 3/3/1 4/4/1
 f -5/5/1 -2/2/1 -1/3/1 -4/6/1
 """
+
+
+def edge_fan(k: int = 40, seed: int = 0):
+    """k triangles sharing the edge (0, 1), apexes below it (so most strips start across that edge),
+    plus quads hanging off some apexes: a heavily non-manifold edge."""
+    rng = np.random.default_rng(seed)
+    apex = rng.normal(size=(k, 3)) * [1, 1, 0.1] - [0, 0, 1]
+    v = np.concatenate([[[0, 0, 0], [0, 0, 1]], apex, apex[: k // 2] + [0.3, 0.3, -0.5]])
+    tris = np.stack(
+        [np.zeros(k, np.int64), np.ones(k, np.int64), np.arange(2, k + 2), -np.ones(k, np.int64)], 1
+    )
+    j = np.arange(k // 2 - 1)
+    quads = np.stack([np.ones(len(j), np.int64), j + 2, j + 2 + k, j + 3 + k], 1)
+    return v, np.concatenate([tris, quads]).astype(np.int64)

@@ -38,8 +38,9 @@ class Strips:
 def _half_edge_groups(tail, head, island, valid):
     """Pair each valid half-edge with the half-edges of the same undirected edge (and island).
 
-    Returns (other (H,) int64: the single partner, _BOUNDARY or _NON_MANIFOLD; candidates: dict
-    half-edge → list of the half-edges of its edge in face order, for non-manifold edges only)."""
+    Returns (other (H,) int64: the single partner, _BOUNDARY or _NON_MANIFOLD; group_of: dict
+    half-edge → index into groups, for non-manifold edges only; groups: per non-manifold edge, its
+    half-edges in face order)."""
     n_half = len(tail)
     lo, hi = np.minimum(tail, head), np.maximum(tail, head)
     stride = int(max(hi.max(initial=0), 0)) + 1
@@ -63,7 +64,8 @@ def _half_edge_groups(tail, head, island, valid):
     pair_first = starts[size == 2]
     other[order[pair_first]] = order[pair_first + 1]
     other[order[pair_first + 1]] = order[pair_first]
-    candidates: dict[int, list[int]] = {}
+    group_of: dict[int, int] = {}
+    groups: list[list[int]] = []
     many = np.flatnonzero(size_of > 2)
     if len(many):
         other[order[many]] = _NON_MANIFOLD
@@ -71,8 +73,9 @@ def _half_edge_groups(tail, head, island, valid):
         for g in np.flatnonzero(size > 2).tolist():
             group = sorted(members[starts[g] : starts[g] + size[g]])  # face order
             for h in group:
-                candidates[h] = group
-    return other, candidates
+                group_of[h] = len(groups)
+            groups.append(group)
+    return other, group_of, groups
 
 
 def extract_strips(mesh: CleanMesh, mode: str) -> Strips:
@@ -102,7 +105,8 @@ def _walk_tri(tris: np.ndarray, island: np.ndarray):
     tail = tris.reshape(-1)
     head = tris[:, (slot + 1) % 3].reshape(-1)
     third = tris[:, (slot + 2) % 3].reshape(-1)
-    other, candidates = _half_edge_groups(tail, head, np.repeat(island, 3), np.ones(3 * n_faces, bool))
+    other, group_of, groups = _half_edge_groups(tail, head, np.repeat(island, 3), np.ones(3 * n_faces, bool))
+    cursor = [0] * len(groups)  # per non-manifold edge: members before it are visited
     # Entering face g through half-edge h2 with last strip vertex w, the new front (w, x) is the
     # slot after h2 when w is h2's head, else the slot before it.
     base = np.repeat(np.arange(n_faces) * 3, 3)
@@ -139,10 +143,15 @@ def _walk_tri(tris: np.ndarray, island: np.ndarray):
                     break
             elif h2 == _BOUNDARY:
                 break
-            else:  # non-manifold: first unvisited face in face order
-                h2 = next((c for c in candidates[h] if not visited[c // 3]), -1)
-                if h2 < 0:
+            else:  # non-manifold: first unvisited face in face order (amortized O(1) via cursor)
+                gi = group_of[h]
+                members, i = groups[gi], cursor[gi]
+                while i < len(members) and visited[members[i] // 3]:
+                    i += 1
+                cursor[gi] = i
+                if i == len(members):
                     break
+                h2 = members[i]
                 g = h2 // 3
             visited[g] = True
             x = third[h2]
@@ -164,7 +173,8 @@ def _walk_quad(faces: np.ndarray, island: np.ndarray):
     tail = faces.reshape(-1)
     head = np.take_along_axis(faces, (slot[None, :] + 1) % n_corner, axis=1).reshape(-1)
     valid = ~(is_tri[:, None] & (slot[None, :] == 3)).reshape(-1)
-    other, candidates = _half_edge_groups(tail, head, np.repeat(island, 4), valid)
+    other, group_of, groups = _half_edge_groups(tail, head, np.repeat(island, 4), valid)
+    cursor = [0] * len(groups)
 
     # Quad seed (a, b, c, d): cyclic from the lowest corner towards its lower neighbour; emitted
     # (a, b, d, c); front edge (d, c) is slot i+2 walking forward, slot i+1 walking backward.
@@ -206,10 +216,15 @@ def _walk_quad(faces: np.ndarray, island: np.ndarray):
                     break
             elif h2 == _BOUNDARY:
                 break
-            else:
-                h2 = next((c for c in candidates[h] if not visited[c >> 2]), -1)
-                if h2 < 0:
+            else:  # non-manifold: first unvisited face in face order
+                gi = group_of[h]
+                members, i = groups[gi], cursor[gi]
+                while i < len(members) and visited[members[i] >> 2]:
+                    i += 1
+                cursor[gi] = i
+                if i == len(members):
                     break
+                h2 = members[i]
                 g = h2 >> 2
             visited[g] = True
             b = h2 & -4
