@@ -42,6 +42,29 @@ class IteratorStateSnapshot:
         return self._state
 
 
+class IteratorStateRestorer:
+    """Feeds the bytes Grain's handler read back into ``iterator.set_state`` in the iterator's own format.
+
+    Grain's handler hands raw bytes to anything that is not a Grain ``DatasetIterator`` (e.g. the
+    data pipeline's batching iterator, whose state is a dict); this decodes them as the JSON that
+    :class:`IteratorStateSnapshot` wrote, unless the iterator's own state is bytes.
+    """
+
+    def __init__(self, iterator: Any):
+        self.iterator = iterator
+        self._wants_bytes = isinstance(iterator.get_state(), bytes)
+
+    def set_state(self, state: bytes | str | dict) -> None:
+        if not self._wants_bytes and isinstance(state, (bytes, str)):
+            state = json.loads(state)
+        self.iterator.set_state(state)
+
+    def start_prefetch(self) -> None:
+        start = getattr(self.iterator, "start_prefetch", None)
+        if start is not None:
+            start()
+
+
 def make_checkpoint_manager(directory: str, cfg: CheckpointConfig) -> ocp.CheckpointManager:
     """Keep-``cfg.keep``, optionally async manager under ``directory`` (created if missing)."""
     options = ocp.CheckpointManagerOptions(
@@ -72,7 +95,7 @@ def restore_checkpoint(
         raise CheckpointNotFoundError(f"--resume: no complete checkpoint in {manager.directory}")
     items = {STATE_ITEM: ocp.args.StandardRestore(abstract_state)}
     if data_iterator is not None:
-        items[DATA_ITEM] = grain.checkpoint.CheckpointRestore(data_iterator)
+        items[DATA_ITEM] = grain.checkpoint.CheckpointRestore(IteratorStateRestorer(data_iterator))
     restored = manager.restore(step, args=ocp.args.Composite(**items))
     return restored[STATE_ITEM], int(step)
 

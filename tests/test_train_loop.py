@@ -1,0 +1,180 @@
+"""The training loop (sato_jax.training.loop) end to end in-process, with the real model and data pipeline."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from sato_jax.config import ConfigError, load_config
+from sato_jax.data.pipeline import make_dataset
+from sato_jax.training import checkpointing
+from sato_jax.training.loop import TrainingDiverged, run_training, sato_dataset, sato_model_parts
+from sato_jax.training.loss import masked_cross_entropy_sum
+from sato_jax.training.preemption import StopRequest
+
+OVERRIDES = [  # the smallest real model and short windows: the loop is what is under test
+    "model.levels=[1]",
+    "model.shortening=[]",
+    "model.width=32",
+    "model.encoder.width=32",
+    "model.encoder.num_latents=8",
+    "model.encoder.num_layers=0",
+    "data.window=32",
+    "data.num_points=16",
+    "data.procedural.num_meshes=16",
+    "data.eval_fraction=0.25",
+    "train.batch_size=2",
+    "train.log_every=1",
+    "train.warmup_steps=2",
+    "checkpoint.every=0",
+]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compilation_cache(tmp_path_factory):
+    """Runs of one config compile the same programs: share them through JAX's persistent cache."""
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    old = {k: getattr(jax.config, k) for k in keys}
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    yield
+    for k, v in old.items():
+        jax.config.update(k, v)
+
+
+def _cfg(*extra):
+    return load_config("configs/tiny.yaml", OVERRIDES + list(extra))
+
+
+class StopAfter:
+    """Dataset factory that requests a stop (as SIGTERM would) while the n-th train batch is drawn."""
+
+    def __init__(self, stop: StopRequest, n: int):
+        self.stop, self.n = stop, n
+
+    def __call__(self, cfg, split):
+        inner = sato_dataset(cfg, split)
+        if split != "train":
+            return inner
+        outer = self
+
+        class Wrapped:
+            drawn = 0
+
+            def __next__(self):
+                Wrapped.drawn += 1
+                if Wrapped.drawn == outer.n:
+                    outer.stop.request("SIGTERM")
+                return next(inner)
+
+            def get_state(self):
+                return inner.get_state()
+
+            def set_state(self, state):
+                inner.set_state(state)
+
+        return Wrapped()
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    workdir = tmp_path_factory.mktemp("a")
+    summary = run_training(_cfg("train.steps=13", "train.eval_every=13"), str(workdir), print_logs=False)
+    return workdir, summary
+
+
+def test_resume_after_a_stop_reproduces_the_uninterrupted_losses_bit_for_bit(uninterrupted, tmp_path):
+    _, full = uninterrupted
+    cfg = _cfg("train.steps=13", "train.eval_every=13")
+    stop = StopRequest()
+    first = run_training(cfg, str(tmp_path), stop=stop, dataset_factory=StopAfter(stop, 3), print_logs=False)
+    assert first.stopped_by == "SIGTERM" and first.final_step == 3 and first.last_checkpoint == 3
+    second = run_training(cfg, str(tmp_path), resume=True, print_logs=False)
+    assert second.start_step == 3 and second.final_step == 13
+    assert list(second.losses) == list(range(4, 14))  # the next 10 steps
+    assert {**first.losses, **second.losses} == full.losses  # float equality: bit-for-bit
+    assert second.eval_losses == full.eval_losses
+
+
+def test_metrics_jsonl_config_and_tensorboard_are_written(uninterrupted):
+    workdir, summary = uninterrupted
+    records = [json.loads(line) for line in open(workdir / "metrics.jsonl")]
+    steps = [r for r in records if "loss" in r]
+    assert [r["step"] for r in steps] == list(range(1, 14))
+    assert all(r["tokens_per_s"] > 0 and np.isfinite(r["loss"]) for r in steps)
+    assert [r["loss"] for r in steps] == [summary.losses[s] for s in range(1, 14)]
+    evals = [r for r in records if "eval_loss" in r]
+    assert len(evals) == 1 and evals[0]["step"] == 13 and np.isfinite(evals[0]["eval_loss"])
+    assert load_config(str(workdir / "config.yaml")) == _cfg("train.steps=13", "train.eval_every=13")
+    assert any(name.startswith("events.out.tfevents") for name in os.listdir(workdir / "tensorboard"))
+    assert (
+        checkpointing.make_checkpoint_manager(str(workdir / "checkpoints"), _cfg().checkpoint).latest_step()
+        == 13
+    )
+
+
+def test_existing_checkpoints_without_resume_are_refused(uninterrupted):
+    workdir, _ = uninterrupted
+    with pytest.raises(ConfigError, match="--resume"):
+        run_training(_cfg("train.steps=13"), str(workdir), print_logs=False)
+
+
+def test_init_from_starts_from_the_source_params(uninterrupted, tmp_path):
+    source, _ = uninterrupted
+    cfg = _cfg("train.steps=1", f"train.init_from={source}")
+    summary = run_training(cfg, str(tmp_path), print_logs=False)
+    # Step 1's loss is the source's final params on the first batch of a fresh pipeline.
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:1]).reshape(1, 1, 1), ("data", "fsdp", "tensor"))
+    parts = sato_model_parts(cfg.model, mesh)
+    abstract = jax.eval_shape(
+        parts.init,
+        jax.random.PRNGKey(0),
+        jax.ShapeDtypeStruct((1, cfg.data.window), np.int32),
+        jax.ShapeDtypeStruct((1, cfg.data.num_points, 6), np.float32),
+    )
+    abstract = jax.tree.map(
+        lambda a: jax.ShapeDtypeStruct(
+            a.shape, a.dtype, sharding=jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        ),
+        abstract,
+    )
+    params = checkpointing.load_params(str(source), abstract)
+    batch = next(make_dataset(cfg, split="train"))
+    with jax.set_mesh(mesh):
+        logits = jax.jit(parts.apply)(params, batch["inputs"], batch["points"])
+    loss_sum, count = masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])
+    np.testing.assert_allclose(summary.losses[1], float(loss_sum / count), rtol=1e-5)
+
+
+def test_non_finite_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(tmp_path):
+    cfg = _cfg("train.steps=6", "checkpoint.every=1", "checkpoint.async_save=false")
+
+    def poisoned(cfg, split):
+        inner = sato_dataset(cfg, split)
+
+        class NaNAtFour:
+            drawn = 0
+
+            def __next__(self):
+                NaNAtFour.drawn += 1
+                batch = next(inner)
+                if NaNAtFour.drawn == 4:
+                    batch = {**batch, "points": np.full_like(batch["points"], np.nan)}
+                return batch
+
+            def get_state(self):
+                return inner.get_state()
+
+            def set_state(self, state):
+                inner.set_state(state)
+
+        return NaNAtFour()
+
+    with pytest.raises(TrainingDiverged, match=r"step 4: loss=nan .*last good checkpoint is step 3"):
+        run_training(cfg, str(tmp_path), dataset_factory=poisoned, print_logs=False)
+    manager = checkpointing.make_checkpoint_manager(str(tmp_path / "checkpoints"), cfg.checkpoint)
+    assert manager.all_steps() == [2, 3]  # keep=2 of the tiny config; nothing saved for step 4
