@@ -4,7 +4,7 @@
 
 PATHs are mesh files or directories (default: ../shared/meshes). Besides the real meshes it times
 synthetic closed quad tori of the given face counts (tri mode splits each quad, so a tri-mode torus
-of F faces has F/2 quads) to show linearity. Prints one JSON object per line: one per (mesh, mode,
+of F faces has F/2 quads) to show linearity, and a 20K-face fan around one non-manifold edge. Prints one JSON object per line: one per (mesh, mode,
 uv) and a final summary. Times are the best of --repeats runs, as wall-clock seconds and as process
 CPU seconds (the CPU figure is the one-core throughput even when other processes share the
 machine). Peak memory is tracemalloc's peak over one encode + decode (a separate, untimed run).
@@ -37,6 +37,15 @@ def torus(num_quads: int) -> tuple[np.ndarray, np.ndarray]:
         [i * nv + j, ((i + 1) % nu) * nv + j, ((i + 1) % nu) * nv + (j + 1) % nv, i * nv + (j + 1) % nv], -1
     ).reshape(-1, 4)
     return v, f.astype(np.int64)
+
+
+def edge_fan(num_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """`num_faces` triangles sharing one edge, apexes below it: the worst non-manifold case (every
+    strip starts across that edge). (V, 3) float64, (F, 3) int64."""
+    apex = np.random.default_rng(0).normal(size=(num_faces, 3)) * [1, 1, 0.1] - [0, 0, 1]
+    v = np.concatenate([[[0, 0, 0], [0, 0, 1]], apex])
+    zeros = np.zeros(num_faces, np.int64)
+    return v, np.stack([zeros, zeros + 1, np.arange(2, num_faces + 2)], axis=1)
 
 
 def _best(fn, repeats: int):
@@ -107,7 +116,7 @@ def _mesh_files(paths: list[str]) -> list[pathlib.Path]:
 
 
 def _summary(rows: list[dict]) -> dict:
-    real = [r for r in rows if not r["mesh"].startswith("torus_")]
+    real = [r for r in rows if not r["mesh"].startswith(("torus_", "edge_fan_"))]
     tri_real = [r for r in real if r["mode"] == "tri" and not r["uv"]]
     big = [r for r in rows if r["faces"] >= 10_000]
     out = {"bench": "tokenizer", "summary": True, "meshes": len({r["mesh"] for r in real})}
@@ -150,6 +159,11 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(bench_mesh(f"torus_{size}", v, f, "quad", None, args.repeats))
         for r in rows[-2:]:
             print(json.dumps(r), flush=True)
+    if args.sizes:
+        v, f = edge_fan(20_000)
+        for mode in ("tri", "quad"):
+            rows.append(bench_mesh("edge_fan_20000", v, f, mode, None, args.repeats))
+            print(json.dumps(rows[-1]), flush=True)
     for path in _mesh_files(args.paths):
         try:
             mesh = load_mesh(path)
