@@ -290,6 +290,13 @@ def test_bad_inputs_raise_value_errors_naming_the_problem():
         encode(v, f, mode="hex")
     with pytest.raises(ValueError, match="face_island"):
         encode(v, f, face_island=np.zeros(3))
+    with pytest.raises(ValueError, match="integer vertex indices"):
+        encode(v, f + 0.5)
+    with pytest.raises(ValueError, match="integer vertex indices"):
+        encode(v, np.array([["a", "b", "c"]]))
+    with pytest.raises(ValueError, match="vertices must be numbers"):
+        encode([["x", 0, 0]] * 3, [[0, 1, 2]])
+    assert np.array_equal(encode(v, f.astype(np.float64)), encode(v, f))  # integral floats are fine
 
 
 def test_empty_faces_encode_to_bos_eos():

@@ -74,8 +74,13 @@ def check_faces(faces, num_vertices: int) -> np.ndarray:
     if f.ndim != 2 or f.shape[1] not in (3, 4):
         raise ValueError(f"faces must have shape (F, 3) or (F, 4), got {f.shape}")
     if f.size and not np.issubdtype(f.dtype, np.integer):
-        if not np.array_equal(f, np.round(f)):
-            raise ValueError("faces must hold integer vertex indices")
+        try:
+            as_float = f.astype(np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"faces must hold integer vertex indices, got dtype {f.dtype}") from err
+        if not (np.isfinite(as_float).all() and np.array_equal(as_float, np.round(as_float))):
+            raise ValueError("faces must hold integer vertex indices (found NaN/inf or fractions)")
+        f = as_float
     f = f.astype(np.int64)
     if f.shape[1] == 3:
         f = np.concatenate([f, np.full((len(f), 1), -1, np.int64)], axis=1)
@@ -135,7 +140,10 @@ def prepare_mesh(vertices, faces, *, mode: Mode = "tri", face_island=None) -> Cl
     """
     if mode not in ("tri", "quad"):
         raise ValueError(f"mode must be 'tri' or 'quad', got {mode!r}")
-    v = np.asarray(vertices, dtype=np.float64)
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"vertices must be numbers: {err}") from err
     if v.ndim != 2 or v.shape[1] != 3:
         raise ValueError(f"vertices must have shape (N, 3), got {v.shape}")
     f = check_faces(faces, len(v))
