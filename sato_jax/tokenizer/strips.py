@@ -58,8 +58,8 @@ def _half_edge_groups(tail, head, island, valid):
     new_group[1:] = (k_sorted[1:] != k_sorted[:-1]) | (i_sorted[1:] != i_sorted[:-1])
     starts = np.flatnonzero(new_group)
     size = np.diff(np.append(starts, len(order)))
-    group_of = np.cumsum(new_group) - 1
-    size_of = size[group_of]
+    group_id = np.cumsum(new_group) - 1  # per sorted half-edge
+    size_of = size[group_id]
     other = np.full(n_half, _BOUNDARY, np.int64)
     pair_first = starts[size == 2]
     other[order[pair_first]] = order[pair_first + 1]
