@@ -1,0 +1,64 @@
+"""Restore a trained model for inference: the workdir's resolved config + the newest params only."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+
+from sato_jax.config import Config, ConfigError, load_config
+
+
+class InferenceCheckpointError(ValueError):
+    """The workdir has no usable checkpoint for inference; the message says what is wrong."""
+
+
+def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Config, Any]:
+    """``(cfg, params)`` from a training workdir (``sato_jax.train`` layout).
+
+    Reads ``WORKDIR/config.yaml`` (the resolved config the trainer wrote) and restores only the
+    params of the newest complete checkpoint under ``WORKDIR/checkpoints`` (or of ``step``), onto
+    the first local device, via the training package's ``load_params``. Raises
+    InferenceCheckpointError naming the workdir for a missing directory, config or checkpoint, a
+    config that no longer validates, or params whose shapes do not match the config's model.
+    """
+    from sato_jax import model as model_lib
+    from sato_jax.training import checkpointing
+
+    workdir = os.path.abspath(workdir)
+    if not os.path.isdir(workdir):
+        raise InferenceCheckpointError(f"checkpoint workdir {workdir} does not exist")
+    config_path = os.path.join(workdir, "config.yaml")
+    if not os.path.isfile(config_path):
+        raise InferenceCheckpointError(
+            f"{workdir} has no config.yaml: not a sato_jax.train workdir (pass the directory given to --workdir)"
+        )
+    try:
+        cfg = load_config(config_path)
+    except ConfigError as err:
+        raise InferenceCheckpointError(
+            f"{config_path} is not a valid config for this version: {err}"
+        ) from None
+    root = os.path.join(workdir, "checkpoints")
+    path = os.path.join(root, str(step)) if step is not None else workdir
+    if step is not None and not os.path.isdir(path):
+        raise InferenceCheckpointError(f"{workdir}: no checkpoint for step {step} under {root}")
+    device = jax.local_devices()[0]
+    sharding = jax.sharding.SingleDeviceSharding(device)
+    abstract = jax.tree.map(
+        lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), model_lib.param_shapes(cfg.model)
+    )
+    try:
+        params = checkpointing.load_params(path, abstract)
+    except checkpointing.CheckpointNotFoundError as err:
+        raise InferenceCheckpointError(f"{workdir}: no complete checkpoint ({err})") from None
+    except ValueError as err:
+        raise InferenceCheckpointError(
+            f"{workdir}: checkpoint does not match the model of its config.yaml: {err}"
+        ) from None
+    except Exception as err:  # noqa: BLE001 - Orbax raises many types for a foreign or broken tree
+        raise InferenceCheckpointError(
+            f"{workdir}: could not restore params ({type(err).__name__}: {str(err)[:300]})"
+        ) from None
+    return cfg, params

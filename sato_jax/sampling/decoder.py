@@ -1,0 +1,211 @@
+"""Cached (step-by-step) hourglass decoding with the model's own blocks and parameters.
+
+``dec = CachedDecoder(cfg.model)`` holds only the config and the linen module; its methods are
+pure functions of (params, cache, ...) built on the decoder's pieces (``embed_tokens``,
+``DecoderBlock`` with ``cache=``, ``Shorten.pool``, ``Upsample.expand``, ``logits``), so the
+cached pass computes exactly what the full forward computes (see ``sato_jax.model.hourglass``):
+
+* :meth:`start` — encode the points once, precompute every block's cross-attention K/V, allocate;
+* :meth:`prefill` — run a prompt [B, L0] (BOS, or a given prefix) through every depth at once,
+  filling the caches; returns the logits that predict token L0;
+* :meth:`decode_step` — ``(params, cache, token [B], phase) -> (logits [B, V], cache)``: one outer
+  token. ``phase = position % prod(k)`` is a *static* int that fixes which depths run (depth d
+  runs when ``phase % P_d == 0``), so a super-step of prod(k) tokens is a fixed program and the
+  sampler scans over super-steps with no data-dependent branch. ``phase=None`` dispatches on the
+  cache's position with ``lax.switch`` (a convenience for callers outside the static schedule).
+* :meth:`forced_logits` — teacher-forced logits of a whole sequence through prefill + steps (tests,
+  benchmarks).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from sato_jax.model.config import ModelConfig
+from sato_jax.model.layers import init_kv_cache, update_kv_cache
+from sato_jax.model.model import SatoModel
+from sato_jax.sampling.cache import CacheSpec, empty_cache
+
+
+def _level_blocks(dec, level: int):
+    return dec.blocks[level]
+
+
+def _cond_kv_method(model, points):
+    """points [B, P, 6] → per level, per block: (k, v) [B, M, H, Dh] of the condition tokens."""
+    cond = model.encode(points)
+    return tuple(tuple(block.cond_kv(cond) for block in level) for level in model.decoder.blocks)
+
+
+def _prefill_block(block, x, positions, cond_kv, window, ring):
+    """Run one block over T tokens with a fresh T-slot cache, then keep the last C in the ring."""
+    batch, length = x.shape[:2]
+    heads, head_dim = ring["k"].shape[2:]
+    scratch = init_kv_cache(batch, length, heads, head_dim, ring["k"].dtype)
+    y, scratch = block(x, positions, cond_kv, window, cache=scratch)
+    keep = min(length, ring["k"].shape[1])
+    ring = update_kv_cache(
+        ring, scratch["k"][:, -keep:], scratch["v"][:, -keep:], scratch["positions"][:, -keep:]
+    )
+    return y, ring
+
+
+def _prefill_depth(dec, spec: CacheSpec, depth: int, x, state):
+    """x [B, T, D] tokens 0..T−1 of ``depth`` → outputs [B, T, D]; fills ``state`` (mutable lists)."""
+    num_inner = len(spec.shortening)
+    batch, length, width = x.shape
+    positions = jnp.broadcast_to(jnp.arange(length, dtype=jnp.int32), (batch, length))
+    window = spec.windows[depth]
+    for j, block in enumerate(_level_blocks(dec, depth)):
+        x, state["kv"][depth][j] = _prefill_block(
+            block, x, positions, state["cond"][depth][j], window, state["kv"][depth][j]
+        )
+    if depth == num_inner:
+        return x
+    k = spec.shortening[depth]
+    front = jnp.pad(x, ((0, 0), (k - 1, 0), (0, 0)))
+    state["pool"][depth] = front[:, length : length + k - 1]  # outer positions T−k+1 .. T−1
+    inner_len = -(-length // k)
+    padded = jnp.pad(x, ((0, 0), (0, inner_len * k - length), (0, 0)))
+    inner = _prefill_depth(dec, spec, depth + 1, dec.shorten[depth](padded), state)
+    expanded = dec.upsample[depth].expand(inner)  # [B, J, k, D]
+    state["up"][depth] = expanded[:, -1]
+    x = x + expanded.reshape(batch, inner_len * k, width)[:, :length].astype(x.dtype)
+    level = 2 * num_inner - depth
+    for j, block in enumerate(_level_blocks(dec, level)):
+        x, state["kv"][level][j] = _prefill_block(
+            block, x, positions, state["cond"][level][j], window, state["kv"][level][j]
+        )
+    return x
+
+
+def _step_depth(dec, spec: CacheSpec, depth: int, phase: int, x, position, state):
+    """One token x [B, 1, D] at ``depth`` (outer position ``position``, static ``phase``)."""
+    num_inner = len(spec.shortening)
+    batch = x.shape[0]
+    stride = spec.stride(depth)
+    positions = jnp.full((batch, 1), position // stride, jnp.int32)
+    window = spec.windows[depth]
+    for j, block in enumerate(_level_blocks(dec, depth)):
+        x, state["kv"][depth][j] = block(
+            x, positions, state["cond"][depth][j], window, cache=state["kv"][depth][j]
+        )
+    if depth == num_inner:
+        return x
+    k = spec.shortening[depth]
+    r = (phase // stride) % k  # this token's index in its group of k
+    group = jnp.concatenate([state["pool"][depth], x], axis=1)  # [B, k, D]: outer t−k+1 .. t
+    state["pool"][depth] = group[:, 1:]
+    if r == 0:  # a new inner token is complete: pool, run the inner depth once, expand
+        inner = dec.shorten[depth].pool(group[:, None])  # [B, 1, D]
+        y = _step_depth(dec, spec, depth + 1, phase, inner, position, state)
+        state["up"][depth] = dec.upsample[depth].expand(y)[:, 0]  # [B, k, D]
+    x = x + state["up"][depth][:, r : r + 1].astype(x.dtype)
+    level = 2 * num_inner - depth
+    for j, block in enumerate(_level_blocks(dec, level)):
+        x, state["kv"][level][j] = block(
+            x, positions, state["cond"][level][j], window, cache=state["kv"][level][j]
+        )
+    return x
+
+
+def _mutable(cache: dict) -> dict:
+    """Cache → per-depth mutable lists (``kv``/``cond`` re-indexed by level inside a depth walk)."""
+    return {
+        "kv": [list(level) for level in cache["kv"]],
+        "cond": cache["cond"],
+        "pool": list(cache["pool"]),
+        "up": list(cache["up"]),
+    }
+
+
+def _frozen(state: dict, position) -> dict:
+    return {
+        "position": position,
+        "kv": tuple(tuple(level) for level in state["kv"]),
+        "pool": tuple(state["pool"]),
+        "up": tuple(state["up"]),
+        "cond": state["cond"],
+    }
+
+
+def _prefill_method(model, spec: CacheSpec, cache: dict, prompt):
+    dec = model.decoder
+    state = _mutable(cache)
+    x = _prefill_depth(dec, spec, 0, dec.embed_tokens(prompt), state)
+    logits = dec.logits(x[:, -1:])[:, 0]
+    return logits, _frozen(state, jnp.asarray(prompt.shape[1], jnp.int32))
+
+
+def _step_method(model, spec: CacheSpec, phase: int, cache: dict, token):
+    dec = model.decoder
+    state = _mutable(cache)
+    position = cache["position"]
+    x = _step_depth(dec, spec, 0, phase, dec.embed_tokens(token[:, None]), position, state)
+    logits = dec.logits(x)[:, 0]
+    return logits, _frozen(state, position + 1)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CachedDecoder:
+    """Pure cached-decoding functions of one model config (see the module docstring)."""
+
+    cfg: ModelConfig
+
+    def __post_init__(self):
+        # The sampler never differentiates: remat only changes the module class, not the params.
+        object.__setattr__(self, "module", SatoModel(dataclasses.replace(self.cfg, remat=False)))
+        object.__setattr__(self, "jit_start", jax.jit(self.start, static_argnames=("spec",)))
+        object.__setattr__(self, "jit_prefill", jax.jit(self.prefill, static_argnames=("spec",)))
+        object.__setattr__(self, "jit_step", jax.jit(self.decode_step, static_argnames=("spec", "phase")))
+
+    def start(self, params, points: jax.Array, spec: CacheSpec) -> dict:
+        """points [B, P, 6] float32 → an empty cache with the condition's cross-attention K/V."""
+        if points.ndim != 3 or points.shape[0] != spec.batch or points.shape[-1] != 6:
+            raise ValueError(f"points must be [{spec.batch}, P, 6], got shape {tuple(points.shape)}")
+        cond_kv = self.module.apply({"params": params}, points.astype(jnp.float32), method=_cond_kv_method)
+        return empty_cache(self.cfg, spec, cond_kv)
+
+    def prefill(self, params, cache: dict, prompt: jax.Array, spec: CacheSpec):
+        """prompt [B, L0] int32 (positions 0..L0−1, into an empty cache) → (logits [B, V] f32, cache)."""
+        if prompt.ndim != 2 or prompt.shape[0] != spec.batch or prompt.shape[1] < 1:
+            raise ValueError(f"prompt must be [{spec.batch}, L0 >= 1], got shape {tuple(prompt.shape)}")
+        if prompt.shape[1] > spec.max_positions:
+            raise ValueError(f"prompt length {prompt.shape[1]} exceeds max_positions={spec.max_positions}")
+        return self.module.apply(
+            {"params": params}, spec, cache, prompt.astype(jnp.int32), method=_prefill_method
+        )
+
+    def decode_step(self, params, cache: dict, token: jax.Array, spec: CacheSpec, phase: int | None = None):
+        """token [B] int32 at outer position ``cache["position"]`` → (logits [B, V] f32, cache).
+
+        ``phase`` must equal ``position % spec.superstep`` (static); None = dispatch at run time.
+        """
+        if phase is None:
+
+            def branch(r):
+                return lambda c, t: self.decode_step(params, c, t, spec, r)
+
+            index = cache["position"] % spec.superstep
+            return jax.lax.switch(index, [branch(r) for r in range(spec.superstep)], cache, token)
+        return self.module.apply(
+            {"params": params}, spec, int(phase), cache, token.astype(jnp.int32), method=_step_method
+        )
+
+    def forced_logits(
+        self, params, points: jax.Array, tokens: jax.Array, spec: CacheSpec, prompt_len: int = 1
+    ):
+        """Teacher-forced logits of tokens [B, L] via prefill of ``prompt_len`` tokens, then one step each.
+
+        Returns (logits [B, L − prompt_len + 1, V] float32 at positions prompt_len−1 .. L−1, cache).
+        """
+        cache = self.jit_start(params, points, spec)
+        first, cache = self.jit_prefill(params, cache, tokens[:, :prompt_len], spec)
+        outs = [first]
+        for t in range(prompt_len, tokens.shape[1]):
+            logits, cache = self.jit_step(params, cache, tokens[:, t], spec, t % spec.superstep)
+            outs.append(logits)
+        return jnp.stack(outs, axis=1), cache

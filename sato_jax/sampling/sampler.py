@@ -1,0 +1,315 @@
+"""Jitted batch sampler: chunks of static super-steps inside ``lax.scan``, Python between chunks.
+
+``sampler = Sampler(cfg.model)`` then ``sampler.generate(params, points, ...)`` (see its docstring).
+
+Schedule: after the prompt (length L0) a *head* of ``(−L0) mod P`` steps (``P = prod(k)``) aligns
+the position to a super-step boundary; then each chunk is a ``lax.scan`` over ``chunk_tokens / P``
+super-steps, each a fixed program of P decode steps with static phases 0..P−1 (the inner depths
+run at the phases where they advance), so there is no data-dependent branch. Between chunks Python
+updates the progress bar and stops once every row has emitted EOS (or its ``max_tokens``).
+
+Randomness: row ``i`` of a call uses ``fold_in(fold_in(key(seed), first_row + i), position)`` for
+the token at ``position`` — a row's tokens depend only on (seed, its row id, its inputs), not on
+the batch, the chunk size or the other rows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tqdm
+
+from sato_jax.model.config import ModelConfig
+from sato_jax.sampling import grammar as grammar_lib
+from sato_jax.sampling.cache import CacheSpec, make_cache_spec
+from sato_jax.sampling.decoder import CachedDecoder
+from sato_jax.tokenizer import vocab
+
+DEFAULT_TEMPERATURE = 0.5  # paper Sec. 5
+
+
+class SamplingParams(NamedTuple):
+    """Per-row sampling controls (arrays [B]); see :func:`sampling_params`."""
+
+    temperature: jax.Array  # float32, 0 = greedy
+    top_k: jax.Array  # int32, 0 = off
+    top_p: jax.Array  # float32, 1 = off
+    max_tokens: jax.Array  # int32, tokens to generate after the prompt (EOS included)
+
+
+def sampling_params(batch: int, *, temperature=DEFAULT_TEMPERATURE, top_k=0, top_p=1.0, max_tokens=1024):
+    """Broadcast scalars or per-row sequences to :class:`SamplingParams` of ``batch`` rows (validated)."""
+
+    def row(value, dtype, name):
+        arr = (
+            np.broadcast_to(np.asarray(value, dtype), (batch,)) if np.ndim(value) == 0 else np.asarray(value)
+        )
+        if arr.shape != (batch,):
+            raise ValueError(f"{name} must be a scalar or have {batch} entries, got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite, got {value}")
+        return arr.astype(dtype)
+
+    temp = row(temperature, np.float32, "temperature")
+    k = row(top_k, np.int32, "top_k")
+    p = row(top_p, np.float32, "top_p")
+    m = row(max_tokens, np.int32, "max_tokens")
+    if (temp < 0).any():
+        raise ValueError(f"temperature must be >= 0, got {temperature}")
+    if (k < 0).any():
+        raise ValueError(f"top_k must be >= 0 (0 = off), got {top_k}")
+    if ((p <= 0) | (p > 1)).any():
+        raise ValueError(f"top_p must lie in (0, 1], got {top_p}")
+    if (m < 1).any():
+        raise ValueError(f"max_tokens must be >= 1, got {max_tokens}")
+    return SamplingParams(*(jnp.asarray(a) for a in (temp, k, p, m)))
+
+
+def filter_logits(scaled: jax.Array, top_k: jax.Array, top_p: jax.Array) -> jax.Array:
+    """Top-k then top-p (nucleus) filtering of temperature-scaled logits [B, V] (−inf = masked).
+
+    top_k [B] int32 (0 = off), top_p [B] float32 (1 = off). Ties at a threshold are all kept.
+    """
+    ordered = -jnp.sort(-scaled, axis=-1)  # descending
+    vocab_size = scaled.shape[-1]
+    kth = jnp.take_along_axis(ordered, jnp.clip(top_k - 1, 0, vocab_size - 1)[:, None], axis=1)[:, 0]
+    thr_k = jnp.where(top_k > 0, kth, -jnp.inf)
+    probs = jax.nn.softmax(ordered, axis=-1)
+    before = jnp.cumsum(probs, axis=-1) - probs  # mass strictly above each sorted entry
+    count = jnp.maximum(jnp.sum(before < top_p[:, None], axis=-1), 1)
+    nth = jnp.take_along_axis(ordered, (count - 1)[:, None], axis=1)[:, 0]
+    thr_p = jnp.where(top_p < 1.0, nth, -jnp.inf)
+    return jnp.where(scaled >= jnp.maximum(thr_k, thr_p)[:, None], scaled, -jnp.inf)
+
+
+def sample_tokens(
+    logits: jax.Array, allowed: jax.Array, keys: jax.Array, params: SamplingParams, use_filters: bool
+) -> jax.Array:
+    """logits [B, V] f32, allowed [B, V] bool, keys [B] → tokens [B] int32 (an allowed id per row)."""
+    masked = jnp.where(allowed, logits, -jnp.inf)
+    greedy = jnp.argmax(masked, axis=-1).astype(jnp.int32)
+    temp = params.temperature
+    scaled = masked / jnp.where(temp > 0, temp, 1.0)[:, None]
+    if use_filters:
+        scaled = filter_logits(scaled, params.top_k, params.top_p)
+    sampled = jax.vmap(jax.random.categorical)(keys, scaled).astype(jnp.int32)
+    return jnp.where(temp > 0, sampled, greedy)
+
+
+class LoopState(NamedTuple):
+    """The sampler's carry: cache, logits [B, V] predicting the token at ``cache["position"]``,
+    grammar state, done [B] bool, generated [] int32 (tokens emitted per row since the prompt)."""
+
+    cache: dict
+    logits: jax.Array
+    grammar: grammar_lib.GrammarState
+    done: jax.Array
+    generated: jax.Array
+
+
+class Generation(NamedTuple):
+    """Result of :meth:`Sampler.generate`.
+
+    tokens [B, L0 + n] int32: prompt, sampled tokens (EOS included), then PAD; lengths [B]: tokens
+    up to and including EOS (or all); ended [B] bool: the row emitted EOS; steps: decode steps run;
+    seconds: wall time of the decode loop; compile_seconds: prefill + compilation; prompt_len: L0.
+    """
+
+    tokens: np.ndarray
+    lengths: np.ndarray
+    ended: np.ndarray
+    steps: int
+    seconds: float
+    compile_seconds: float
+    prompt_len: int
+
+    @property
+    def generated_tokens(self) -> int:
+        """Tokens produced by all rows (prompts excluded, EOS included)."""
+        return int(self.lengths.sum()) - self.prompt_len * len(self.lengths)
+
+
+def row_keys(seed: int, batch: int, first_row: int = 0) -> jax.Array:
+    """[B] typed PRNG keys: row i ↦ fold_in(key(seed), first_row + i)."""
+    base = jax.random.key(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(first_row, first_row + batch))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Sampler:
+    """Jitted sampling for one model config; holds no mutable state (see the module docstring)."""
+
+    cfg: ModelConfig
+
+    def __post_init__(self):
+        object.__setattr__(self, "decoder", CachedDecoder(self.cfg))
+        static = ("spec", "phases", "repeats", "uv", "use_filters", "use_grammar")
+        object.__setattr__(
+            self, "_run", jax.jit(self._run_impl, static_argnames=static, donate_argnames=("state",))
+        )
+        object.__setattr__(self, "_begin", jax.jit(self._begin_impl, static_argnames=("spec",)))
+
+    # --- jitted pieces --------------------------------------------------------------------
+    def _begin_impl(self, params, points, prompt, grammar, spec: CacheSpec) -> LoopState:
+        cache = self.decoder.start(params, points, spec)
+        logits, cache = self.decoder.prefill(params, cache, prompt, spec)
+        done = jnp.zeros((spec.batch,), bool)
+        return LoopState(cache, logits, grammar, done, jnp.zeros((), jnp.int32))
+
+    def _step(
+        self, params, state: LoopState, keys, sp: SamplingParams, spec, phase, uv, use_filters, use_grammar
+    ):
+        remaining = sp.max_tokens - state.generated
+        if use_grammar:
+            allowed = grammar_lib.allowed_tokens(state.grammar, remaining, self.cfg.vocab_size, uv=uv)
+        else:
+            ids = jnp.arange(self.cfg.vocab_size)
+            real = (ids < vocab.VOCAB_SIZE) & (ids != vocab.BOS) & (ids != vocab.PAD)
+            allowed = jnp.broadcast_to(real, state.logits.shape)
+        position = state.cache["position"]
+        step_keys = jax.vmap(jax.random.fold_in, (0, None))(keys, position)
+        token = sample_tokens(state.logits, allowed, step_keys, sp, use_filters)
+        finished = state.done | (remaining <= 0)
+        token = jnp.where(finished, vocab.PAD, token)
+        done = finished | (token == vocab.EOS)
+        logits, cache = self.decoder.decode_step(params, state.cache, token, spec, phase)
+        new = LoopState(cache, logits, grammar_lib.advance(state.grammar, token), done, state.generated + 1)
+        return new, token
+
+    def _run_impl(
+        self, params, state: LoopState, keys, sp, *, spec, phases, repeats, uv, use_filters, use_grammar
+    ):
+        """``repeats`` × (one step per static phase in ``phases``) → (state, tokens [B, n])."""
+
+        def superstep(st, _):
+            tokens = []
+            for phase in phases:
+                st, tok = self._step(params, st, keys, sp, spec, phase, uv, use_filters, use_grammar)
+                tokens.append(tok)
+            return st, jnp.stack(tokens, axis=1)
+
+        if repeats == 1:
+            return superstep(state, None)
+        state, tokens = jax.lax.scan(superstep, state, None, length=repeats)
+        return state, jnp.moveaxis(tokens, 0, 1).reshape(spec.batch, -1)
+
+    # --- public API -------------------------------------------------------------------------
+    def generate(
+        self,
+        params: Any,
+        points,
+        *,
+        prompt=None,
+        temperature=DEFAULT_TEMPERATURE,
+        top_k=0,
+        top_p=1.0,
+        max_tokens=1024,
+        seed: int = 0,
+        first_row: int = 0,
+        uv: bool = False,
+        sliding_window="model",
+        chunk_tokens: int = 256,
+        use_grammar: bool = True,
+        stop_when_done: bool = True,
+        progress: bool = False,
+    ) -> Generation:
+        """Sample token sequences conditioned on ``points``.
+
+        points [B, P, 6] float32 (xyz, normal; the token frame); prompt [B, L0] or [L0] ints starting
+        with BOS (default: BOS only; the rest must satisfy the grammar); temperature / top_k / top_p /
+        max_tokens: scalars or per-row [B]; max_tokens counts the tokens after the prompt, EOS
+        included (the grammar makes every row end with EOS within it); seed / first_row: the rows'
+        random streams (see the module docstring); uv: allow UV-island markers (C1uv) — the first
+        strip then opens an island; sliding_window: see :func:`make_cache_spec`; chunk_tokens:
+        tokens per jitted chunk (rounded up to a multiple of prod(k)); use_grammar=False samples any
+        real id except BOS/PAD; stop_when_done=False runs all ``max_tokens`` steps (benchmarks).
+        """
+        points = jnp.asarray(points, jnp.float32)
+        if points.ndim != 3 or points.shape[-1] != 6:
+            raise ValueError(f"points must be [B, P, 6] (xyz, normal), got shape {tuple(points.shape)}")
+        batch = points.shape[0]
+        prompt = self._check_prompt(prompt, batch)
+        sp = sampling_params(batch, temperature=temperature, top_k=top_k, top_p=top_p, max_tokens=max_tokens)
+        budget = int(np.max(np.asarray(sp.max_tokens)))
+        bad, gstate = grammar_lib.check_prefix(prompt[:, 1:], uv=uv)
+        if use_grammar:
+            if bad >= 0:
+                raise ValueError(f"prompt token at index {bad + 1} is not allowed by the token grammar")
+            need = np.asarray(grammar_lib.tokens_to_eos(gstate))
+            if (np.asarray(sp.max_tokens) < need).any():
+                raise ValueError(
+                    f"max_tokens={max_tokens} cannot complete the prompt: at least {int(need.max())} tokens "
+                    f"are needed to reach EOS (the shortest mesh, one triangle, takes "
+                    f"{grammar_lib.MIN_TOKENS_TO_EOS} after BOS)"
+                )
+        prompt_len = prompt.shape[1]
+        spec = make_cache_spec(self.cfg, batch, prompt_len + budget, sliding_window)
+        superstep = spec.superstep
+        chunk = max(superstep, -(-int(chunk_tokens) // superstep) * superstep)
+        keys = row_keys(seed, batch, first_row)
+        use_filters = bool((np.asarray(sp.top_k) > 0).any() or (np.asarray(sp.top_p) < 1).any())
+        static = dict(spec=spec, uv=bool(uv), use_filters=use_filters, use_grammar=bool(use_grammar))
+
+        t0 = time.perf_counter()
+        state = self._begin(params, points, jnp.asarray(prompt), gstate, spec=spec)
+        head = tuple(range(prompt_len % superstep, superstep)) if prompt_len % superstep else ()
+        body = tuple(range(superstep))
+        run_head = self._compiled(params, state, keys, sp, phases=head, repeats=1, **static) if head else None
+        run_body = self._compiled(params, state, keys, sp, phases=body, repeats=chunk // superstep, **static)
+        jax.block_until_ready(state)
+        compile_seconds = time.perf_counter() - t0
+
+        pieces = [np.asarray(prompt)]
+        steps = 0
+        bar = tqdm.tqdm(total=budget, unit="tok", disable=not progress, desc="generating", leave=False)
+        t0 = time.perf_counter()
+        for run in ([run_head] if run_head else []) + [run_body] * (-(-budget // chunk) + 1):
+            if steps >= budget or (stop_when_done and steps and bool(np.asarray(state.done).all())):
+                break
+            state, tokens = run(params, state, keys, sp)
+            tokens = np.asarray(tokens)
+            pieces.append(tokens)
+            steps += tokens.shape[1]
+            bar.update(min(tokens.shape[1], budget - bar.n))
+            bar.set_postfix(done=f"{int(np.asarray(state.done).sum())}/{batch}")
+        seconds = time.perf_counter() - t0
+        bar.close()
+        out = np.concatenate(pieces, axis=1)[:, : prompt_len + budget]
+        is_eos = out[:, prompt_len:] == vocab.EOS
+        ended = is_eos.any(axis=1)
+        first_eos = np.where(ended, is_eos.argmax(axis=1), out.shape[1] - prompt_len - 1)
+        lengths = prompt_len + first_eos + 1
+        valid = np.arange(out.shape[1])[None] < lengths[:, None]
+        out = np.where(valid, out, vocab.PAD).astype(np.int32)
+        return Generation(out, lengths, ended, steps, seconds, compile_seconds, prompt_len)
+
+    def _compiled(self, params, state, keys, sp, **static):
+        """AOT-compile one run (so timings exclude compilation)."""
+        return self._run.lower(params, state, keys, sp, **static).compile()
+
+    @staticmethod
+    def _check_prompt(prompt, batch: int) -> np.ndarray:
+        if prompt is None:
+            return np.full((batch, 1), vocab.BOS, np.int32)
+        arr = np.asarray(prompt)
+        if arr.dtype.kind not in "iu":
+            raise ValueError(f"prompt must hold integer token ids, got dtype {arr.dtype}")
+        if arr.ndim == 1:
+            arr = np.broadcast_to(arr, (batch, arr.shape[0]))
+        if arr.ndim != 2 or arr.shape[0] != batch or arr.shape[1] < 1:
+            raise ValueError(f"prompt must be [L0] or [{batch}, L0] with L0 >= 1, got shape {arr.shape}")
+        if (arr[:, 0] != vocab.BOS).any():
+            raise ValueError(f"prompt must start with BOS ({vocab.BOS})")
+        if ((arr < 0) | (arr >= vocab.VOCAB_SIZE)).any():
+            raise ValueError(f"prompt ids must lie in [0, {vocab.VOCAB_SIZE})")
+        return arr.astype(np.int32)
+
+
+def superstep_of(cfg: ModelConfig) -> int:
+    return math.prod(cfg.shortening)
