@@ -133,3 +133,20 @@ def test_bad_backend_and_empty_mesh_raise_clear_errors():
     if not bpy_available():
         with pytest.raises(ValueError, match="bpy"):
             unwrap(_quad_grid(2), "bpy")
+
+
+def test_lscm_chart_handles_degenerate_only_vertices_and_disconnected_pieces():
+    # Vertices 4, 5 touch only a zero-area triangle and 6..8 form a separate piece: libigl's
+    # solver is singular on such systems, so each piece must be solved on its own.
+    from sato_jax.eval.lscm import lscm_chart
+
+    vertices = np.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 2, 0], [2, 2, 0], [5, 5, 5], [6, 5, 5], [5, 6, 5.0]]
+    )
+    triangles = np.array([[0, 1, 2], [0, 2, 3], [2, 4, 5], [6, 7, 8]])
+    uv = lscm_chart(vertices, triangles)
+    assert uv.shape == (9, 2) and np.all(np.isfinite(uv))
+    # Each piece is isometric to its 3-D triangles (flat input): unit edges stay unit.
+    assert np.isclose(np.linalg.norm(uv[1] - uv[0]), 1.0)
+    assert np.isclose(np.linalg.norm(uv[7] - uv[6]), 1.0)
+    assert uv[6:, 0].min() > uv[:4, 0].max()  # pieces do not overlap

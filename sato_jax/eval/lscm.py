@@ -3,14 +3,15 @@ a shelf packer that lays charts out side by side in [0, 1]^2.
 
 LSCM minimizes sum_T A_T |R grad(u) - grad(v)|^2 over a connected triangle chart (R = rotation by
 +90 degrees; zero exactly for a similarity map), with two vertices pinned to fix the similarity.
-Solved as sparse normal equations with SciPy's direct solver: deterministic, no iteration count.
+Solved by libigl (`igl.lscm`, a standard, well-kept implementation): deterministic, direct solve.
 """
 
 from __future__ import annotations
 
+import igl
 import numpy as np
 import scipy.sparse
-import scipy.sparse.linalg
+import scipy.sparse.csgraph
 
 
 def _pins(vertices: np.ndarray) -> tuple[int, int]:
@@ -19,67 +20,59 @@ def _pins(vertices: np.ndarray) -> tuple[int, int]:
     return int(np.argmin(vertices[:, axis])), int(np.argmax(vertices[:, axis]))
 
 
-def lscm_chart(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Conformally flatten one edge- or vertex-connected chart.
+def _lscm_connected(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """igl.lscm on one connected, fully referenced, non-degenerate chart → (N, 2) UVs."""
+    pin_a, pin_b = _pins(vertices)
+    if pin_a == pin_b:
+        return np.zeros((len(vertices), 2))
+    pinned_val = np.array([[0.0, 0.0], [np.linalg.norm(vertices[pin_b] - vertices[pin_a]), 0.0]])
+    uv, _ = igl.lscm(vertices, triangles, np.array([pin_a, pin_b], dtype=np.int64), pinned_val)
+    uv = np.asarray(uv, dtype=np.float64)
+    if uv.shape != (len(vertices), 2) or not np.all(np.isfinite(uv)):
+        raise ValueError(f"LSCM system of a {len(triangles)}-triangle chart is singular")
+    return uv
 
-    vertices: (N, 3) float, all referenced; triangles: (T, 3) int, consistently wound, with
-    positive areas (degenerate ones get zero weight). Returns (N, 2) float64 UVs at 3-D scale.
+
+def lscm_chart(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Conformally flatten one chart with libigl's LSCM.
+
+    vertices: (N, 3) float; triangles: (T, 3) int, consistently wound. Degenerate triangles
+    are dropped first. libigl needs a connected system with every vertex referenced (else
+    it is singular), so each connected piece of the remaining triangles is solved on its
+    own, pinned at two far-apart vertices at their 3-D distance (results at 3-D scale), and
+    pieces are laid side by side along u. Vertices touching only degenerate triangles get
+    UV (0, 0). Returns (N, 2) float64 UVs.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64)
     n = len(vertices)
+    uv = np.zeros((n, 2))
+    if n < 3 or len(triangles) == 0:
+        return uv
     corners = vertices[triangles]
-    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    double_area = np.linalg.norm(normal, axis=1)
-    ok = double_area > 1e-14 * max(double_area.max(initial=0.0), 1e-300)
-    triangles, corners, normal, double_area = triangles[ok], corners[ok], normal[ok], double_area[ok]
-    if len(triangles) == 0 or n < 3:
-        return np.zeros((n, 2))
-    normal /= double_area[:, None]
-    # Edge opposite corner j (counter-clockwise), expressed in the triangle's own 2-D frame.
-    x_axis = corners[:, 1] - corners[:, 0]
-    x_axis /= np.linalg.norm(x_axis, axis=1)[:, None]
-    y_axis = np.cross(normal, x_axis)
-    opposite = np.stack([corners[:, (j + 2) % 3] - corners[:, (j + 1) % 3] for j in range(3)], axis=1)
-    edge_2d = np.stack(
-        [np.einsum("tjk,tk->tj", opposite, x_axis), np.einsum("tjk,tk->tj", opposite, y_axis)], axis=2
+    double_area = np.linalg.norm(
+        np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
     )
-    # grad f = sum_j f_j R e_j / (2A); R grad u = -sum_j u_j e_j / (2A). Rows weighted by sqrt(A).
-    weight = np.sqrt(double_area / 2.0) / double_area  # sqrt(A) / (2A)
-    coef_u = -edge_2d * weight[:, None, None]  # (T, 3, 2): [triangle, corner, component]
-    rot_e = np.stack([-edge_2d[..., 1], edge_2d[..., 0]], axis=2)
-    coef_v = -rot_e * weight[:, None, None]
-    t = len(triangles)
-    rows = np.repeat((np.arange(t)[:, None] * 2 + np.arange(2)[None, :])[:, None, :], 3, axis=1)  # (T,3,2)
-    cols = np.repeat(triangles[:, :, None], 2, axis=2)
-    matrix = scipy.sparse.coo_matrix(
-        (
-            np.concatenate([coef_u.ravel(), coef_v.ravel()]),
-            (np.concatenate([rows.ravel(), rows.ravel()]), np.concatenate([cols.ravel(), cols.ravel() + n])),
-        ),
-        shape=(2 * t, 2 * n),
-    ).tocsc()
-    pin_a, pin_b = _pins(vertices)
-    if pin_a == pin_b:
-        return np.zeros((n, 2))
-    pinned_idx = np.array([pin_a, pin_b, pin_a + n, pin_b + n])
-    pinned_val = np.array([0.0, np.linalg.norm(vertices[pin_b] - vertices[pin_a]), 0.0, 0.0])
-    free = np.setdiff1d(np.arange(2 * n), pinned_idx)
-    a_free = matrix[:, free]
-    rhs = -(matrix[:, pinned_idx] @ pinned_val)
-    normal_matrix = (a_free.T @ a_free).tocsc()
-    # A tiny ridge keeps vertices that touch only degenerate triangles from making it singular.
-    normal_matrix = (
-        normal_matrix
-        + scipy.sparse.identity(len(free), format="csc") * 1e-12 * normal_matrix.diagonal().mean()
-    )
-    solution = scipy.sparse.linalg.spsolve(normal_matrix, a_free.T @ rhs)
-    if not np.all(np.isfinite(solution)):
-        raise ValueError(f"LSCM system of a {len(triangles)}-triangle chart is singular")
-    x = np.empty(2 * n)
-    x[pinned_idx] = pinned_val
-    x[free] = solution
-    return np.stack([x[:n], x[n:]], axis=1)
+    triangles = triangles[double_area > 1e-14 * max(double_area.max(initial=0.0), 1e-300)]
+    if len(triangles) == 0:
+        return uv
+    # Vertex-connected pieces: vertex graph with an edge per triangle side.
+    rows = triangles[:, [0, 1, 2]].ravel()
+    cols = triangles[:, [1, 2, 0]].ravel()
+    graph = scipy.sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    _, vertex_piece = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    triangle_piece = vertex_piece[triangles[:, 0]]
+    u_offset = 0.0
+    for piece in np.unique(triangle_piece):
+        piece_tris = triangles[triangle_piece == piece]
+        used, local = np.unique(piece_tris, return_inverse=True)
+        piece_uv = _lscm_connected(
+            np.ascontiguousarray(vertices[used]), np.ascontiguousarray(local.reshape(-1, 3))
+        )
+        piece_uv = piece_uv - piece_uv.min(axis=0) + np.array([u_offset, 0.0])
+        u_offset = float(piece_uv[:, 0].max()) * 1.05 + 1e-9
+        uv[used] = piece_uv
+    return uv
 
 
 def shelf_pack(chart_uvs: list[np.ndarray], padding: float = 0.01) -> list[np.ndarray]:
