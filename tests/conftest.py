@@ -6,9 +6,7 @@ import pathlib
 import pytest
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
-SHARED_MESHES = pathlib.Path(
-    os.environ.get("SATO_SHARED_MESHES", REPO_ROOT.parent / "shared" / "meshes")
-)
+SHARED_MESHES = pathlib.Path(os.environ.get("SATO_SHARED_MESHES", REPO_ROOT.parent / "shared" / "meshes"))
 
 
 def shared_mesh_paths() -> list[pathlib.Path]:

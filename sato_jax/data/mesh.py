@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 
@@ -28,7 +27,7 @@ class Mesh:
 
     vertices: np.ndarray
     faces: np.ndarray
-    face_island: Optional[np.ndarray] = None
+    face_island: np.ndarray | None = None
 
     @property
     def num_faces(self) -> int:
