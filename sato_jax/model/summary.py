@@ -1,0 +1,125 @@
+"""Parameter table of a config's model, computed with ``jax.eval_shape`` (no allocation).
+
+    python -m sato_jax.model.summary --config configs/sato_0p5b.yaml [--set model.width=512] [--json]
+
+Prints one row per module (encoder / decoder parts, grouped by level) with parameter
+counts and bytes in ``param_dtype``; ``--json`` prints one JSON object with at least
+``decoder_params``, ``encoder_params`` and ``total_params``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import re
+import sys
+
+import jax
+
+from sato_jax.config import ConfigError, load_config
+from sato_jax.model.config import ModelConfig
+from sato_jax.model.model import param_shapes
+
+
+def _group_name(path: tuple) -> str:
+    """encoder/layer3/... → 'encoder/layer3'; decoder/level2_block1/... → 'decoder/level2'."""
+    keys = [getattr(k, "key", str(k)) for k in path]
+    top, sub = keys[0], keys[1]
+    if len(keys) == 2:  # a leaf directly under encoder/decoder (embed, head, latents)
+        return f"{top}/{sub}"
+    match = re.match(r"(level\d+)_block\d+", sub)
+    if match:
+        return f"{top}/{match.group(1)}"
+    return f"{top}/self_attn_layers" if re.match(r"layer\d+$", sub) else f"{top}/{sub}"
+
+
+def parameter_summary(cfg: ModelConfig) -> dict:
+    """{'groups': {name: count}, 'encoder_params', 'decoder_params', 'total_params', 'param_bytes'}."""
+    shapes = param_shapes(cfg)
+    groups: dict[str, int] = collections.OrderedDict()
+    total_bytes = 0
+    for path, leaf in jax.tree_util.tree_flatten_with_path(shapes)[0]:
+        name = _group_name(path)
+        groups[name] = groups.get(name, 0) + math.prod(leaf.shape)
+        total_bytes += math.prod(leaf.shape) * leaf.dtype.itemsize
+    encoder = sum(n for k, n in groups.items() if k.startswith("encoder/"))
+    decoder = sum(n for k, n in groups.items() if k.startswith("decoder/"))
+    return {
+        "groups": dict(groups),
+        "encoder_params": encoder,
+        "decoder_params": decoder,
+        "total_params": encoder + decoder,
+        "param_bytes": total_bytes,
+        "decoder_blocks": sum(cfg.levels),
+        "levels": list(cfg.levels),
+        "shortening": list(cfg.shortening),
+        "width": cfg.width,
+        "encoder_width": cfg.encoder.width,
+        "encoder_layers": cfg.encoder.num_layers + 1,
+        "num_latents": cfg.encoder.num_latents,
+    }
+
+
+def format_table(summary: dict, cfg: ModelConfig) -> str:
+    def depth_note(name: str) -> str:
+        if name == "encoder/self_attn_layers":
+            return f"{cfg.encoder.num_layers} blocks"
+        if name == "encoder/cross":
+            return f"{cfg.encoder.num_latents} {cfg.encoder.query_sampling} queries -> points"
+        match = re.match(r"decoder/level(\d+)$", name)
+        if not match:
+            return ""
+        i = int(match.group(1))
+        depth = min(i, len(cfg.levels) - 1 - i)
+        factor = math.prod(cfg.shortening[:depth])
+        return f"{cfg.levels[i]} blocks @ 1/{factor}"
+
+    rows = [("module", "params", "note")]
+    for name, count in summary["groups"].items():
+        rows.append((name, f"{count:,}", depth_note(name)))
+    rows.append(("encoder total", f"{summary['encoder_params']:,}", ""))
+    rows.append(("decoder total", f"{summary['decoder_params']:,}", ""))
+    rows.append(("total", f"{summary['total_params']:,}", f"{summary['param_bytes'] / 2**20:,.1f} MiB"))
+    widths = [max(len(r[c]) for r in rows) for c in range(3)]
+    lines = []
+    for i, row in enumerate(rows):
+        lines.append(f"{row[0]:<{widths[0]}}  {row[1]:>{widths[1]}}  {row[2]}".rstrip())
+        if i == 0 or row[0] == "decoder/head" or (i + 1 < len(rows) and rows[i + 1][0] == "encoder total"):
+            lines.append("-" * (sum(widths) + 4))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m sato_jax.model.summary",
+        description="Per-module parameter counts of a config's model (jax.eval_shape: nothing is allocated).",
+    )
+    parser.add_argument("--config", required=True, help="YAML config file, e.g. configs/sato_0p5b.yaml")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value (repeatable), e.g. --set model.width=512",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    summary = parameter_summary(cfg.model)
+    if args.json:
+        print(json.dumps({"config": args.config, **summary}))
+    else:
+        print(f"{args.config}: levels {cfg.model.levels}, shortening {cfg.model.shortening}, width {cfg.model.width}")
+        print(format_table(summary, cfg.model))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Layer-level tests: cached attention == full attention, RoPE, shorten/upsample alignment, FPS."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sato_jax.model.encoder import farthest_point_indices, fixed_subset, fourier_features
+from sato_jax.model.hourglass import Shorten, Upsample
+from sato_jax.model.layers import SelfAttention, attend, init_kv_cache, rope
+
+
+def _rand(shape, seed=0):
+    return jnp.asarray(np.random.default_rng(seed).normal(size=shape), jnp.float32)
+
+
+def test_position_masked_attention_equals_causal_attention():
+    q, k, v = _rand((2, 7, 2, 8), 0), _rand((2, 7, 2, 8), 1), _rand((2, 7, 2, 8), 2)
+    pos = jnp.broadcast_to(jnp.arange(7), (2, 7))
+    for window in (None, 3):
+        full = attend(q, k, v, sliding_window=window)
+        masked = attend(q, k, v, pos, pos, sliding_window=window)
+        np.testing.assert_allclose(full, masked, atol=1e-5)
+
+
+def test_one_token_steps_through_a_ring_buffer_cache_equal_the_windowed_full_pass():
+    attn = SelfAttention(width=16, heads=2)
+    length, window = 11, 4
+    x = _rand((1, length, 16), 3)
+    positions = jnp.arange(length)[None]
+    params = attn.init(jax.random.key(0), x, positions)
+    full = attn.apply(params, x, positions, sliding_window=window)
+    cache = init_kv_cache(1, window, 2, 8)  # cache length == window: a true ring buffer
+    step = jax.jit(lambda c, xt, pt: attn.apply(params, xt, pt, sliding_window=window, cache=c))
+    outs = []
+    for t in range(length):
+        y, cache = step(cache, x[:, t : t + 1], positions[:, t : t + 1])
+        outs.append(y)
+    np.testing.assert_allclose(jnp.concatenate(outs, axis=1), full, atol=1e-5)
+    assert sorted(np.asarray(cache["positions"][0]).tolist()) == list(range(length - window, length))
+
+
+def test_rope_preserves_norm_and_makes_scores_depend_on_relative_position():
+    q, k = _rand((1, 1, 1, 8), 4), _rand((1, 1, 1, 8), 5)
+
+    def score(pq, pk):
+        rq = rope(q, jnp.array([[pq]]), 10000.0)
+        rk = rope(k, jnp.array([[pk]]), 10000.0)
+        return float(jnp.sum(rq * rk))
+
+    np.testing.assert_allclose(jnp.linalg.norm(rope(q, jnp.array([[5]]), 1e4)), jnp.linalg.norm(q), rtol=1e-6)
+    np.testing.assert_allclose(score(3, 1), score(10, 8), rtol=1e-5)
+    assert abs(score(3, 1) - score(3, 2)) > 1e-4
+
+
+def test_shorten_inner_token_j_pools_outer_tokens_jk_minus_k_plus_1_to_jk():
+    k, width, length = 3, 4, 9
+    shorten = Shorten(factor=k, width=width)
+    x = _rand((1, length, width), 6)
+    params = shorten.init(jax.random.key(0), x)
+    jac = jax.jacobian(lambda x: shorten.apply(params, x))(x)  # [1, J, D, 1, L, D]
+    depends = np.abs(np.asarray(jac)).sum(axis=(0, 2, 3, 5)) > 0  # [J, L]
+    for j in range(length // k):
+        expected = [t for t in range(length) if j * k - k + 1 <= t <= j * k]
+        assert np.flatnonzero(depends[j]).tolist() == expected
+
+
+def test_upsample_sends_vector_r_of_inner_token_j_to_outer_position_jk_plus_r():
+    k, width = 3, 4
+    up = Upsample(factor=k, width=width)
+    y = _rand((1, 2, width), 7)
+    params = up.init(jax.random.key(0), y)
+    out = up.apply(params, y)
+    expanded = up.apply(params, y, method=Upsample.expand)
+    np.testing.assert_allclose(out[0, 1 * k + 2], expanded[0, 1, 2], atol=1e-6)
+    jac = jax.jacobian(lambda y: up.apply(params, y))(y)  # [1, L, D, 1, J, D]
+    depends = np.abs(np.asarray(jac)).sum(axis=(0, 2, 3, 5)) > 0  # [L, J]
+    assert [int(np.flatnonzero(row)[0]) for row in depends] == [t // k for t in range(2 * k)]
+
+
+def test_farthest_point_sampling_picks_the_extremes_first():
+    xyz = jnp.asarray([[[0, 0, 0], [0.1, 0, 0], [1, 0, 0], [0.5, 0, 0], [0, 2, 0]]], jnp.float32)
+    idx = np.asarray(farthest_point_indices(xyz, 3))[0]
+    assert idx.tolist() == [0, 4, 2]
+
+
+def test_fixed_subset_is_deterministic_and_distinct():
+    a, b = fixed_subset(100, 10, seed=3), fixed_subset(100, 10, seed=3)
+    assert np.array_equal(a, b) and len(set(a.tolist())) == 10 and a.max() < 100
+
+
+def test_fourier_features_shape_and_raw_input_first():
+    pts = _rand((2, 5, 6), 8)
+    feats = fourier_features(pts, 8)
+    assert feats.shape == (2, 5, 6 * 17)
+    np.testing.assert_allclose(feats[..., :6], pts)
