@@ -116,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps({"config": args.config, **summary}))
     else:
-        print(f"{args.config}: levels {cfg.model.levels}, shortening {cfg.model.shortening}, width {cfg.model.width}")
+        print(
+            f"{args.config}: levels {cfg.model.levels}, shortening {cfg.model.shortening}, width {cfg.model.width}"
+        )
         print(format_table(summary, cfg.model))
     return 0
 
