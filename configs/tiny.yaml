@@ -28,8 +28,17 @@ data:
     max_faces: 3000
 train:
   steps: 200
-  batch_size: 4
+  batch_size: 4            # global, split over all devices and processes
+  lr: 1.0e-3               # a tiny model learns faster at a higher rate (paper scale: 1e-4)
+  min_lr: 1.0e-4
+  warmup_steps: 10
   log_every: 10
+  eval_every: 50           # eval loss on the held-out meshes
+  eval_batches: 2
 checkpoint:
   every: 100
   keep: 2
+mesh:
+  data: -1                 # all devices data parallel
+  fsdp: 1
+  tensor: 1

@@ -1,0 +1,68 @@
+"""The typed config (sato_jax.config): strict keys, training sections, and the stage configs."""
+
+from __future__ import annotations
+
+import pytest
+
+from sato_jax.config import ConfigError, dump_config, load_config
+
+STAGES = ("stage1_tri", "stage2_uv", "stage3_quad")
+
+
+def test_tiny_config_is_the_cpu_main_job():
+    cfg = load_config("configs/tiny.yaml")
+    assert cfg.data.source == "procedural"  # runs with no download
+    assert cfg.train.steps > 0 and cfg.checkpoint.every > 0 and cfg.mesh.data == -1
+
+
+@pytest.mark.parametrize("name", STAGES)
+def test_stage_configs_are_paper_scale(name):
+    cfg = load_config(f"configs/{name}.yaml")
+    assert cfg.name == name
+    assert cfg.data.window == cfg.model.window == 9216 and cfg.data.num_points == 81920
+    assert cfg.model.levels == [4, 4, 5, 4, 4] and cfg.model.shortening == [3, 3] and cfg.model.width == 1024
+    assert cfg.model.compute_dtype == "bfloat16" and cfg.model.param_dtype == "float32" and cfg.model.remat
+    assert cfg.train.batch_size % (8 * cfg.train.grad_accum) == 0 and cfg.mesh.fsdp == 8
+
+
+def test_stage_schedules_follow_the_paper():
+    s1, s2, s3 = (load_config(f"configs/{name}.yaml") for name in STAGES)
+    for cfg in (s1, s2):
+        assert (cfg.train.schedule, cfg.train.lr, cfg.train.min_lr) == ("cosine", 1e-4, 1e-5)
+    assert (s3.train.schedule, s3.train.lr) == ("constant", 1e-5)
+    assert (s1.data.mode, s1.data.uv, s2.data.mode, s2.data.uv, s3.data.mode, s3.data.uv) == (
+        "tri", False, "tri", True, "quad", True,
+    )  # fmt: skip
+    assert s1.train.init_from is None and s2.train.init_from and s3.train.init_from
+    assert (s1.train.steps, s2.train.steps, s3.train.steps) == (200_000, 80_000, 25_000)
+
+
+def test_resolved_config_round_trips_through_yaml(tmp_path):
+    cfg = load_config("configs/stage2_uv.yaml", ["train.steps=7", "mesh.tensor=2", "mesh.fsdp=4"])
+    dump_config(cfg, str(tmp_path / "config.yaml"))
+    assert load_config(str(tmp_path / "config.yaml")) == cfg
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["train.stepz=3"], "unknown config key 'train.stepz'"),
+        (["trian.steps=3"], "unknown config key 'trian'"),
+        (["checkpoint.keep=0"], "checkpoint.keep >= 1"),
+        (["checkpoint.every=two"], "checkpoint.every: expected an integer"),
+        (["mesh.tensor=0"], "mesh axis sizes must be positive or -1"),
+        (["train.lr=fast"], "train.lr: expected a number"),
+        (["train.min_lr=1e-3"], "train.min_lr <= train.lr"),
+        (["train.schedule=linear"], "train.schedule: 'linear' is not one of"),
+        (["train.log_every=0"], "train.log_every >= 1"),
+        (["train.batch_size=6", "train.grad_accum=4"], "not divisible by train.grad_accum=4"),
+    ],
+)
+def test_bad_training_keys_raise_one_error_naming_the_key(overrides, message):
+    with pytest.raises(ConfigError, match=None) as err:
+        load_config("configs/tiny.yaml", overrides)
+    assert message in str(err.value)
+
+
+def test_yaml_exponent_floats_are_numbers():
+    assert load_config(None, ["train.lr=1e-4", "train.min_lr=1E-6"]).train.lr == 1e-4

@@ -1,0 +1,154 @@
+"""``python -m sato_jax.train``: flags, clear config errors, and preemption (SIGTERM / SIGKILL) + ``--resume``."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from sato_jax import train
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_help_explains_every_flag():
+    text = train.build_parser().format_help()
+    for flag in (
+        "--config",
+        "--set",
+        "--workdir",
+        "--resume",
+        "--no-progress",
+        "--no-tensorboard",
+        "--distributed",
+        "--coordinator-address",
+        "--num-processes",
+        "--process-id",
+    ):
+        assert flag in text
+    assert "SATO_COORDINATOR_ADDRESS" in text
+
+
+@pytest.mark.parametrize(
+    "yaml_text, overrides, message",
+    [
+        ("train:\n  stepz: 3\n", [], "unknown config key 'train.stepz'"),
+        ("train:\n  steps: three\n", [], "train.steps: expected an integer"),
+        ("", ["mesh.data=-1", "mesh.fsdp=-1"], "at most one mesh axis may be -1"),
+        ("", ["train.batch_size=3", "train.grad_accum=2"], "not divisible by train.grad_accum=2"),
+        ("", ["mesh.data=3"], "mesh: data*fsdp*tensor = 3 but there are 1 devices"),
+        ("model: [1, 2]\n", [], "expected a mapping for section ModelConfig"),
+        ("train: {steps: 2\n", [], "not valid YAML"),
+    ],
+)
+def test_bad_config_gives_one_clear_error(tmp_path, capsys, yaml_text, overrides, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml_text)
+    args = ["--config", str(path), "--workdir", str(tmp_path / "run"), "--no-tensorboard"]
+    for item in overrides:
+        args += ["--set", item]
+    assert train.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and err.count("error: ") == 1 and message in err, err
+    assert "Traceback" not in err
+    assert not (tmp_path / "run" / "metrics.jsonl").exists()
+
+
+def test_missing_config_file_is_named(tmp_path, capsys):
+    assert train.main(["--config", str(tmp_path / "nope.yaml")]) == 2
+    assert "config file not found" in capsys.readouterr().err
+
+
+# The smallest real model: what is under test is the CLI's stop / resume path, not the model.
+SMALL_MODEL = [
+    f"--set={item}"
+    for item in (
+        "model.levels=[1]", "model.shortening=[]", "model.width=32", "model.encoder.width=32",
+        "model.encoder.num_latents=8", "model.encoder.num_layers=0",
+    )
+]  # fmt: skip
+
+
+def _train_cmd(workdir, *extra):
+    return [
+        sys.executable, "-m", "sato_jax.train", "--config", "configs/tiny.yaml", "--workdir", str(workdir),
+        "--no-tensorboard", "--no-progress",
+        "--set", "train.steps=16", "--set", "train.log_every=1", "--set", "checkpoint.every=2",
+        "--set", "checkpoint.keep=3", "--set", "data.window=128", "--set", "data.num_points=256",
+        "--set", "train.batch_size=2", *SMALL_MODEL, *extra,
+    ]  # fmt: skip
+
+
+def _losses(workdir) -> list[tuple[int, float]]:
+    path = os.path.join(workdir, "metrics.jsonl")
+    if not os.path.exists(path):
+        return []
+    rows = []
+    for line in open(path):
+        if line.endswith("\n"):
+            record = json.loads(line)
+            if "loss" in record:
+                rows.append((record["step"], record["loss"]))
+    return rows
+
+
+def _wait_for_step(proc, workdir, step, timeout=300):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(s >= step for s, _ in _losses(workdir)):
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"training exited early ({proc.returncode}): {proc.stdout.read()}")
+        time.sleep(0.05)
+    raise AssertionError(f"step {step} not reached in {timeout} s")
+
+
+@pytest.mark.slow
+def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp_path):
+    env = {
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]),
+    }
+    run = dict(cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    full_dir, cut_dir = tmp_path / "full", tmp_path / "cut"
+    full = subprocess.Popen(_train_cmd(full_dir), **run)
+
+    # 1) SIGTERM (preemption): saves at the end of the current step and exits 0.
+    cut = subprocess.Popen(_train_cmd(cut_dir), **run)
+    _wait_for_step(cut, cut_dir, 3)
+    cut.send_signal(signal.SIGTERM)
+    out, _ = cut.communicate(timeout=300)
+    assert cut.returncode == 0, out
+    stopped_at = int(re.search(r"stopped by SIGTERM after step (\d+); checkpoint saved", out).group(1))
+
+    # 2) --resume, then SIGKILL mid-run: no chance to save; an async save may be half written.
+    resumed = subprocess.Popen(_train_cmd(cut_dir, "--resume"), **run)
+    _wait_for_step(resumed, cut_dir, stopped_at + 4)
+    resumed.send_signal(signal.SIGKILL)
+    out, _ = resumed.communicate(timeout=60)
+    assert f"resumed from {cut_dir / 'checkpoints'} at step {stopped_at}" in out
+    complete = max(int(d) for d in os.listdir(cut_dir / "checkpoints") if d.isdigit())
+    assert complete >= stopped_at
+
+    # 3) --resume again: continues from the last complete checkpoint and finishes.
+    final = subprocess.run(_train_cmd(cut_dir, "--resume"), timeout=300, **{k: v for k, v in run.items()})
+    assert final.returncode == 0, final.stdout
+    assert f"at step {complete}" in final.stdout
+
+    out, _ = full.communicate(timeout=300)
+    assert full.returncode == 0, out
+    reference = dict(_losses(full_dir))
+    assert sorted(reference) == list(range(1, 17))
+    cut_rows = _losses(cut_dir)
+    assert {s for s, _ in cut_rows} == set(range(1, 17))
+    for step, loss in cut_rows:  # every step, including those run twice, bit-identical
+        assert loss == reference[step], (step, loss, reference[step])
