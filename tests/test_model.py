@@ -222,3 +222,17 @@ def test_bad_inputs_raise_clear_errors(base_model):
         apply(params, tokens.at[0, 0].set(cfg.vocab_size), points)
     with pytest.raises(ValueError, match="batch"):
         apply(params, jnp.concatenate([tokens, tokens]), points)
+
+
+def test_remat_gives_the_same_gradients():
+    cfg = small_cfg([1, 1, 1], [3], "model.encoder.num_layers=1")
+    cfg_remat = small_cfg([1, 1, 1], [3], "model.encoder.num_layers=1", "model.remat=true")
+    params = quick_params(cfg)
+    tokens, points = random_inputs(1, 7)
+
+    def grads(c):
+        apply = model_lib.create(c)[1]
+        return jax.jit(jax.grad(lambda p: apply(p, tokens, points)[..., : vocab.VOCAB_SIZE].sum()))(params)
+
+    for a, b in zip(jax.tree.leaves(grads(cfg)), jax.tree.leaves(grads(cfg_remat))):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)

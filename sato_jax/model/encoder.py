@@ -61,6 +61,7 @@ class PointEncoder(nn.Module):
     cfg: EncoderConfig
     dtype: jnp.dtype = jnp.float32
     param_dtype: jnp.dtype = jnp.float32
+    remat: bool = False  # rematerialise each block in the backward pass (cfg.model.remat)
 
     @nn.compact
     def __call__(self, points: jax.Array) -> jax.Array:
@@ -93,11 +94,12 @@ class PointEncoder(nn.Module):
         else:  # fps
             idx = farthest_point_indices(points[..., :3], cfg.num_latents)
             queries = jnp.take_along_axis(x, idx[..., None], axis=1)
-        h = EncoderBlock(
+        block_cls = nn.remat(EncoderBlock) if self.remat else EncoderBlock
+        h = block_cls(
             cfg.width, cfg.heads, cross=True, mlp=cfg.mlp, mlp_ratio=cfg.mlp_ratio, name="cross", **kw
         )(queries, x)
         for i in range(cfg.num_layers):
-            h = EncoderBlock(
+            h = block_cls(
                 cfg.width,
                 cfg.heads,
                 cross=False,

@@ -38,7 +38,10 @@ class SatoModel(nn.Module):
     def setup(self):
         cfg = self.cfg
         self.encoder = PointEncoder(
-            cfg.encoder, dtype=dtype_of(cfg.compute_dtype), param_dtype=dtype_of(cfg.param_dtype)
+            cfg.encoder,
+            dtype=dtype_of(cfg.compute_dtype),
+            param_dtype=dtype_of(cfg.param_dtype),
+            remat=cfg.remat,
         )
         self.decoder = HourglassDecoder(cfg, cond_width=cfg.encoder.width)
 
