@@ -14,6 +14,7 @@ from typing import Any
 import grain
 import jax
 import orbax.checkpoint as ocp
+from etils import epath
 
 from sato_jax.training.config import CheckpointConfig
 
@@ -66,11 +67,12 @@ class IteratorStateRestorer:
 
 
 def make_checkpoint_manager(directory: str, cfg: CheckpointConfig) -> ocp.CheckpointManager:
-    """Keep-``cfg.keep``, optionally async manager under ``directory`` (created if missing)."""
+    """Keep-``cfg.keep``, optionally async manager under ``directory`` (created if missing; local or gs://)."""
     options = ocp.CheckpointManagerOptions(
         max_to_keep=cfg.keep, enable_async_checkpointing=cfg.async_save, create=True
     )
-    return ocp.CheckpointManager(os.path.abspath(directory), options=options)
+    directory = directory if "://" in directory else os.path.abspath(directory)
+    return ocp.CheckpointManager(epath.Path(directory), options=options)
 
 
 def save_checkpoint(
@@ -100,19 +102,18 @@ def restore_checkpoint(
     return restored[STATE_ITEM], int(step)
 
 
-def _resolve_state_dir(path: str) -> str:
-    """``path`` may be a workdir, its ``checkpoints`` dir, or one step dir; → the step's ``state`` dir."""
-    path = os.path.abspath(path)
-    for candidate in (os.path.join(path, STATE_ITEM),):
-        if os.path.isdir(candidate):
-            return candidate
-    root = os.path.join(path, "checkpoints") if os.path.isdir(os.path.join(path, "checkpoints")) else path
-    if not os.path.isdir(root):
+def _resolve_state_dir(path: str) -> epath.Path:
+    """``path`` (local or gs://) may be a workdir, its ``checkpoints`` dir, or one step dir; → the step's ``state`` dir."""
+    path = epath.Path(path)
+    if (path / STATE_ITEM).is_dir():
+        return path / STATE_ITEM
+    root = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    if not root.is_dir():
         raise CheckpointNotFoundError(f"train.init_from: {path} does not exist")
     steps = ocp.utils.checkpoint_steps(root)
     if not steps:
         raise CheckpointNotFoundError(f"train.init_from: no complete checkpoint under {path}")
-    return os.path.join(root, str(max(steps)), STATE_ITEM)
+    return root / str(max(steps)) / STATE_ITEM
 
 
 def load_params(path: str, abstract_params: Any) -> Any:

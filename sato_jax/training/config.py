@@ -47,8 +47,9 @@ class TrainConfig:
 
 @dataclasses.dataclass
 class CheckpointConfig:
-    """Orbax checkpoints under ``WORKDIR/checkpoints``."""
+    """Orbax checkpoints, under ``WORKDIR/checkpoints`` unless ``dir`` is set."""
 
+    dir: str = ""  # e.g. gs://bucket/run/checkpoints: multi-host jobs need a path every host can write
     every: int = 100  # save every N steps (0 = only at the end and on SIGTERM/SIGINT)
     keep: int = 3  # keep the newest N checkpoints
     async_save: bool = True  # write in a background thread while training continues

@@ -137,6 +137,8 @@ def run_training(
 ) -> TrainSummary:
     """Train ``cfg.train.steps`` steps in ``workdir`` (metrics.jsonl, tensorboard/, checkpoints/, config.yaml).
 
+    Checkpoints go to ``cfg.checkpoint.dir`` when set (any path Orbax can write, e.g. gs://).
+
     ``resume=True`` continues from the newest complete checkpoint (bit-exact on the same topology);
     without a checkpoint it starts at step 0. Without ``resume`` an existing checkpoint is an error.
     ``stop``: a :class:`StopRequest` (installed signal handlers); when requested the loop saves and returns.
@@ -147,7 +149,8 @@ def run_training(
     mesh = build_device_mesh(cfg.mesh, devices)
     _check_batch_layout(cfg, mesh)
 
-    manager = checkpointing.make_checkpoint_manager(os.path.join(workdir, "checkpoints"), cfg.checkpoint)
+    checkpoint_dir = cfg.checkpoint.dir or os.path.join(workdir, "checkpoints")
+    manager = checkpointing.make_checkpoint_manager(checkpoint_dir, cfg.checkpoint)
     latest = manager.latest_step()
     if latest is not None and not resume:
         manager.close()

@@ -1,0 +1,207 @@
+"""Train-step benchmark: tokens/s and model-FLOPs utilization (MFU) against the measured matmul peak.
+
+    python -m benchmarks.train [--configs tiny small] [--steps 5] [--batch B] [--window W]
+                               [--points P] [--devices 1 8]
+
+Prints one JSON object per line:
+
+* ``{"name": "matmul_peak", "peak_flops_per_s", ...}``: the best float32 [N, N] @ [N, N] rate of
+  this process (2·N³ FLOPs per product), measured right before the train steps.
+* per config and device count, ``{"name": "train_step", "config", "devices", "tokens_per_s",
+  "step_time_s", "model_flops_per_step", "hardware_flops_per_step", "peak_flops_per_s", "mfu", ...}``.
+
+FLOPs formula: ``model_flops_per_step = 3 × F_fwd``, where ``F_fwd`` is XLA's FLOP count
+(``compiled.cost_analysis()["flops"]``: 2·m·n·k per matmul plus one per element-wise op) of the
+model's forward pass on the step's batch [B, W] tokens and [B, P, 6] points; the backward pass
+is counted as twice the forward (the usual 6·N·T convention, generalized to attention, the
+hourglass's shortened levels and the encoder). ``hardware_flops_per_step`` is XLA's count for the
+whole compiled train step (backward, AdamW and any rematerialization included).
+``mfu = model_flops_per_step / step_time_s / peak_flops_per_s``.
+
+Step time is the median of ``--steps`` timed runs of the AOT-compiled, state-donating train step
+(the same jitted step as ``python -m sato_jax.train``) on one fixed synthetic batch, after one
+untimed run. Device counts other than the current process's run in a subprocess with
+``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (data parallel, mesh data=N). The CPU is
+shared with other work: figures on a loaded machine are noisy lower bounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+
+def measure_matmul_peak(n: int = 2048, repeats: int = 10) -> dict:
+    """Best float32 matmul FLOP/s of this process (XLA:CPU uses all of its threads)."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+    matmul = jax.jit(lambda x, y: x @ y)
+    matmul(a, b).block_until_ready()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        matmul(a, b).block_until_ready()
+        best = min(best, time.perf_counter() - t0)
+    return {"name": "matmul_peak", "n": n, "best_s": best, "peak_flops_per_s": 2 * n**3 / best}
+
+
+def _flops(compiled) -> float:
+    analysis = compiled.cost_analysis()
+    if isinstance(analysis, list):  # older JAX: one dict per computation
+        analysis = analysis[0]
+    return float(analysis.get("flops", float("nan")))
+
+
+def bench_config(config: str, steps: int, batch: int | None, window: int | None, points: int | None) -> dict:
+    """Time the real train step of ``configs/<config>.yaml`` on all devices of this process."""
+    import jax
+    import numpy as np
+
+    from sato_jax.config import load_config
+    from sato_jax.training.device_mesh import build_device_mesh
+    from sato_jax.training.loop import sato_model_parts
+    from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
+    from sato_jax.training.sharding import batch_sharding, init_sharded_state, replicated
+    from sato_jax.training.train_step import make_init_state, make_train_step
+
+    overrides = ["mesh.data=-1", "mesh.fsdp=1", "mesh.tensor=1"]
+    if batch:
+        overrides.append(f"train.batch_size={batch}")
+    if window:
+        overrides += [f"data.window={window}", f"model.window={window}"]
+    if points:
+        overrides.append(f"data.num_points={points}")
+    cfg = load_config(os.path.join("configs", f"{config}.yaml"), overrides)
+    mesh = build_device_mesh(cfg.mesh)
+    b, w, p = cfg.train.batch_size, cfg.data.window, cfg.data.num_points
+    if b % jax.device_count():
+        b = jax.device_count() * max(1, b // jax.device_count())
+    parts = sato_model_parts(cfg.model, mesh)
+    optimizer = make_optimizer(cfg.train)
+    rng = np.random.default_rng(0)
+    tokens = rng.integers(0, 4800, (b, w + 1)).astype(np.int32)
+    host = {
+        "inputs": tokens[:, :-1],
+        "targets": tokens[:, 1:],
+        "loss_mask": np.ones((b, w), bool),
+        "points": rng.normal(size=(b, p, 6)).astype(np.float32),
+    }
+    with jax.set_mesh(mesh):
+        init_fn = make_init_state(parts.init, optimizer, w, p)
+        state, shardings, _ = init_sharded_state(
+            init_fn, parts.param_shardings, optimizer, mesh, cfg.train.seed
+        )
+        data_sh = batch_sharding(mesh)
+        batch_arrays = {k: jax.device_put(v, data_sh) for k, v in host.items()}
+        step = jax.jit(
+            make_train_step(parts.apply, optimizer, make_lr_schedule(cfg.train), cfg.train.grad_accum, mesh),
+            in_shardings=(shardings, data_sh),
+            out_shardings=(shardings, replicated(mesh)),
+            donate_argnums=(0,),
+        )
+        t0 = time.perf_counter()
+        compiled = step.lower(state, batch_arrays).compile()
+        compile_s = time.perf_counter() - t0
+        forward = (
+            jax.jit(parts.apply, in_shardings=(shardings["params"], data_sh, data_sh))
+            .lower(state["params"], batch_arrays["inputs"], batch_arrays["points"])
+            .compile()
+        )
+        state, metrics = compiled(state, batch_arrays)  # untimed warm-up
+        jax.block_until_ready(metrics)
+        times = []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            state, metrics = compiled(state, batch_arrays)
+            jax.block_until_ready((state, metrics))
+            times.append(time.perf_counter() - t0)
+    params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(state["params"]))
+    step_time = statistics.median(times)
+    return {
+        "config": config,
+        "devices": jax.device_count(),
+        "batch": b,
+        "window": w,
+        "num_points": p,
+        "params": params,
+        "compile_s": compile_s,
+        "step_time_s": step_time,
+        "step_time_min_s": min(times),
+        "tokens_per_s": b * w / step_time,
+        "model_flops_per_step": 3 * _flops(forward),
+        "hardware_flops_per_step": _flops(compiled),
+        "loss": float(metrics["loss"]),
+    }
+
+
+def run_worker(args) -> None:
+    """Peak, then each config, in this process; one JSON line each."""
+    peak = measure_matmul_peak()
+    print(json.dumps({**peak, "devices": _device_count()}), flush=True)
+    for config in args.configs:
+        row = bench_config(config, args.steps, args.batch, args.window, args.points)
+        mfu = row["model_flops_per_step"] / row["step_time_s"] / peak["peak_flops_per_s"]
+        print(
+            json.dumps(
+                {"name": "train_step", **row, "peak_flops_per_s": peak["peak_flops_per_s"], "mfu": mfu}
+            ),
+            flush=True,
+        )
+
+
+def _device_count() -> int:
+    import jax
+
+    return jax.device_count()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.train",
+        description="Train-step tokens/s and MFU vs the measured matmul peak (one JSON object per line).",
+    )
+    parser.add_argument("--configs", nargs="+", default=["tiny", "small"], help="config names under configs/")
+    parser.add_argument("--steps", type=int, default=5, help="timed steps per config (median reported)")
+    parser.add_argument("--batch", type=int, default=None, help="global batch (default: the config's)")
+    parser.add_argument("--window", type=int, default=None, help="tokens per example (default: the config's)")
+    parser.add_argument("--points", type=int, default=None, help="condition points (default: the config's)")
+    parser.add_argument(
+        "--devices",
+        type=int,
+        nargs="+",
+        default=[1, 8],
+        help="forced CPU device counts to compare (each in its own subprocess)",
+    )
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        run_worker(args)
+        return 0
+    passthrough = ["--configs", *args.configs, "--steps", str(args.steps)]
+    for flag, value in (("--batch", args.batch), ("--window", args.window), ("--points", args.points)):
+        if value:
+            passthrough += [flag, str(value)]
+    for devices in args.devices:
+        env = {
+            **os.environ,
+            "JAX_PLATFORMS": "cpu",
+            "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices} {os.environ.get('XLA_FLAGS', '')}",
+        }
+        proc = subprocess.run(
+            [sys.executable, "-m", "benchmarks.train", "--worker", *passthrough], env=env, text=True
+        )
+        if proc.returncode:
+            return proc.returncode
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# Train on a Cloud TPU VM slice (e.g. v5p-64): create it (or reuse it), copy this checkout to every
+# worker, install the requirements with TPU JAX, and run the trainer on all workers at once.
+# jax.distributed.initialize() finds the other workers by itself on a TPU slice.
+#
+#   TPU_NAME=sato-v5p ZONE=us-east5-a CKPT_DIR=gs://my-bucket/stage1 \
+#     launch/tpu_pod.sh configs/stage1_tri.yaml [--set key=value ...]
+#
+# Variables (required): TPU_NAME, ZONE, CKPT_DIR (a gs:// path: every worker writes its checkpoint shards there).
+# Optional: PROJECT (default: gcloud's), ACCELERATOR_TYPE (v5p-64), RUNTIME_VERSION (v2-alpha-tpuv5),
+#   SPOT=1 (spot capacity; preempted jobs resume with the same command), REMOTE_DIR (~/sato_jax),
+#   WORKDIR (logs on worker 0, default runs/<config name>), SKIP_INSTALL=1 (code copy only),
+#   JAX_TPU_PACKAGE (default "jax[tpu]").
+# Every run passes --resume: re-running the same command after a preemption continues the job.
+set -euo pipefail
+
+if [[ $# -lt 1 ]]; then
+  echo "usage: TPU_NAME=... ZONE=... CKPT_DIR=gs://... $0 CONFIG.yaml [train args...]" >&2
+  exit 2
+fi
+CONFIG=$1
+shift
+: "${TPU_NAME:?set TPU_NAME (the TPU VM name)}"
+: "${ZONE:?set ZONE (e.g. us-east5-a)}"
+: "${CKPT_DIR:?set CKPT_DIR to a gs:// path all workers can write}"
+PROJECT=${PROJECT:-$(gcloud config get-value project 2>/dev/null)}
+ACCELERATOR_TYPE=${ACCELERATOR_TYPE:-v5p-64}
+RUNTIME_VERSION=${RUNTIME_VERSION:-v2-alpha-tpuv5}
+REMOTE_DIR=${REMOTE_DIR:-sato_jax}
+JAX_TPU_PACKAGE=${JAX_TPU_PACKAGE:-jax[tpu]}
+WORKDIR_ARG=()
+if [[ -n "${WORKDIR:-}" ]]; then WORKDIR_ARG=(--workdir "$WORKDIR"); fi
+TPU=(gcloud compute tpus tpu-vm --project "$PROJECT" --zone "$ZONE")
+
+cd "$(dirname "$0")/.."
+
+if ! "${TPU[@]}" describe "$TPU_NAME" >/dev/null 2>&1; then
+  echo "creating $ACCELERATOR_TYPE slice $TPU_NAME in $ZONE" >&2
+  "${TPU[@]}" create "$TPU_NAME" --accelerator-type "$ACCELERATOR_TYPE" --version "$RUNTIME_VERSION" \
+    ${SPOT:+--spot}
+else
+  echo "reusing TPU VM $TPU_NAME" >&2
+fi
+
+# Copy the tracked files of this checkout (not runs/ or caches) to every worker.
+archive=$(mktemp -t sato_jax.XXXXXX.tgz)
+trap 'rm -f "$archive"' EXIT
+git ls-files -z | tar --null -czf "$archive" -T -
+"${TPU[@]}" scp "$archive" "$TPU_NAME":sato_jax.tgz --worker=all
+setup="mkdir -p $REMOTE_DIR && tar -xzf sato_jax.tgz -C $REMOTE_DIR"
+if [[ -z "${SKIP_INSTALL:-}" ]]; then
+  setup+=" && cd $REMOTE_DIR && python3 -m pip install -q -U -r requirements.txt '$JAX_TPU_PACKAGE'"
+fi
+"${TPU[@]}" ssh "$TPU_NAME" --worker=all --command "$setup"
+
+# Quote the train args for the remote shell.
+train_args=$(printf ' %q' --config "$CONFIG" --distributed on --resume --no-progress \
+  --set "checkpoint.dir=$CKPT_DIR" "${WORKDIR_ARG[@]}" "$@")
+"${TPU[@]}" ssh "$TPU_NAME" --worker=all --command "cd $REMOTE_DIR && python3 -m sato_jax.train$train_args"
