@@ -24,6 +24,7 @@ from typing import Any, NamedTuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.encoder import PointEncoder
@@ -85,7 +86,8 @@ def _check_token_range(tokens: Any, vocab_size: int) -> None:
     """Out-of-range ids would silently gather a clamped row; refuse them when values are known."""
     if isinstance(tokens, jax.core.Tracer):
         return
-    lo, hi = int(jnp.min(tokens)), int(jnp.max(tokens))
+    values = np.asarray(tokens)  # host-side: never staged into an enclosing trace
+    lo, hi = int(values.min()), int(values.max())
     if lo < 0 or hi >= vocab_size:
         raise ValueError(f"tokens must lie in [0, {vocab_size}), got values in [{lo}, {hi}]")
 
