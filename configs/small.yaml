@@ -1,4 +1,4 @@
-# Small: the paper's hourglass shape (two shortenings by 3) at width 256, ~18M parameters.
+# Small: the paper's hourglass shape (two shortenings by 3) at width 256, 21.7M parameters.
 # A single-GPU / quick experiment size, and the sampler benchmark's "small" model.
 name: small
 model:
