@@ -20,7 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sato_jax.train",
         description="Train SATO (Strips as Tokens) from a YAML config.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="Writes WORKDIR/config.yaml (resolved config), metrics.jsonl (one JSON object per logged step), "
+        "tensorboard/ and checkpoints/. SIGTERM/SIGINT save a checkpoint and stop; rerun with --resume. "
+        "Exit status: 0 done or stopped cleanly, 2 bad config/arguments, 3 training diverged (NaN/Inf).",
     )
     parser.add_argument("--config", required=True, help="YAML config file (e.g. configs/tiny.yaml)")
     parser.add_argument(
@@ -45,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("auto", "on", "off"),
         default="auto",
         help="call jax.distributed.initialize: auto = when a coordinator address is given; on = always "
-        "(address auto-detected on TPU pods / SLURM when not given); off = single process",
+        "(address auto-detected on TPU pods / SLURM when not given); off = single process (default: auto)",
     )
     dist.add_argument(
         "--coordinator-address",
