@@ -11,10 +11,11 @@ cached pass computes exactly what the full forward computes (see ``sato_jax.mode
 * :meth:`decode_step` — ``(params, cache, token [B], phase) -> (logits [B, V], cache)``: one outer
   token. ``phase = position % prod(k)`` is a *static* int that fixes which depths run (depth d
   runs when ``phase % P_d == 0``), so a super-step of prod(k) tokens is a fixed program and the
-  sampler scans over super-steps with no data-dependent branch. ``phase=None`` dispatches on the
-  cache's position with ``lax.switch`` (a convenience for callers outside the static schedule).
-* :meth:`forced_logits` — teacher-forced logits of a whole sequence through prefill + steps (tests,
-  benchmarks).
+  sampler scans over super-steps with no data-dependent branch.
+* :meth:`forced_logits` — teacher-forced logits of a whole sequence through prefill + the static
+  step schedule (tests, benchmarks).
+
+Each method has a jitted twin ``jit_<name>`` (``spec``/``phase``/``prompt_len`` static).
 """
 
 from __future__ import annotations
@@ -161,6 +162,9 @@ class CachedDecoder:
         object.__setattr__(self, "jit_start", jax.jit(self.start, static_argnames=("spec",)))
         object.__setattr__(self, "jit_prefill", jax.jit(self.prefill, static_argnames=("spec",)))
         object.__setattr__(self, "jit_step", jax.jit(self.decode_step, static_argnames=("spec", "phase")))
+        object.__setattr__(
+            self, "jit_forced_logits", jax.jit(self.forced_logits, static_argnames=("spec", "prompt_len"))
+        )
 
     def start(self, params, points: jax.Array, spec: CacheSpec) -> dict:
         """points [B, P, 6] float32 → an empty cache with the condition's cross-attention K/V."""
@@ -179,33 +183,51 @@ class CachedDecoder:
             {"params": params}, spec, cache, prompt.astype(jnp.int32), method=_prefill_method
         )
 
-    def decode_step(self, params, cache: dict, token: jax.Array, spec: CacheSpec, phase: int | None = None):
+    def decode_step(self, params, cache: dict, token: jax.Array, spec: CacheSpec, phase: int):
         """token [B] int32 at outer position ``cache["position"]`` → (logits [B, V] f32, cache).
 
-        ``phase`` must equal ``position % spec.superstep`` (static); None = dispatch at run time.
+        ``phase`` (a static int) must equal ``position % spec.superstep``: it selects which depths
+        advance, so the step compiles to a fixed program (the caller keeps the schedule).
         """
-        if phase is None:
-
-            def branch(r):
-                return lambda c, t: self.decode_step(params, c, t, spec, r)
-
-            index = cache["position"] % spec.superstep
-            return jax.lax.switch(index, [branch(r) for r in range(spec.superstep)], cache, token)
         return self.module.apply(
             {"params": params}, spec, int(phase), cache, token.astype(jnp.int32), method=_step_method
         )
 
     def forced_logits(
         self, params, points: jax.Array, tokens: jax.Array, spec: CacheSpec, prompt_len: int = 1
-    ):
-        """Teacher-forced logits of tokens [B, L] via prefill of ``prompt_len`` tokens, then one step each.
+    ) -> tuple[jax.Array, dict]:
+        """Teacher-forced logits of tokens [B, L]: prefill ``prompt_len`` tokens, then one step per token.
 
-        Returns (logits [B, L − prompt_len + 1, V] float32 at positions prompt_len−1 .. L−1, cache).
+        The steps run on the sampler's static schedule (a head up to the next super-step boundary,
+        a ``lax.scan`` over whole super-steps, a tail). Returns (logits [B, L − prompt_len + 1, V]
+        float32 at positions prompt_len−1 .. L−1, final cache). Jit it with ``spec`` and
+        ``prompt_len`` static (``self.jit_forced_logits``).
         """
-        cache = self.jit_start(params, points, spec)
-        first, cache = self.jit_prefill(params, cache, tokens[:, :prompt_len], spec)
-        outs = [first]
-        for t in range(prompt_len, tokens.shape[1]):
-            logits, cache = self.jit_step(params, cache, tokens[:, t], spec, t % spec.superstep)
-            outs.append(logits)
-        return jnp.stack(outs, axis=1), cache
+        length, period = tokens.shape[1], spec.superstep
+        cache = self.start(params, points, spec)
+        first, cache = self.prefill(params, cache, tokens[:, :prompt_len], spec)
+        outs = [first[:, None]]
+        t = prompt_len
+        while t < length and t % period:  # head: static phases up to the boundary
+            logits, cache = self.decode_step(params, cache, tokens[:, t], spec, t % period)
+            outs.append(logits[:, None])
+            t += 1
+        whole = (length - t) // period
+        if whole:
+
+            def superstep(c, block):  # block [P, B]
+                got = []
+                for r in range(period):
+                    logits, c = self.decode_step(params, c, block[r], spec, r)
+                    got.append(logits)
+                return c, jnp.stack(got, axis=1)  # [B, P, V]
+
+            blocks = tokens[:, t : t + whole * period].T.reshape(whole, period, -1)
+            cache, got = jax.lax.scan(superstep, cache, blocks)
+            outs.append(jnp.moveaxis(got, 0, 1).reshape(tokens.shape[0], whole * period, -1))
+            t += whole * period
+        while t < length:  # tail
+            logits, cache = self.decode_step(params, cache, tokens[:, t], spec, t % period)
+            outs.append(logits[:, None])
+            t += 1
+        return jnp.concatenate(outs, axis=1), cache

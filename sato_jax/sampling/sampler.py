@@ -218,6 +218,7 @@ class Sampler:
         use_grammar: bool = True,
         stop_when_done: bool = True,
         progress: bool = False,
+        compiler_options: dict | None = None,
     ) -> Generation:
         """Sample token sequences conditioned on ``points``.
 
@@ -228,7 +229,9 @@ class Sampler:
         random streams (see the module docstring); uv: allow UV-island markers (C1uv) — the first
         strip then opens an island; sliding_window: see :func:`make_cache_spec`; chunk_tokens:
         tokens per jitted chunk (rounded up to a multiple of prod(k)); use_grammar=False samples any
-        real id except BOS/PAD; stop_when_done=False runs all ``max_tokens`` steps (benchmarks).
+        real id except BOS/PAD; stop_when_done=False runs all ``max_tokens`` steps (benchmarks); compiler_options: XLA
+        options for the loop's compilation (e.g. ``{"xla_backend_optimization_level": 0}`` compiles
+        faster for short runs).
         """
         points = jnp.asarray(points, jnp.float32)
         if points.ndim != 3 or points.shape[-1] != 6:
@@ -255,13 +258,20 @@ class Sampler:
         keys = row_keys(seed, batch, first_row)
         use_filters = bool((np.asarray(sp.top_k) > 0).any() or (np.asarray(sp.top_p) < 1).any())
         static = dict(spec=spec, uv=bool(uv), use_filters=use_filters, use_grammar=bool(use_grammar))
+        options = dict(compiler_options or {})
 
         t0 = time.perf_counter()
         state = self._begin(params, points, jnp.asarray(prompt), gstate, spec=spec)
         head = tuple(range(prompt_len % superstep, superstep)) if prompt_len % superstep else ()
         body = tuple(range(superstep))
-        run_head = self._compiled(params, state, keys, sp, phases=head, repeats=1, **static) if head else None
-        run_body = self._compiled(params, state, keys, sp, phases=body, repeats=chunk // superstep, **static)
+        run_head = (
+            self._compiled(params, state, keys, sp, options, phases=head, repeats=1, **static)
+            if head
+            else None
+        )
+        run_body = self._compiled(
+            params, state, keys, sp, options, phases=body, repeats=chunk // superstep, **static
+        )
         jax.block_until_ready(state)
         compile_seconds = time.perf_counter() - t0
 
@@ -289,9 +299,9 @@ class Sampler:
         out = np.where(valid, out, vocab.PAD).astype(np.int32)
         return Generation(out, lengths, ended, steps, seconds, compile_seconds, prompt_len)
 
-    def _compiled(self, params, state, keys, sp, **static):
+    def _compiled(self, params, state, keys, sp, options, **static):
         """AOT-compile one run (so timings exclude compilation)."""
-        return self._run.lower(params, state, keys, sp, **static).compile()
+        return self._run.lower(params, state, keys, sp, **static).compile(options or None)
 
     @staticmethod
     def _check_prompt(prompt, batch: int) -> np.ndarray:
