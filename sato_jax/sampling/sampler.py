@@ -71,21 +71,40 @@ def sampling_params(batch: int, *, temperature=DEFAULT_TEMPERATURE, top_k=0, top
     return SamplingParams(*(jnp.asarray(a) for a in (temp, k, p, m)))
 
 
-def filter_logits(scaled: jax.Array, top_k: jax.Array, top_p: jax.Array) -> jax.Array:
-    """Top-k then top-p (nucleus) filtering of temperature-scaled logits [B, V] (−inf = masked).
+FILTER_BISECTION_STEPS = 32  # float32 thresholds to within a few ulps of their range
 
-    top_k [B] int32 (0 = off), top_p [B] float32 (1 = off). Ties at a threshold are all kept.
+
+def _bisect_threshold(scaled: jax.Array, keep_enough) -> jax.Array:
+    """Largest logit threshold τ [B] with ``keep_enough(scaled >= τ)`` still true, by bisection.
+
+    ``keep_enough(mask [B, V]) -> [B] bool`` must be monotone (true for lower thresholds). XLA's CPU
+    sort is slow (≈1.7 ms per 4864-entry row), 32 masked reductions are much cheaper.
     """
-    ordered = -jnp.sort(-scaled, axis=-1)  # descending
-    vocab_size = scaled.shape[-1]
-    kth = jnp.take_along_axis(ordered, jnp.clip(top_k - 1, 0, vocab_size - 1)[:, None], axis=1)[:, 0]
-    thr_k = jnp.where(top_k > 0, kth, -jnp.inf)
-    probs = jax.nn.softmax(ordered, axis=-1)
-    before = jnp.cumsum(probs, axis=-1) - probs  # mass strictly above each sorted entry
-    count = jnp.maximum(jnp.sum(before < top_p[:, None], axis=-1), 1)
-    nth = jnp.take_along_axis(ordered, (count - 1)[:, None], axis=1)[:, 0]
-    thr_p = jnp.where(top_p < 1.0, nth, -jnp.inf)
-    return jnp.where(scaled >= jnp.maximum(thr_k, thr_p)[:, None], scaled, -jnp.inf)
+    finite = jnp.isfinite(scaled)
+    lo = jnp.min(jnp.where(finite, scaled, jnp.inf), axis=-1)
+    hi = jnp.max(jnp.where(finite, scaled, -jnp.inf), axis=-1)
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = lo + (hi - lo) / 2
+        ok = keep_enough(scaled >= mid[:, None])
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, FILTER_BISECTION_STEPS, body, (lo, hi))
+    return jnp.where(keep_enough(scaled >= hi[:, None]), hi, lo)
+
+
+def filter_logits(scaled: jax.Array, top_k: jax.Array, top_p: jax.Array) -> jax.Array:
+    """Top-k and top-p (nucleus) filtering of temperature-scaled logits [B, V] (−inf = masked).
+
+    top_k [B] int32 (0 = off): keep the k highest; top_p [B] float32 (1 = off): keep the fewest
+    highest-probability tokens whose mass reaches p. Ties at a threshold are all kept.
+    """
+    probs = jax.nn.softmax(scaled, axis=-1)
+    thr_k = _bisect_threshold(scaled, lambda m: jnp.sum(m, axis=-1) >= top_k)
+    thr_p = _bisect_threshold(scaled, lambda m: jnp.sum(jnp.where(m, probs, 0.0), axis=-1) >= top_p)
+    thr = jnp.maximum(jnp.where(top_k > 0, thr_k, -jnp.inf), jnp.where(top_p < 1.0, thr_p, -jnp.inf))
+    return jnp.where(scaled >= thr[:, None], scaled, -jnp.inf)
 
 
 def sample_tokens(
