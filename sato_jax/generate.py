@@ -90,6 +90,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=256,
         help="tokens per jitted chunk between progress updates (default 256)",
     )
+    p.add_argument(
+        "--fast-compile",
+        action="store_true",
+        help="compile the sampling loop with XLA backend optimization level 0: starts faster, steps slower "
+        "(short runs, tests)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -151,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             sliding_window=window,
             chunk_tokens=args.chunk_tokens,
             progress=not args.no_progress,
+            compiler_options={"xla_backend_optimization_level": 0} if args.fast_compile else None,
         )
     except ValueError as err:
         return _fail(str(err))

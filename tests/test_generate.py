@@ -1,0 +1,175 @@
+"""``python -m sato_jax.generate``: checkpoint → point cloud → sampled meshes on disk, clear errors."""
+
+from __future__ import annotations
+
+import os
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import yaml
+
+import sato_jax.model as model_lib
+from sato_jax import generate as generate_cli
+from sato_jax.config import dump_config, load_config
+from sato_jax.data.mesh import Mesh
+from sato_jax.data.mesh_io import load_mesh
+from sato_jax.data.procedural import generate as procedural_mesh
+from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
+from sato_jax.sampling.export import write_mesh
+from sato_jax.training import checkpointing
+
+TINY = [
+    "model.width=32",
+    "model.heads=2",
+    "model.mlp_ratio=2.0",
+    "model.window=64",
+    "model.encoder.width=32",
+    "model.encoder.heads=2",
+    "model.encoder.num_latents=8",
+    "model.encoder.num_layers=0",
+    "model.encoder.mlp_ratio=2.0",
+    "data.num_points=256",
+]
+
+
+def save_workdir(path, overrides=()):
+    cfg = load_config("configs/tiny.yaml", TINY + list(overrides))
+    rng = np.random.default_rng(0)
+    shapes = model_lib.param_shapes(cfg.model)
+    params = jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape) * 0.3, s.dtype), shapes)
+    os.makedirs(path, exist_ok=True)
+    dump_config(cfg, os.path.join(path, "config.yaml"))
+    manager = checkpointing.make_checkpoint_manager(os.path.join(path, "checkpoints"), cfg.checkpoint)
+    checkpointing.save_checkpoint(manager, 7, {"params": params, "step": jnp.asarray(7)}, None)
+    manager.wait_until_finished()
+    return cfg, params
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("run")
+    cfg, params = save_workdir(str(path))
+    return path, cfg, params
+
+
+@pytest.fixture(scope="module")
+def input_mesh(tmp_path_factory):
+    path = tmp_path_factory.mktemp("in") / "box.obj"
+    write_mesh(path, procedural_mesh("rounded_box", 0))
+    return path
+
+
+def test_load_params_for_inference_restores_the_saved_params(workdir):
+    path, cfg, params = workdir
+    got_cfg, got = load_params_for_inference(str(path))
+    assert got_cfg.model == cfg.model
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(got)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_cli_writes_obj_samples_with_island_groups_and_quads(workdir, input_mesh, tmp_path, capsys):
+    out = tmp_path / "gen.obj"
+    argv = ["--checkpoint", str(workdir[0]), "--input", str(input_mesh), "--out", str(out), "--mode", "quad"]
+    argv += [
+        "--uv",
+        "--num-samples",
+        "2",
+        "--max-tokens",
+        "80",
+        "--seed",
+        "1",
+        "--no-progress",
+        "--fast-compile",
+    ]
+    assert generate_cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert re.search(r"generated 2 sequence\(s\): \d+ tokens in [\d.]+ s = [\d.]+ tokens/s", printed)
+    for i in range(2):
+        path = tmp_path / f"gen_{i}.obj"
+        text = path.read_text()
+        faces = int(re.search(rf"{re.escape(str(path))}: (\d+) faces", printed).group(1))
+        assert f"{path}:" in printed and ", 0 discarded" in printed
+        lines = text.splitlines()
+        assert sum(line.startswith("f ") for line in lines) == faces > 0
+        assert any(line.startswith("f ") and len(line.split()) == 5 for line in lines)  # quads kept
+        groups = [int(line.split("_")[1]) for line in lines if line.startswith("g island_")]
+        assert groups == sorted(groups) and groups[0] == 0
+        mesh = load_mesh(path)
+        assert mesh.num_faces == faces and np.abs(mesh.vertices).max() <= 0.5
+
+
+def test_cli_reads_npy_points_and_writes_glb(workdir, tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    xyz = rng.normal(size=(300, 3))
+    cloud = np.concatenate([xyz, xyz / np.linalg.norm(xyz, axis=1, keepdims=True)], axis=1)
+    np.save(tmp_path / "cloud.npy", cloud)
+    out = tmp_path / "gen.glb"
+    argv = ["--checkpoint", str(workdir[0]), "--input", str(tmp_path / "cloud.npy"), "--out", str(out)]
+    assert generate_cli.main(argv + ["--max-tokens", "40", "--no-progress", "--fast-compile"]) == 0
+    faces = int(re.search(r"(\d+) faces", capsys.readouterr().out).group(1))
+    assert load_mesh(out).num_faces == faces > 0  # tri mode (the config's): one GLB triangle per face
+
+
+def test_glb_and_obj_writers_round_trip_through_the_loader(tmp_path):
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.5], [0, 1, 0.25]], np.float64)
+    mesh = Mesh(vertices, np.array([[0, 1, 2, 3]]), np.array([0]))
+    for suffix in (".obj", ".glb", ".ply"):
+        back = load_mesh(write_mesh(tmp_path / f"m{suffix}", mesh))
+        np.testing.assert_allclose(back.vertices, vertices, atol=1e-6)  # Z-up kept through glTF's Y-up
+        assert back.num_faces == (1 if suffix == ".obj" else 2)
+
+
+def test_cli_errors_name_the_problem(workdir, input_mesh, tmp_path, capsys):
+    path = str(workdir[0])
+    bad_cfg = tmp_path / "other"
+    save_workdir(str(bad_cfg))
+    data = yaml.safe_load((bad_cfg / "config.yaml").read_text())
+    data["model"]["width"] = 64
+    (bad_cfg / "config.yaml").write_text(yaml.safe_dump(data))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (tmp_path / "bad.npy").write_bytes(b"not numpy")
+    np.save(tmp_path / "xyz.npy", np.zeros((40, 3)))
+    cases = [
+        (["--checkpoint", str(tmp_path / "nope"), "--input", str(input_mesh)], "does not exist"),
+        (["--checkpoint", str(empty), "--input", str(input_mesh)], "no config.yaml"),
+        (["--checkpoint", str(bad_cfg), "--input", str(input_mesh)], "does not match|could not restore"),
+        (["--checkpoint", path, "--input", str(tmp_path / "missing.obj")], "no such file"),
+        (["--checkpoint", path, "--input", str(tmp_path / "bad.npy")], "not a readable .npy"),
+        (["--checkpoint", path, "--input", str(tmp_path / "xyz.npy")], r"\[P, 6\]"),
+        (["--checkpoint", path, "--input", str(input_mesh), "--step", "3"], "no checkpoint for step 3"),
+    ]
+    for argv, message in cases:
+        assert generate_cli.main(argv + ["--out", str(tmp_path / "o.obj")]) == 2
+        assert re.search(message, capsys.readouterr().err), argv
+    assert generate_cli.main(["--checkpoint", path, "--input", str(input_mesh), "--out", "x.stl"]) == 2
+    assert "unsupported output type" in capsys.readouterr().err
+    with pytest.raises(InferenceCheckpointError, match="no complete checkpoint"):
+        os.makedirs(empty / "checkpoints")
+        (empty / "config.yaml").write_text((workdir[0] / "config.yaml").read_text())
+        load_params_for_inference(str(empty))
+
+
+def test_help_explains_every_flag(capsys):
+    with pytest.raises(SystemExit):
+        generate_cli.main(["--help"])
+    text = capsys.readouterr().out
+    for flag in (
+        "--checkpoint",
+        "--input",
+        "--out",
+        "--mode",
+        "--num-samples",
+        "--temperature",
+        "--top-p",
+        "--top-k",
+        "--seed",
+        "--max-tokens",
+        "--uv",
+        "--window",
+        "--fast-compile",
+    ):
+        assert flag in text
