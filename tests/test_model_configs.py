@@ -53,6 +53,8 @@ def test_config_validation_names_the_bad_model_key():
         load_config(None, ["model.levels=[1, 1]", "model.shortening=[3]"])
     with pytest.raises(ConfigError, match="heads"):
         load_config(None, ["model.width=30", "model.heads=4"])
+    with pytest.raises(ConfigError, match="cudnn"):
+        load_config(None, ["model.attention_impl=cudnn", "model.compute_dtype=float32"])
     with pytest.raises(ConfigError, match="max_input_points"):
         load_config(None, ["model.encoder.max_input_points=8", "model.encoder.num_latents=16"])
 

@@ -62,6 +62,9 @@ class ModelConfig:
     compute_dtype: Literal["float32", "bfloat16"] = "float32"
     param_dtype: Literal["float32", "bfloat16"] = "float32"
     remat: bool = False
+    # jax.nn.dot_product_attention backend of the full (training) pass: "xla" materialises the
+    # [L, L] scores; "cudnn" (NVIDIA GPU, bfloat16 compute) is a fused flash attention.
+    attention_impl: Literal["xla", "cudnn"] = "xla"
     encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
 
     def validate(self):
@@ -79,5 +82,7 @@ class ModelConfig:
             raise ValueError(f"levels must be >= 0 blocks each, got {self.levels}")
         if self.mlp_ratio <= 0:
             raise ValueError(f"mlp_ratio must be > 0, got {self.mlp_ratio}")
+        if self.attention_impl == "cudnn" and self.compute_dtype != "bfloat16":
+            raise ValueError("attention_impl=cudnn needs compute_dtype=bfloat16")
         if self.vocab_size < vocab.VOCAB_SIZE:
             raise ValueError(f"vocab_size={self.vocab_size} < {vocab.VOCAB_SIZE} real token ids")

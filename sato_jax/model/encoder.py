@@ -62,6 +62,7 @@ class PointEncoder(nn.Module):
     dtype: jnp.dtype = jnp.float32
     param_dtype: jnp.dtype = jnp.float32
     remat: bool = False  # rematerialise each block in the backward pass (cfg.model.remat)
+    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
 
     @nn.compact
     def __call__(self, points: jax.Array) -> jax.Array:
@@ -96,7 +97,14 @@ class PointEncoder(nn.Module):
             queries = jnp.take_along_axis(x, idx[..., None], axis=1)
         block_cls = nn.remat(EncoderBlock) if self.remat else EncoderBlock
         h = block_cls(
-            cfg.width, cfg.heads, cross=True, mlp=cfg.mlp, mlp_ratio=cfg.mlp_ratio, name="cross", **kw
+            cfg.width,
+            cfg.heads,
+            cross=True,
+            mlp=cfg.mlp,
+            mlp_ratio=cfg.mlp_ratio,
+            name="cross",
+            attention_impl=self.attention_impl,
+            **kw,
         )(queries, x)
         for i in range(cfg.num_layers):
             h = block_cls(
@@ -106,6 +114,7 @@ class PointEncoder(nn.Module):
                 mlp=cfg.mlp,
                 mlp_ratio=cfg.mlp_ratio,
                 name=f"layer{i}",
+                attention_impl=self.attention_impl,
                 **kw,
             )(h)
         return RMSNorm(name="out_norm", **kw)(h)

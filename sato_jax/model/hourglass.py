@@ -148,6 +148,7 @@ class HourglassDecoder(nn.Module):
                     cfg.mlp_ratio,
                     cfg.rope_theta,
                     name=f"level{i}_block{j}",
+                    attention_impl=cfg.attention_impl,
                     **kw,
                 )
                 for j in range(n)

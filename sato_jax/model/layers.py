@@ -96,6 +96,7 @@ def attend(
     *,
     causal: bool = True,
     sliding_window: int | None = None,
+    implementation: str | None = None,
 ) -> jax.Array:
     """Scaled dot-product attention.
 
@@ -105,11 +106,18 @@ def attend(
     and ``k_positions`` [B, S] (int32, −1 = empty slot) the mask is computed from positions:
     key visible iff 0 ≤ k_pos ≤ q_pos and q_pos − k_pos < sliding_window — the cached path.
     ``causal=False`` and no positions: full (cross / encoder) attention.
+    ``implementation`` ("xla" / "cudnn" / None = XLA) is passed to ``jax.nn.dot_product_attention``
+    on the position-free paths; cuDNN (GPU, bf16/fp16) never materialises the [T, S] scores.
     """
     if q_positions is None and k_positions is None:
         window = None if sliding_window is None else (int(sliding_window) - 1, 0)
         return jax.nn.dot_product_attention(
-            q, k, v, is_causal=causal, local_window_size=window if causal else None
+            q,
+            k,
+            v,
+            is_causal=causal,
+            local_window_size=window if causal else None,
+            implementation=implementation,
         ).astype(q.dtype)
     if q_positions is None or k_positions is None:
         raise ValueError("attend: give both q_positions and k_positions, or neither")
@@ -159,6 +167,7 @@ class SelfAttention(nn.Module):
     rope_theta: float = 10000.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
+    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
 
     def setup(self):
         head_dim = self.width // self.heads
@@ -210,7 +219,9 @@ class SelfAttention(nn.Module):
         """
         q, k, v = self.project_qkv(x, positions)
         if cache is None:
-            o = attend(q, k, v, causal=self.causal, sliding_window=sliding_window)
+            o = attend(
+                q, k, v, causal=self.causal, sliding_window=sliding_window, implementation=self.attention_impl
+            )
             return self.project_out(o)
         cache = update_kv_cache(cache, k, v, positions)
         o = attend(
@@ -235,6 +246,7 @@ class CrossAttention(nn.Module):
     heads: int
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
+    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
 
     def setup(self):
         head_dim = self.width // self.heads
@@ -272,7 +284,7 @@ class CrossAttention(nn.Module):
         """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D]."""
         k, v = cond if isinstance(cond, tuple) else self.project_kv(cond)
         q = jnp.einsum("btd,dhk->bthk", x.astype(self.dtype), self.q.astype(self.dtype))
-        o = attend(q, k.astype(q.dtype), v.astype(q.dtype), causal=False)
+        o = attend(q, k.astype(q.dtype), v.astype(q.dtype), causal=False, implementation=self.attention_impl)
         return jnp.einsum("bthk,hkd->btd", o, self.out.astype(self.dtype))
 
 
@@ -317,13 +329,17 @@ class DecoderBlock(nn.Module):
     rope_theta: float = 10000.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
+    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
 
     def setup(self):
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        impl = dict(attention_impl=self.attention_impl)
         self.self_norm = RMSNorm(**kw)
-        self.self_attn = SelfAttention(self.width, self.heads, causal=True, rope_theta=self.rope_theta, **kw)
+        self.self_attn = SelfAttention(
+            self.width, self.heads, causal=True, rope_theta=self.rope_theta, **kw, **impl
+        )
         self.cross_norm = RMSNorm(**kw)
-        self.cross_attn = CrossAttention(self.width, self.cond_width, self.heads, **kw)
+        self.cross_attn = CrossAttention(self.width, self.cond_width, self.heads, **kw, **impl)
         self.mlp_norm = RMSNorm(**kw)
         self.mlp_block = Mlp(self.mlp, self.mlp_ratio, **kw)
 
@@ -368,6 +384,7 @@ class EncoderBlock(nn.Module):
     mlp_ratio: float = 4.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
+    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
 
     @nn.compact
     def __call__(self, x: jax.Array, context: jax.Array | None = None) -> jax.Array:
@@ -377,9 +394,20 @@ class EncoderBlock(nn.Module):
         h = RMSNorm(name="attn_norm", **kw)(x)
         if self.cross:
             ctx = RMSNorm(name="context_norm", **kw)(context)
-            x = x + CrossAttention(self.width, self.width, self.heads, name="attn", **kw)(h, ctx)
+            attn = CrossAttention(
+                self.width, self.width, self.heads, name="attn", attention_impl=self.attention_impl, **kw
+            )
+            x = x + attn(h, ctx)
         else:
-            attn = SelfAttention(self.width, self.heads, causal=False, use_rope=False, name="attn", **kw)
+            attn = SelfAttention(
+                self.width,
+                self.heads,
+                causal=False,
+                use_rope=False,
+                name="attn",
+                attention_impl=self.attention_impl,
+                **kw,
+            )
             x = x + attn(h, None)
         x = x + Mlp(self.mlp, self.mlp_ratio, name="mlp", **kw)(RMSNorm(name="mlp_norm", **kw)(x))
         return constrain(x, ("batch", "latents", "embed"))

@@ -43,6 +43,7 @@ class SatoModel(nn.Module):
             dtype=dtype_of(cfg.compute_dtype),
             param_dtype=dtype_of(cfg.param_dtype),
             remat=cfg.remat,
+            attention_impl=cfg.attention_impl,
         )
         self.decoder = HourglassDecoder(cfg, cond_width=cfg.encoder.width)
 
