@@ -173,6 +173,9 @@ class Sampler:
             self, "_run", jax.jit(self._run_impl, static_argnames=static, donate_argnames=("state",))
         )
         object.__setattr__(self, "_begin", jax.jit(self._begin_impl, static_argnames=("spec",)))
+        # AOT executables by (static args, input avals, compiler options): like jit's own cache, so
+        # repeated calls with the same shapes do not recompile (AOT compiles are not cached by JAX).
+        object.__setattr__(self, "_executables", {})
 
     # --- jitted pieces --------------------------------------------------------------------
     def _begin_impl(self, params, points, prompt, grammar, spec: CacheSpec) -> LoopState:
@@ -319,8 +322,13 @@ class Sampler:
         return Generation(out, lengths, ended, steps, seconds, compile_seconds, prompt_len)
 
     def _compiled(self, params, state, keys, sp, options, **static):
-        """AOT-compile one run (so timings exclude compilation)."""
-        return self._run.lower(params, state, keys, sp, **static).compile(options or None)
+        """AOT-compile one run (so timings exclude compilation), memoized per signature."""
+        avals = jax.tree.map(lambda x: (x.shape, str(x.dtype)), (params, state, keys, sp))
+        key = (tuple(sorted(static.items())), str(avals), tuple(sorted(options.items())))
+        if key not in self._executables:
+            lowered = self._run.lower(params, state, keys, sp, **static)
+            self._executables[key] = lowered.compile(options or None)
+        return self._executables[key]
 
     @staticmethod
     def _check_prompt(prompt, batch: int) -> np.ndarray:

@@ -1,0 +1,152 @@
+"""The jitted sampler: clean decodes, determinism, batch independence, greedy == full-forward argmax."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import sato_jax.model as model_lib
+from sato_jax.config import load_config
+from sato_jax.data.procedural import generate as procedural_mesh
+from sato_jax.data.records import normalize_vertices
+from sato_jax.sampling import grammar
+from sato_jax.sampling.sampler import Sampler
+from sato_jax.tokenizer import decode, encode, vocab
+
+FAST = {"xla_backend_optimization_level": 0}  # tests: compile time dominates
+TINY = [
+    "model.width=32",
+    "model.heads=2",
+    "model.mlp_ratio=2.0",
+    "model.window=64",
+    "model.encoder.width=32",
+    "model.encoder.heads=2",
+    "model.encoder.num_latents=8",
+    "model.encoder.num_layers=0",
+    "model.encoder.mlp_ratio=2.0",
+]
+BUDGET = 40
+
+
+@pytest.fixture(scope="module")
+def model():
+    cfg = load_config(None, TINY).model
+    rng = np.random.default_rng(0)
+    shapes = model_lib.param_shapes(cfg)
+    params = jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape) * 0.3, s.dtype), shapes)
+    return cfg, params, Sampler(cfg)
+
+
+def random_points(batch, seed=0):
+    return np.random.default_rng(seed).normal(size=(batch, 16, 6)).astype(np.float32) * 0.3
+
+
+def assert_clean(row):
+    for mode in ("tri", "quad"):
+        mesh = decode(row, mode=mode)
+        assert mesh.tokens_discarded == 0 and mesh.strips_dropped == 0
+        assert mesh.faces_dropped_degenerate == 0 and len(mesh.faces) >= 1
+
+
+def test_200_random_parameter_samples_decode_with_zero_discarded_tokens(model):
+    cfg, params, sampler = model
+    batch = 200
+    rng = np.random.default_rng(1)
+    max_tokens = rng.integers(grammar.MIN_TOKENS_TO_EOS, BUDGET + 1, batch)
+    out = sampler.generate(
+        params,
+        random_points(batch, 1),
+        temperature=rng.uniform(0.0, 1.5, batch),
+        top_k=rng.choice([0, 1, 10, 100], batch),
+        top_p=rng.uniform(0.1, 1.0, batch),
+        max_tokens=max_tokens,
+        seed=5,
+        uv=True,
+        chunk_tokens=12,
+        compiler_options=FAST,
+    )
+    assert out.ended.all() and (out.lengths <= 1 + max_tokens).all()
+    for row, length in zip(out.tokens, out.lengths):
+        assert row[0] == vocab.BOS and row[length - 1] == vocab.EOS and (row[length:] == vocab.PAD).all()
+        assert_clean(row)
+
+
+def test_same_seed_gives_the_same_output_and_another_seed_differs(model):
+    cfg, params, sampler = model
+    points = random_points(3, 2)
+    kw = dict(max_tokens=BUDGET, top_p=0.95, chunk_tokens=12, compiler_options=FAST)
+    a = sampler.generate(params, points, seed=3, **kw)
+    b = sampler.generate(params, points, seed=3, **kw)
+    c = sampler.generate(params, points, seed=4, **kw)
+    np.testing.assert_array_equal(a.tokens, b.tokens)
+    assert (a.tokens != c.tokens).any()
+    for row in a.tokens:
+        assert_clean(row)
+
+
+def test_each_batch_row_equals_that_row_sampled_alone_with_another_chunk_size(model):
+    cfg, params, sampler = model
+    points = random_points(3, 3)
+    kw = dict(max_tokens=BUDGET, top_p=0.95, seed=11, compiler_options=FAST)
+    batch = sampler.generate(params, points, chunk_tokens=12, **kw)
+    for row in (0, 2):
+        alone = sampler.generate(params, points[row : row + 1], first_row=row, chunk_tokens=9, **kw)
+        np.testing.assert_array_equal(alone.tokens[0], batch.tokens[row])
+
+
+def test_greedy_tokens_are_the_full_forward_argmax_over_the_grammar_mask(model):
+    cfg, params, sampler = model
+    points = random_points(1, 4)
+    out = sampler.generate(
+        params, points, temperature=0.0, max_tokens=BUDGET, chunk_tokens=9, compiler_options=FAST
+    )
+    seq = out.tokens[:, : out.lengths[0]]
+    apply = jax.jit(model_lib.build(cfg).apply).lower(params, jnp.asarray(seq), jnp.asarray(points))
+    logits = apply.compile(FAST)(params, jnp.asarray(seq), jnp.asarray(points))[0]
+    state = grammar.initial_state(1)
+    for t in range(1, seq.shape[1]):
+        remaining = jnp.asarray([BUDGET - (t - 1)], jnp.int32)
+        allowed = grammar.allowed_tokens(state, remaining, cfg.vocab_size, uv=False)[0]
+        expected = int(jnp.argmax(jnp.where(allowed, logits[t - 1], -jnp.inf)))
+        assert seq[0, t] == expected, f"position {t}"
+        state = grammar.advance(state, jnp.asarray(seq[:, t], jnp.int32))
+
+
+def test_a_prompt_prefix_is_kept_and_continued(model):
+    cfg, params, sampler = model
+    mesh = procedural_mesh("rounded_box", 0)
+    prefix = encode(normalize_vertices(mesh.vertices), mesh.faces, mode="tri")[:8]  # BOS + 7, mid-vertex
+    # max_tokens keeps prompt + budget as in the other batch-1 tests: the same cache, no recompile.
+    out = sampler.generate(
+        params,
+        random_points(1, 5),
+        prompt=prefix,
+        max_tokens=BUDGET - 7,
+        chunk_tokens=9,
+        compiler_options=FAST,
+    )
+    np.testing.assert_array_equal(out.tokens[0, :8], prefix)
+    assert out.ended[0] and out.lengths[0] > 8
+    assert_clean(out.tokens[0])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(prompt=[vocab.C1T_OFFSET]), "start with BOS"),
+        (dict(prompt=[vocab.BOS, vocab.C2_OFFSET]), "index 1 is not allowed"),
+        (dict(prompt=[vocab.BOS, vocab.C1UV_OFFSET]), "not allowed"),  # C1uv without uv
+        (dict(max_tokens=5), "at least 6 tokens"),
+        (dict(temperature=-1.0), "temperature"),
+        (dict(top_p=0.0), "top_p"),
+        (dict(top_k=[1, 2]), "top_k"),
+        (dict(points=np.zeros((1, 16, 3), np.float32)), "points"),
+    ],
+)
+def test_bad_requests_raise_an_error_naming_the_bad_input(model, kwargs, match):
+    cfg, params, sampler = model
+    points = kwargs.pop("points", random_points(1))
+    with pytest.raises(ValueError, match=match):
+        sampler.generate(params, points, **kwargs)
