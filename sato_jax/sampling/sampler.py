@@ -147,6 +147,7 @@ class Generation(NamedTuple):
     seconds: float
     compile_seconds: float
     prompt_len: int
+    chunk_times: tuple = ()  # (tokens, seconds) per jitted run, in order
 
     @property
     def generated_tokens(self) -> int:
@@ -298,14 +299,17 @@ class Sampler:
         compile_seconds = time.perf_counter() - t0
 
         pieces = [np.asarray(prompt)]
+        chunk_times = []
         steps = 0
         bar = tqdm.tqdm(total=budget, unit="tok", disable=not progress, desc="generating", leave=False)
         t0 = time.perf_counter()
         for run in ([run_head] if run_head else []) + [run_body] * (-(-budget // chunk) + 1):
             if steps >= budget or (stop_when_done and steps and bool(np.asarray(state.done).all())):
                 break
+            tick = time.perf_counter()
             state, tokens = run(params, state, keys, sp)
             tokens = np.asarray(tokens)
+            chunk_times.append((tokens.shape[1], time.perf_counter() - tick))
             pieces.append(tokens)
             steps += tokens.shape[1]
             bar.update(min(tokens.shape[1], budget - bar.n))
@@ -319,7 +323,9 @@ class Sampler:
         lengths = prompt_len + first_eos + 1
         valid = np.arange(out.shape[1])[None] < lengths[:, None]
         out = np.where(valid, out, vocab.PAD).astype(np.int32)
-        return Generation(out, lengths, ended, steps, seconds, compile_seconds, prompt_len)
+        return Generation(
+            out, lengths, ended, steps, seconds, compile_seconds, prompt_len, tuple(chunk_times)
+        )
 
     def _compiled(self, params, state, keys, sp, options, **static):
         """AOT-compile one run (so timings exclude compilation), memoized per signature."""

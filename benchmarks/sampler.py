@@ -1,0 +1,211 @@
+"""Sampler benchmarks: cached vs full-prefix recomputation, throughput, cache memory, bandwidth bound.
+
+    python -m benchmarks.sampler [--configs tiny,small] [--lengths 1024,4096] [--batches 1,8] [--quick]
+
+One JSON object per line on stdout:
+
+* ``cached_vs_full`` (per config and length L): ``cached_tokens_per_s`` — the jitted sampler
+  generating L tokens at batch 1 (grammar on, run to L); ``full_tokens_per_s`` — sampling by a full
+  decoder forward over the whole prefix at every step, L / Σ_t time(forward of t tokens), the sum
+  integrated piecewise-linearly from forwards timed at a few prefix lengths (timing all L
+  forwards would take hours at 4K on a CPU); ``speedup``.
+* ``throughput`` (config × batch): tokens/s over all rows, ms per decode step.
+* ``cache_memory`` (config): KV-cache bytes at the sliding window (past the window the cache size
+  is fixed) and parameter bytes.
+* ``bandwidth_bound`` (config, batch 1): bytes a decode step must read (parameters of the levels
+  that run, their caches, cross-attention K/V; averaged over the super-step), the measured copy
+  bandwidth, the bound = bytes / bandwidth, the measured step time and their ratio.
+* ``sliding_window_flat``: ms per token per chunk for a run 8× longer than a small window.
+
+Random (untrained) parameters: speed does not depend on the values. Model params are float32.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import sato_jax.model as model_lib
+from sato_jax.config import load_config
+from sato_jax.sampling.cache import bytes_read_per_token, cache_nbytes, make_cache_spec
+from sato_jax.sampling.sampler import Sampler
+
+CONFIGS = {"tiny": "configs/tiny.yaml", "small": "configs/small.yaml"}
+
+
+def emit(**record) -> None:
+    print(json.dumps(record), flush=True)
+
+
+def random_params(cfg, seed=0):
+    rng = np.random.default_rng(seed)
+    shapes = model_lib.param_shapes(cfg)
+    return jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape) * 0.05, s.dtype), shapes)
+
+
+def condition_points(cfg, batch, num_points, seed=0):
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-0.5, 0.5, (batch, num_points, 3))
+    normals = xyz / np.linalg.norm(xyz, axis=-1, keepdims=True)
+    return np.concatenate([xyz, normals], axis=-1).astype(np.float32)
+
+
+def nbytes(tree) -> int:
+    return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
+
+
+def copy_bandwidth(megabytes: int = 256, repeats: int = 5) -> float:
+    """Bytes/s moved by a jitted array copy (read + write counted), best of ``repeats``."""
+    x = jnp.ones((megabytes * 2**20 // 4,), jnp.float32)
+    copy = jax.jit(lambda a: a * 1.0001)
+    jax.block_until_ready(copy(x))
+    best = min(_time(lambda: jax.block_until_ready(copy(x))) for _ in range(repeats))
+    return 2 * x.nbytes / best
+
+
+def _time(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def cached_run(sampler, params, points, tokens, chunk=256, window="model"):
+    out = sampler.generate(
+        params, points, max_tokens=tokens, stop_when_done=False, chunk_tokens=chunk, sliding_window=window
+    )
+    return out
+
+
+def full_forward_seconds(fns, params, cond, length, repeats=2) -> float:
+    """Seconds of one jitted full decoder forward over ``length`` tokens (compile excluded)."""
+    tokens = jnp.zeros((cond.shape[0], length), jnp.int32)
+    run = jax.jit(lambda p, t, c: fns.decode_tokens(p, t, c)[:, -1])
+    jax.block_until_ready(run(params, tokens, cond))
+    return min(_time(lambda: jax.block_until_ready(run(params, tokens, cond))) for _ in range(repeats))
+
+
+def integrated_full_seconds(samples: dict[int, float], length: int) -> float:
+    """Σ_{t=1..L} time(t) by linear interpolation of measured (t, time) through (0, 0)."""
+    xs = np.array([0] + sorted(samples))
+    ys = np.array([0.0] + [samples[t] for t in sorted(samples)])
+    return float(np.interp(np.arange(1, length + 1), xs, ys).sum())
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.sampler", description=__doc__.split("\n")[0])
+    p.add_argument("--configs", default="tiny,small", help="comma-separated: tiny, small (default both)")
+    p.add_argument(
+        "--lengths", default="1024,4096", help="token counts for cached_vs_full (default 1024,4096)"
+    )
+    p.add_argument("--batches", default="1,8", help="batch sizes for throughput (default 1,8)")
+    p.add_argument(
+        "--throughput-tokens", type=int, default=512, help="tokens per throughput run (default 512)"
+    )
+    p.add_argument("--quick", action="store_true", help="short runs: lengths 256,512, 128 throughput tokens")
+    args = p.parse_args(argv)
+    lengths = [256, 512] if args.quick else [int(x) for x in args.lengths.split(",")]
+    batches = [int(x) for x in args.batches.split(",")]
+    n_tokens = 128 if args.quick else args.throughput_tokens
+    bandwidth = copy_bandwidth()
+    emit(name="copy_bandwidth", bytes_per_s=bandwidth, gb_per_s=bandwidth / 1e9, device=str(jax.devices()[0]))
+
+    for name in args.configs.split(","):
+        cfg = load_config(CONFIGS[name]).model
+        params = random_params(cfg)
+        fns = model_lib.build(cfg)
+        sampler = Sampler(cfg)
+        num_points = max(cfg.encoder.num_latents, cfg.encoder.max_input_points, 1)
+        param_bytes = nbytes(params)
+
+        # Memory: the cache past the window (fixed size) for batch 1.
+        spec = make_cache_spec(cfg, 1, 10 * cfg.window)
+        point_spec = jax.ShapeDtypeStruct((1, num_points, 6), jnp.float32)
+        shapes = jax.eval_shape(lambda p, x, s=spec, d=sampler.decoder: d.start(p, x, s), params, point_spec)
+        emit(
+            name="cache_memory",
+            config=name,
+            batch=1,
+            window=cfg.window,
+            cache_slots_per_depth=list(spec.lengths),
+            kv_cache_bytes=cache_nbytes(shapes, include_cond=False),
+            cond_kv_bytes=cache_nbytes(shapes) - cache_nbytes(shapes, include_cond=False),
+            param_bytes=param_bytes,
+        )
+
+        # Cached vs full-prefix recomputation, batch 1, same process.
+        points = condition_points(cfg, 1, num_points)
+        cond = jax.jit(fns.encode_points)(params, jnp.asarray(points))
+        probe = sorted({max(length // d, 1) for length in lengths for d in (8, 4, 2, 1)})
+        full_times = {t: full_forward_seconds(fns, params, cond, t) for t in probe}
+        for length in lengths:
+            out = cached_run(sampler, params, points, length)
+            cached = out.steps / out.seconds
+            full = length / integrated_full_seconds(
+                {t: s for t, s in full_times.items() if t <= length}, length
+            )
+            emit(
+                name="cached_vs_full",
+                config=name,
+                tokens=length,
+                batch=1,
+                cached_tokens_per_s=cached,
+                full_tokens_per_s=full,
+                speedup=cached / full,
+                full_forward_seconds_at={str(t): s for t, s in full_times.items() if t <= length},
+                cached_compile_seconds=out.compile_seconds,
+            )
+
+        # Throughput and the bandwidth bound.
+        for batch in batches:
+            points_b = condition_points(cfg, batch, num_points)
+            out = cached_run(sampler, params, points_b, n_tokens)
+            step_s = out.seconds / out.steps
+            record = dict(
+                name="throughput",
+                config=name,
+                batch=batch,
+                tokens=n_tokens,
+                tokens_per_s=batch * out.steps / out.seconds,
+                ms_per_step=1e3 * step_s,
+            )
+            emit(**record)
+            if batch == 1:
+                spec_b = make_cache_spec(cfg, 1, 1 + n_tokens)
+                cache = jax.eval_shape(
+                    lambda p, x, s=spec_b, d=sampler.decoder: d.start(p, x, s), params, point_spec
+                )
+                per_token = bytes_read_per_token(cfg, spec_b, cache, params)
+                bound = per_token / bandwidth
+                emit(
+                    name="bandwidth_bound",
+                    config=name,
+                    batch=1,
+                    tokens=n_tokens,
+                    bytes_read_per_token=per_token,
+                    bound_ms_per_step=1e3 * bound,
+                    measured_ms_per_step=1e3 * step_s,
+                    ratio=step_s / bound,
+                )
+
+        # Flat per-token time past the window: a window of 128 tokens, 8 windows long.
+        window = 128
+        out = cached_run(sampler, params, points, 8 * window, chunk=window, window=window)
+        per_chunk = [1e3 * s / n for n, s in out.chunk_times[1:]]  # skip the alignment head
+        emit(
+            name="sliding_window_flat",
+            config=name,
+            window=window,
+            tokens=8 * window,
+            ms_per_token_per_chunk=per_chunk,
+            max_over_min=max(per_chunk) / min(per_chunk),
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
