@@ -12,7 +12,7 @@ from sato_jax.config import load_config
 from sato_jax.data.procedural import generate as procedural_mesh
 from sato_jax.data.records import normalize_vertices
 from sato_jax.sampling import grammar
-from sato_jax.sampling.sampler import Sampler
+from sato_jax.sampling.sampler import Sampler, categorical_by_cdf, filter_logits, row_keys
 from sato_jax.tokenizer import decode, encode, vocab
 
 FAST = {"xla_backend_optimization_level": 0}  # tests: compile time dominates
@@ -150,3 +150,30 @@ def test_bad_requests_raise_an_error_naming_the_bad_input(model, kwargs, match):
     points = kwargs.pop("points", random_points(1))
     with pytest.raises(ValueError, match=match):
         sampler.generate(params, points, **kwargs)
+
+
+def test_cdf_sampling_matches_the_softmax_and_never_draws_masked_ids():
+    probs = np.array([0.5, 0.0, 0.3, 0.2, 0.0])
+    logits = jnp.where(jnp.asarray(probs > 0), jnp.log(jnp.asarray(probs) + 1e-30), -jnp.inf)
+    draws = np.asarray(
+        jax.jit(categorical_by_cdf)(row_keys(0, 20_000), jnp.broadcast_to(logits, (20_000, 5)))
+    )
+    freq = np.bincount(draws, minlength=5) / len(draws)
+    assert freq[1] == freq[4] == 0
+    np.testing.assert_allclose(freq, probs, atol=0.015)  # ~4 sigma at n = 20000
+
+
+def test_top_k_and_top_p_keep_the_same_sets_as_a_sorted_reference():
+    rng = np.random.default_rng(0)
+    scaled = jnp.asarray(rng.normal(size=(6, 300)) * 3, jnp.float32)
+    top_k = jnp.asarray([0, 1, 5, 50, 0, 3])
+    top_p = jnp.asarray([1.0, 1.0, 1.0, 0.5, 0.9, 0.2])
+    kept = np.isfinite(np.asarray(jax.jit(filter_logits)(scaled, top_k, top_p)))
+    for i in range(6):
+        order = np.argsort(-np.asarray(scaled[i]))
+        p = np.asarray(jax.nn.softmax(scaled[i]))[order]
+        n_k = int(top_k[i]) or 300
+        n_p = int(((np.cumsum(p) - p) < float(top_p[i])).sum()) if top_p[i] < 1 else 300
+        expected = np.zeros(300, bool)
+        expected[order[: min(n_k, n_p)]] = True
+        np.testing.assert_array_equal(kept[i], expected)

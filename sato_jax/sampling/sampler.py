@@ -107,6 +107,22 @@ def filter_logits(scaled: jax.Array, top_k: jax.Array, top_p: jax.Array) -> jax.
     return jnp.where(scaled >= thr[:, None], scaled, -jnp.inf)
 
 
+def categorical_by_cdf(keys: jax.Array, scaled: jax.Array) -> jax.Array:
+    """One draw per row from softmax(scaled [B, V]) by inverting the CDF with ONE uniform per row.
+
+    Exact up to float32 rounding of the cumulative sum; −inf entries (probability 0) are never
+    drawn. Much cheaper on CPU than ``jax.random.categorical`` (one Gumbel per vocabulary entry).
+    """
+    top = jnp.max(scaled, axis=-1, keepdims=True)
+    weights = jnp.where(jnp.isfinite(scaled), jnp.exp(scaled - top), 0.0)
+    cdf = jnp.cumsum(weights, axis=-1)
+    u = jax.vmap(lambda k: jax.random.uniform(k, (), jnp.float32))(keys) * cdf[:, -1]
+    index = jnp.sum(cdf <= u[:, None], axis=-1).astype(jnp.int32)  # first entry with cdf > u
+    index = jnp.minimum(index, scaled.shape[-1] - 1)
+    drawn_ok = jnp.take_along_axis(weights, index[:, None], axis=1)[:, 0] > 0
+    return jnp.where(drawn_ok, index, jnp.argmax(scaled, axis=-1).astype(jnp.int32))
+
+
 def sample_tokens(
     logits: jax.Array, allowed: jax.Array, keys: jax.Array, params: SamplingParams, use_filters: bool
 ) -> jax.Array:
@@ -117,7 +133,7 @@ def sample_tokens(
     scaled = masked / jnp.where(temp > 0, temp, 1.0)[:, None]
     if use_filters:
         scaled = filter_logits(scaled, params.top_k, params.top_p)
-    sampled = jax.vmap(jax.random.categorical)(keys, scaled).astype(jnp.int32)
+    sampled = categorical_by_cdf(keys, scaled)
     return jnp.where(temp > 0, sampled, greedy)
 
 
