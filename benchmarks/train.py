@@ -11,7 +11,8 @@ Prints one JSON object per line:
   "step_time_s", "model_flops_per_step", "hardware_flops_per_step", "peak_flops_per_s", "mfu", ...}``.
 
 FLOPs formula: ``model_flops_per_step = 3 × F_fwd``, where ``F_fwd`` is XLA's FLOP count
-(``compiled.cost_analysis()["flops"]``: 2·m·n·k per matmul plus one per element-wise op) of the
+(``compiled.cost_analysis()["flops"]``, × devices as XLA counts the per-device partitioned program;
+2·m·n·k per matmul plus one per element-wise op) of the
 model's forward pass on the step's batch [B, W] tokens and [B, P, 6] points; the backward pass
 is counted as twice the forward (the usual 6·N·T convention, generalized to attention, the
 hourglass's shortened levels and the encoder). ``hardware_flops_per_step`` is XLA's count for the
@@ -53,11 +54,12 @@ def measure_matmul_peak(n: int = 2048, repeats: int = 10) -> dict:
     return {"name": "matmul_peak", "n": n, "best_s": best, "peak_flops_per_s": 2 * n**3 / best}
 
 
-def _flops(compiled) -> float:
+def _flops(compiled, num_devices: int) -> float:
+    """Whole-program FLOPs: XLA analyses the per-device (SPMD-partitioned) module, so × devices."""
     analysis = compiled.cost_analysis()
     if isinstance(analysis, list):  # older JAX: one dict per computation
         analysis = analysis[0]
-    return float(analysis.get("flops", float("nan")))
+    return float(analysis.get("flops", float("nan"))) * num_devices
 
 
 def bench_config(config: str, steps: int, batch: int | None, window: int | None, points: int | None) -> dict:
@@ -136,8 +138,8 @@ def bench_config(config: str, steps: int, batch: int | None, window: int | None,
         "step_time_s": step_time,
         "step_time_min_s": min(times),
         "tokens_per_s": b * w / step_time,
-        "model_flops_per_step": 3 * _flops(forward),
-        "hardware_flops_per_step": _flops(compiled),
+        "model_flops_per_step": 3 * _flops(forward, jax.device_count()),
+        "hardware_flops_per_step": _flops(compiled, jax.device_count()),
         "loss": float(metrics["loss"]),
     }
 

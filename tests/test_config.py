@@ -52,7 +52,7 @@ def test_resolved_config_round_trips_through_yaml(tmp_path):
         (["checkpoint.every=two"], "checkpoint.every: expected an integer"),
         (["mesh.tensor=0"], "mesh axis sizes must be positive or -1"),
         (["train.lr=fast"], "train.lr: expected a number"),
-        (["train.min_lr=1e-3"], "train.min_lr <= train.lr"),
+        (["train.min_lr=1e-2"], "train.min_lr <= train.lr"),
         (["train.schedule=linear"], "train.schedule: 'linear' is not one of"),
         (["train.log_every=0"], "train.log_every >= 1"),
         (["train.batch_size=6", "train.grad_accum=4"], "not divisible by train.grad_accum=4"),

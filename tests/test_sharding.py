@@ -127,6 +127,22 @@ def _worker() -> None:
             "split_axes": sorted(split_axes),
             "adam_moments_sharded": len(mu) > 0,
         }
+    # Paper scale (stage I, mesh fsdp=8): the planned state shardings, from eval_shape only.
+    stage1 = load_config("configs/stage1_tri.yaml", ["mesh.data=1", "mesh.fsdp=8"])
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()).reshape(1, 8, 1), ("data", "fsdp", "tensor"))
+    parts = sato_model_parts(stage1.model, mesh)
+    adamw = make_optimizer(stage1.train)
+    with jax.set_mesh(mesh):
+        init_fn = make_init_state(parts.init, adamw, stage1.data.window, stage1.data.num_points)
+        abstract = jax.eval_shape(init_fn, jax.random.PRNGKey(0))
+        plan = state_shardings(abstract, parts.param_shardings(abstract["params"]), adamw, mesh)
+    leaves = list(zip(jax.tree.leaves(abstract), jax.tree.leaves(plan)))
+    total = sum(a.size * a.dtype.itemsize for a, _ in leaves)
+    per_device = sum(int(np.prod(s.shard_shape(a.shape))) * a.dtype.itemsize for a, s in leaves)
+    print(
+        json.dumps({"mesh": "paper_fsdp8", "state_bytes": total, "per_device_bytes": per_device}), flush=True
+    )
+
     ref = results["1dev"]
     for name, res in results.items():
         grad_err = max(
@@ -174,6 +190,13 @@ def sharded_results() -> dict:
 
 
 @pytest.mark.slow
+def test_paper_scale_train_state_is_planned_fully_sharded_over_fsdp(sharded_results):
+    row = sharded_results["paper_fsdp8"]
+    assert row["state_bytes"] > 8e9  # ~0.77B params + AdamW moments in float32
+    assert row["per_device_bytes"] < 1.05 * row["state_bytes"] / 8, row
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("mesh_name", ["2x2x2", "data8"])
 def test_sharded_loss_and_grads_equal_one_device(sharded_results, mesh_name):
     row = sharded_results[mesh_name]
@@ -187,7 +210,7 @@ def test_sharded_loss_and_grads_equal_one_device(sharded_results, mesh_name):
 
 @pytest.mark.slow
 def test_params_and_adam_moments_are_sharded_as_the_rules_say(sharded_results):
-    for row in sharded_results.values():
+    for row in (sharded_results[name] for name in MESHES):
         assert row["specs_ok"], f"{row['mesh']}: a param's .sharding differs from the logical-axis rules"
     mixed = sharded_results["2x2x2"]
     assert {"fsdp", "tensor"} <= set(mixed["split_axes"]), mixed["split_axes"]

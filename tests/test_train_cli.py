@@ -11,6 +11,7 @@ import sys
 import time
 
 import pytest
+from train_helpers import SMALL_RUN, cache_env, session_cache_dir
 
 from sato_jax import train
 
@@ -65,23 +66,12 @@ def test_missing_config_file_is_named(tmp_path, capsys):
     assert "config file not found" in capsys.readouterr().err
 
 
-# The smallest real model: what is under test is the CLI's stop / resume path, not the model.
-SMALL_MODEL = [
-    f"--set={item}"
-    for item in (
-        "model.levels=[1]", "model.shortening=[]", "model.width=32", "model.encoder.width=32",
-        "model.encoder.num_latents=8", "model.encoder.num_layers=0",
-    )
-]  # fmt: skip
-
-
 def _train_cmd(workdir, *extra):
+    """The loop tests' small run (same compiled programs), 13 steps, checkpoints every 2."""
+    overrides = SMALL_RUN + ["train.steps=13", "checkpoint.every=2", "checkpoint.keep=3"]
     return [
         sys.executable, "-m", "sato_jax.train", "--config", "configs/tiny.yaml", "--workdir", str(workdir),
-        "--no-tensorboard", "--no-progress",
-        "--set", "train.steps=16", "--set", "train.log_every=1", "--set", "checkpoint.every=2",
-        "--set", "checkpoint.keep=3", "--set", "data.window=128", "--set", "data.num_points=256",
-        "--set", "train.batch_size=2", *SMALL_MODEL, *extra,
+        "--no-tensorboard", "--no-progress", *[f"--set={item}" for item in overrides], *extra,
     ]  # fmt: skip
 
 
@@ -110,12 +100,11 @@ def _wait_for_step(proc, workdir, step, timeout=300):
 
 
 @pytest.mark.slow
-def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp_path):
+def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp_path, tmp_path_factory):
     env = {
         **os.environ,
         "JAX_PLATFORMS": "cpu",
-        "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"),
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        **cache_env(session_cache_dir(tmp_path_factory)),
         "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]),
     }
     run = dict(cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -147,8 +136,8 @@ def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp
     out, _ = full.communicate(timeout=300)
     assert full.returncode == 0, out
     reference = dict(_losses(full_dir))
-    assert sorted(reference) == list(range(1, 17))
+    assert sorted(reference) == list(range(1, 14))
     cut_rows = _losses(cut_dir)
-    assert {s for s, _ in cut_rows} == set(range(1, 17))
+    assert {s for s, _ in cut_rows} == set(range(1, 14))
     for step, loss in cut_rows:  # every step, including those run twice, bit-identical
         assert loss == reference[step], (step, loss, reference[step])

@@ -8,6 +8,7 @@ import os
 import jax
 import numpy as np
 import pytest
+from train_helpers import SMALL_RUN, persistent_compilation_cache, session_cache_dir
 
 from sato_jax.config import ConfigError, load_config
 from sato_jax.data.pipeline import make_dataset
@@ -16,34 +17,14 @@ from sato_jax.training.loop import TrainingDiverged, run_training, sato_dataset,
 from sato_jax.training.loss import masked_cross_entropy_sum
 from sato_jax.training.preemption import StopRequest
 
-OVERRIDES = [  # the smallest real model and short windows: the loop is what is under test
-    "model.levels=[1]",
-    "model.shortening=[]",
-    "model.width=32",
-    "model.encoder.width=32",
-    "model.encoder.num_latents=8",
-    "model.encoder.num_layers=0",
-    "data.window=32",
-    "data.num_points=16",
-    "data.procedural.num_meshes=16",
-    "data.eval_fraction=0.25",
-    "train.batch_size=2",
-    "train.log_every=1",
-    "train.warmup_steps=2",
-    "checkpoint.every=0",
-]
+OVERRIDES = SMALL_RUN
 
 
 @pytest.fixture(scope="module", autouse=True)
 def compilation_cache(tmp_path_factory):
     """Runs of one config compile the same programs: share them through JAX's persistent cache."""
-    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
-    old = {k: getattr(jax.config, k) for k in keys}
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    yield
-    for k, v in old.items():
-        jax.config.update(k, v)
+    with persistent_compilation_cache(session_cache_dir(tmp_path_factory)):
+        yield
 
 
 def _cfg(*extra):

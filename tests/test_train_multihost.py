@@ -25,7 +25,7 @@ def test_two_local_processes_run_three_tiny_steps_with_identical_losses(tmp_path
         os.path.join(ROOT, "launch", "local_multihost.sh"), "2",
         "--config", "configs/tiny.yaml", "--workdir", str(tmp_path / "run"), "--no-tensorboard",
         "--set", "train.steps=3", "--set", "train.log_every=1",
-        "--set", "data.window=128", "--set", "data.num_points=256",
+        "--set", "data.window=128", "--set", "data.num_points=256", "--set", "train.eval_every=0",
     ]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

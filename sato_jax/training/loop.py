@@ -233,10 +233,15 @@ def run_training(
             metrics = jax.device_get(metrics)
             if not metrics["finite"]:
                 manager.wait_until_finished()
+                last_good = manager.latest_step()
+                where = (
+                    f"The last good checkpoint is step {last_good} in {manager.directory}"
+                    if last_good is not None
+                    else "No checkpoint had been saved yet"
+                )
                 raise TrainingDiverged(
                     f"step {step + 1}: loss={float(metrics['loss'])} grad_norm={float(metrics['grad_norm'])} "
-                    f"is not finite; stopped without saving. The last good checkpoint is step "
-                    f"{manager.latest_step()} in {manager.directory}"
+                    f"is not finite; stopped without saving. {where}"
                 )
             step += 1
             loss = float(metrics["loss"])
