@@ -1,7 +1,7 @@
 """Train-step benchmark: tokens/s and model-FLOPs utilization (MFU) against the measured matmul peak.
 
-    python -m benchmarks.train [--configs tiny small] [--steps 5] [--batch B] [--window W]
-                               [--points P] [--devices 1 8]
+    python -m benchmarks.train [--configs tiny small] [--steps 5] [--batch 8] [--window 512]
+                               [--points 1024] [--devices 1 8]      (0 = the config's value)
 
 Prints one JSON object per line:
 
@@ -172,9 +172,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--configs", nargs="+", default=["tiny", "small"], help="config names under configs/")
     parser.add_argument("--steps", type=int, default=5, help="timed steps per config (median reported)")
-    parser.add_argument("--batch", type=int, default=None, help="global batch (default: the config's)")
-    parser.add_argument("--window", type=int, default=None, help="tokens per example (default: the config's)")
-    parser.add_argument("--points", type=int, default=None, help="condition points (default: the config's)")
+    # CPU-sized shapes by default: small.yaml's own 8 x 4096 tokens with 8,192 points needs > 40 GB here.
+    parser.add_argument("--batch", type=int, default=8, help="global batch (0 = the config's)")
+    parser.add_argument("--window", type=int, default=512, help="tokens per example (0 = the config's)")
+    parser.add_argument("--points", type=int, default=1024, help="condition points (0 = the config's)")
     parser.add_argument(
         "--devices",
         type=int,
@@ -189,8 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     passthrough = ["--configs", *args.configs, "--steps", str(args.steps)]
     for flag, value in (("--batch", args.batch), ("--window", args.window), ("--points", args.points)):
-        if value:
-            passthrough += [flag, str(value)]
+        passthrough += [flag, str(value)]  # 0 (= the config's) too: the worker's defaults differ
     for devices in args.devices:
         env = {
             **os.environ,
