@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from train_helpers import SMALL_MODEL
 
 from sato_jax.config import load_config
 from sato_jax.tokenizer import vocab
@@ -16,13 +17,7 @@ from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
 from sato_jax.training.sharding import batch_sharding, init_sharded_state
 from sato_jax.training.train_step import make_init_state, make_train_step
 
-TINY = [  # the smallest real model: one decoder level (a plain transformer block), no encoder self-attention
-    "model.levels=[1]",
-    "model.shortening=[]",
-    "model.width=32",
-    "model.encoder.width=32",
-    "model.encoder.num_latents=8",
-    "model.encoder.num_layers=0",
+TINY = SMALL_MODEL + [
     "data.window=24",
     "data.num_points=16",
     "train.batch_size=4",

@@ -9,14 +9,18 @@ from __future__ import annotations
 
 import contextlib
 
-# The smallest real model and short windows: the training machinery is what is under test.
-SMALL_RUN = [
+# The smallest real model: one decoder level (a plain transformer block), no encoder self-attention.
+SMALL_MODEL = [
     "model.levels=[1]",
     "model.shortening=[]",
     "model.width=32",
     "model.encoder.width=32",
     "model.encoder.num_latents=8",
     "model.encoder.num_layers=0",
+]
+
+# ... with short windows: the training machinery is what is under test.
+SMALL_RUN = SMALL_MODEL + [
     "data.window=32",
     "data.num_points=16",
     "data.procedural.num_meshes=16",
