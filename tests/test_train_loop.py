@@ -131,6 +131,28 @@ def test_init_from_starts_from_the_source_params(uninterrupted, tmp_path):
     np.testing.assert_allclose(summary.losses[1], float(loss_sum / count), rtol=1e-5)
 
 
+def test_every_data_iterator_the_loop_opens_is_closed(tmp_path):
+    opened = []
+
+    def recording(cfg, split):
+        it = sato_dataset(cfg, split)
+        close = it.close
+        record = {"split": split, "closed": False}
+
+        def closing():
+            record["closed"] = True
+            close()
+
+        it.close = closing  # instance attribute: the loop calls it.close()
+        opened.append(record)
+        return it
+
+    cfg = _cfg("train.steps=4", "train.eval_every=2", "train.eval_batches=1")
+    run_training(cfg, str(tmp_path), dataset_factory=recording, print_logs=False)
+    assert [r["split"] for r in opened] == ["train", "eval", "eval"]  # evals after steps 2 and 4
+    assert all(r["closed"] for r in opened), opened
+
+
 def test_non_finite_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(tmp_path):
     cfg = _cfg("train.steps=6", "checkpoint.every=1", "checkpoint.async_save=false")
 

@@ -178,7 +178,8 @@ class MeshBatchIterator(grain.DatasetIterator):
     """Stacks examples into batches; drops rejects (train) or turns them into padding (eval).
 
     ``counts``: examples accepted / rejected by reason since the start (checkpointed with the
-    state). Call ``close()`` (or use it as a context manager) to stop worker processes. Call ``close()`` (or use it as a context manager) to stop worker processes. Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6]}.
+    state). Call ``close()`` (or use it as a context manager) to stop worker processes.
+    Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6]}.
     """
 
     def __init__(

@@ -99,6 +99,13 @@ def _check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
         )
 
 
+def _close_iterator(iterator) -> None:
+    """Close a data iterator that can be closed (the Grain pipeline's; injected test ones may not)."""
+    close = getattr(iterator, "close", None)
+    if callable(close):
+        close()
+
+
 def _next_batch(iterator, split: str) -> dict:
     try:
         batch = next(iterator)
@@ -174,6 +181,8 @@ def run_training(
     with contextlib.ExitStack() as stack:
         stack.enter_context(jax.set_mesh(mesh))
         stack.enter_context(parts.context())
+        opened_iterators: list = []  # closed after the manager (LIFO): async saves may still read them
+        stack.callback(lambda: [_close_iterator(it) for it in opened_iterators])
         stack.callback(manager.close)
         stack.callback(log.close)
 
@@ -182,6 +191,7 @@ def run_training(
             init_state_fn, parts.param_shardings, optimizer, mesh, cfg.train.seed
         )
         train_iter = dataset_factory(cfg, "train")
+        opened_iterators.append(train_iter)
         start_step = 0
         if resume and latest is not None:
             del state  # free the fresh init before restoring into the same shardings
@@ -206,13 +216,16 @@ def run_training(
         def run_eval(step: int) -> float:
             eval_iter = dataset_factory(cfg, "eval")
             loss_sum = count = 0.0
-            for _ in range(cfg.train.eval_batches):
-                try:
-                    batch = global_batch(_next_batch(eval_iter, "eval"), data_sharding)
-                except RuntimeError:
-                    break  # a small held-out split: evaluate what there is
-                s, c = jax.device_get(eval_step(state["params"], batch))
-                loss_sum, count = loss_sum + float(s), count + float(c)
+            try:
+                for _ in range(cfg.train.eval_batches):
+                    try:
+                        batch = global_batch(_next_batch(eval_iter, "eval"), data_sharding)
+                    except RuntimeError:
+                        break  # a small held-out split: evaluate what there is
+                    s, c = jax.device_get(eval_step(state["params"], batch))
+                    loss_sum, count = loss_sum + float(s), count + float(c)
+            finally:
+                _close_iterator(eval_iter)  # stops its prefetch thread and worker processes
             return loss_sum / max(count, 1.0)
 
         total = cfg.train.steps
