@@ -21,3 +21,11 @@ def shared_meshes_dir() -> pathlib.Path:
     if not SHARED_MESHES.is_dir():
         pytest.skip(f"real test meshes not found at {SHARED_MESHES} (set SATO_SHARED_MESHES)")
     return SHARED_MESHES
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus):
+    """pytest exits 5 when it collected nothing: say so, so that CI fails with a reason."""
+    if exitstatus == pytest.ExitCode.NO_TESTS_COLLECTED:
+        terminalreporter.write_line(
+            "error: pytest collected no tests (exit 5): check the tests/ path", red=True
+        )
