@@ -78,24 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # ----------------------------------------------------------------------------- pure helpers
-def canonical_face(cells: np.ndarray) -> tuple:
-    """Canonical key of one polygon given its corner cells (n, 3) int: the lexicographically smallest
-    of its n cyclic rotations in both orientations (so winding and starting corner do not matter)."""
-    corners = [tuple(int(c) for c in row) for row in cells]
-    n = len(corners)
-    variants = []
-    for seq in (corners, corners[::-1]):
-        variants.extend(tuple(seq[i:] + seq[:i]) for i in range(n))
-    return min(variants)
-
-
 def face_keys(cells: np.ndarray, faces: np.ndarray) -> set[tuple]:
-    """Set of canonical face keys. cells (N, 3) int quantized vertex cells; faces (F, 4) int, -1 pad."""
-    keys = set()
-    for row in np.asarray(faces):
-        corners = row[row >= 0]
-        keys.add(canonical_face(np.asarray(cells)[corners]))
-    return keys
+    """Set of face keys, equal for the same cyclic cell sequence in either orientation (the
+    tokenizer's ``canonical_faces``). cells (N, 3) int quantized vertex cells; faces (F, 4) int, -1 pad."""
+    from sato_jax.tokenizer import canonical_faces
+    from sato_jax.tokenizer.quantize import cell_keys
+
+    return {tuple(row) for row in canonical_faces(faces, cell_keys(np.asarray(cells))).tolist()}
 
 
 def face_match(pred_keys: set, gt_keys: set) -> tuple[float, float]:
@@ -145,15 +134,12 @@ def training_meshes(cfg, limit: int | None):
     return out
 
 
-def last_train_record(workdir: str) -> dict:
-    path = os.path.join(workdir, "metrics.jsonl")
-    last = {}
-    with open(path) as f:
-        for line in f:
-            rec = json.loads(line)
-            if "loss" in rec:
-                last = rec
-    return last
+def last_train_record(workdir: str) -> tuple[int | None, float | None]:
+    """(step, loss) of the last logged training step in WORKDIR/metrics.jsonl, (None, None) without one."""
+    from sato_jax.eval.pictures import read_metrics_jsonl
+
+    losses = read_metrics_jsonl(os.path.join(workdir, "metrics.jsonl"))[0].get("loss")
+    return (None, None) if losses is None else (int(losses[-1, 0]), float(losses[-1, 1]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -273,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
 
     tri = [r for r in rows if r["mode"] == "tri"]
     quad = [r for r in rows if r["mode"] == "quad"]
-    last = last_train_record(args.workdir)
+    final_step, final_loss = last_train_record(args.workdir)
     summary = {
         "name": "summary",
         "pairs": len(tri),
@@ -298,8 +284,8 @@ def main(argv: list[str] | None = None) -> int:
         "tokens_per_s_per_sequence": round(batch_rate / len(pairs), 1),
         "batch": len(pairs),
         "train_seconds": None if train_seconds is None else round(train_seconds, 1),
-        "final_step": last.get("step"),
-        "final_loss": last.get("loss"),
+        "final_step": final_step,
+        "final_loss": final_loss,
         "cpu_count": os.cpu_count(),
         "load_avg_1m": round(os.getloadavg()[0], 2),
     }

@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from benchmarks.overfit import canonical_face, face_keys, face_match, quad_fraction
+from benchmarks.overfit import face_keys, face_match, quad_fraction
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -38,13 +38,14 @@ SHORT_RUN = [
 ]
 
 
-def test_canonical_face_ignores_start_corner_and_winding():
-    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
-    key = canonical_face(quad)
-    assert canonical_face(np.roll(quad, 2, axis=0)) == key
-    assert canonical_face(quad[::-1]) == key
+def test_face_keys_ignore_start_corner_and_winding():
+    cells = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    quad = np.array([[0, 1, 2, 3]])
+    key = face_keys(cells, quad)
+    assert face_keys(cells, np.roll(quad, 2, axis=1)) == key
+    assert face_keys(cells, quad[:, ::-1]) == key
     # A different cyclic order (a bow-tie) is a different polygon.
-    assert canonical_face(quad[[0, 2, 1, 3]]) != key
+    assert face_keys(cells, quad[:, [0, 2, 1, 3]]) != key
 
 
 def test_face_match_counts_recall_and_precision():

@@ -181,8 +181,8 @@ def run_training(
     with contextlib.ExitStack() as stack:
         stack.enter_context(jax.set_mesh(mesh))
         stack.enter_context(parts.context())
-        opened_iterators: list = []  # closed after the manager (LIFO): async saves may still read them
-        stack.callback(lambda: [_close_iterator(it) for it in opened_iterators])
+        train_iter = dataset_factory(cfg, "train")
+        stack.callback(_close_iterator, train_iter)  # after the manager (LIFO): async saves read it
         stack.callback(manager.close)
         stack.callback(log.close)
 
@@ -190,8 +190,6 @@ def run_training(
         state, shardings, abstract_state = init_sharded_state(
             init_state_fn, parts.param_shardings, optimizer, mesh, cfg.train.seed
         )
-        train_iter = dataset_factory(cfg, "train")
-        opened_iterators.append(train_iter)
         start_step = 0
         if resume and latest is not None:
             del state  # free the fresh init before restoring into the same shardings
