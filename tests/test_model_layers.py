@@ -8,7 +8,7 @@ import numpy as np
 
 from sato_jax.model.encoder import farthest_point_indices, fixed_subset, fourier_features
 from sato_jax.model.hourglass import Shorten, Upsample
-from sato_jax.model.layers import SelfAttention, attend, init_kv_cache, rope
+from sato_jax.model.layers import SelfAttention, attend, dense_attention, init_kv_cache, project, rope
 
 
 def _rand(shape, seed=0):
@@ -22,6 +22,43 @@ def test_position_masked_attention_equals_causal_attention():
         full = attend(q, k, v, sliding_window=window)
         masked = attend(q, k, v, pos, pos, sliding_window=window)
         np.testing.assert_allclose(full, masked, atol=1e-5)
+
+
+def test_dense_attention_and_its_hand_written_gradient_equal_jax_dot_product_attention():
+    q, k, v = _rand((2, 9, 3, 8), 4), _rand((2, 9, 3, 8), 5), _rand((2, 9, 3, 8), 6)
+    d_out = _rand((2, 9, 3, 8), 7)
+    for causal, window in ((True, None), (True, 4), (False, None)):
+        local = None if window is None else (window - 1, 0)
+
+        def reference(q, k, v, causal=causal, local=local):
+            return jax.nn.dot_product_attention(q, k, v, is_causal=causal, local_window_size=local)
+
+        def ours(q, k, v, causal=causal, window=window):
+            return dense_attention(q, k, v, causal, window)
+
+        out, vjp = jax.vjp(ours, q, k, v)
+        ref_out, ref_vjp = jax.vjp(reference, q, k, v)
+        np.testing.assert_allclose(out, ref_out, atol=1e-5)
+        for grad, ref_grad in zip(vjp(d_out), ref_vjp(d_out)):
+            np.testing.assert_allclose(grad, ref_grad, atol=1e-5)
+
+
+def test_project_and_its_hand_written_gradient_equal_einsum():
+    cases = [
+        ("...d,df->...f", (2, 5, 3, 8), (8, 6)),
+        ("btd,sdf->btsf", (2, 5, 8), (2, 8, 6)),
+        ("btd,sdhk->sbthk", (2, 5, 8), (3, 8, 2, 4)),
+        ("bthk,hkd->btd", (2, 5, 2, 4), (2, 4, 8)),
+        ("bjrd,rde->bje", (2, 5, 3, 8), (3, 8, 6)),
+    ]
+    for i, (spec, x_shape, kernel_shape) in enumerate(cases):
+        x, kernel = _rand(x_shape, 10 + i), _rand(kernel_shape, 20 + i)
+        out, vjp = jax.vjp(lambda a, b, s=spec: project(s, a, b), x, kernel)
+        ref_out, ref_vjp = jax.vjp(lambda a, b, s=spec: jnp.einsum(s, a, b), x, kernel)
+        np.testing.assert_allclose(out, ref_out, atol=1e-5)
+        d_out = _rand(out.shape, 30 + i)
+        for grad, ref_grad in zip(vjp(d_out), ref_vjp(d_out)):
+            np.testing.assert_allclose(grad, ref_grad, atol=1e-4, err_msg=spec)
 
 
 def test_one_token_steps_through_a_ring_buffer_cache_equal_the_windowed_full_pass():

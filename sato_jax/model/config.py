@@ -62,8 +62,9 @@ class ModelConfig:
     compute_dtype: Literal["float32", "bfloat16"] = "float32"
     param_dtype: Literal["float32", "bfloat16"] = "float32"
     remat: bool = False
-    # jax.nn.dot_product_attention backend of the full (training) pass: "xla" materialises the
-    # [L, L] scores; "cudnn" (NVIDIA GPU, bfloat16 compute) is a fused flash attention.
+    # Attention of the full (training) pass: "xla" = layers.dense_attention (materialises the
+    # [L, L] scores); "cudnn" (NVIDIA GPU, bfloat16 compute) = jax.nn.dot_product_attention's
+    # fused flash attention.
     attention_impl: Literal["xla", "cudnn"] = "xla"
     encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
 

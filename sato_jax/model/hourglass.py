@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from sato_jax.model.config import ModelConfig
-from sato_jax.model.layers import DecoderBlock, RMSNorm, _fan_in_init, logical_param
+from sato_jax.model.layers import DecoderBlock, RMSNorm, _fan_in_init, logical_param, project
 from sato_jax.model.partitioning import constrain
 from sato_jax.tokenizer import vocab
 
@@ -70,7 +70,7 @@ class Shorten(nn.Module):
 
     def pool(self, groups: jax.Array) -> jax.Array:
         """groups [B, J, k, D] (already shifted: group j = outer jk−k+1..jk) → [B, J, D]."""
-        return jnp.einsum("bjrd,rde->bje", groups.astype(self.dtype), self.kernel.astype(self.dtype))
+        return project("bjrd,rde->bje", groups.astype(self.dtype), self.kernel.astype(self.dtype))
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """x [B, L, D] (L % k == 0) → [B, L/k, D]."""
@@ -100,7 +100,7 @@ class Upsample(nn.Module):
 
     def expand(self, y: jax.Array) -> jax.Array:
         """y [B, J, D] → [B, J, k, D]: vector r of inner token j goes to outer position jk + r."""
-        return jnp.einsum("bjd,dre->bjre", y.astype(self.dtype), self.kernel.astype(self.dtype))
+        return project("bjd,dre->bjre", y.astype(self.dtype), self.kernel.astype(self.dtype))
 
     def __call__(self, y: jax.Array) -> jax.Array:
         """y [B, J, D] → [B, J·k, D]."""
@@ -179,7 +179,7 @@ class HourglassDecoder(nn.Module):
         """x [B, L, D] → logits [B, L, V] float32; padded ids (≥ VOCAB_SIZE) are −inf."""
         h = self.final_norm(x)
         dtype = dtype_of(self.cfg.compute_dtype)
-        out = jnp.einsum("btd,dv->btv", h, self.head.astype(dtype), preferred_element_type=jnp.float32)
+        out = project("btd,dv->btv", h, self.head.astype(dtype), jnp.float32)
         out = constrain(out, ("batch", "length", "vocab"))
         real = jnp.arange(self.cfg.vocab_size) < vocab.VOCAB_SIZE
         return jnp.where(real, out, -jnp.inf)

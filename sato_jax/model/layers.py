@@ -16,6 +16,7 @@ keys including itself, the Gemma convention).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -32,6 +33,57 @@ def _fan_in_init(in_axis, out_axis):
     return nn.initializers.variance_scaling(
         1.0, "fan_in", "truncated_normal", in_axis=in_axis, out_axis=out_axis
     )
+
+
+def _expand_ellipsis(spec: str, x_ndim: int) -> str:
+    """``"...d,df->...f"`` → ``"ABd,df->ABf"`` for a rank-3 x (explicit letters for the VJP's specs)."""
+    if "..." not in spec:
+        return spec
+    x_spec = spec.split(",")[0]
+    n = x_ndim - (len(x_spec) - 3)
+    letters = "".join(c for c in "ABCDEFGHIJKLMNOPQRSTUVWXYZ" if c not in spec)[:n]
+    return spec.replace("...", letters)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 3))
+def _project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype) -> jax.Array:
+    return jnp.einsum(spec, x, kernel, preferred_element_type=out_dtype)
+
+
+def _project_fwd(spec, x, kernel, out_dtype):
+    return _project(spec, x, kernel, out_dtype), (x, kernel)
+
+
+def _project_bwd(spec, out_dtype, residuals, grad):
+    x, kernel = residuals
+    inputs, out = spec.split("->")
+    x_spec, kernel_spec = inputs.split(",")
+    grad = grad.astype(x.dtype)
+    d_x = jnp.einsum(f"{out},{kernel_spec}->{x_spec}", grad, kernel)
+    # The smaller operand goes first, its kernel dimensions leading the einsum's output: XLA's
+    # dot then transposes only it; the kernel-sized result is transposed into place after.
+    (a, a_spec), (b, b_spec) = sorted(((x, x_spec), (grad, out)), key=lambda pair: pair[0].size)
+    natural = "".join(c for c in a_spec if c in kernel_spec) + "".join(
+        c for c in b_spec if c in kernel_spec and c not in a_spec
+    )
+    d_kernel = jnp.einsum(f"{a_spec},{b_spec}->{natural}", a, b)
+    d_kernel = jnp.transpose(d_kernel, [natural.index(c) for c in kernel_spec])
+    return d_x.astype(x.dtype), d_kernel.astype(kernel.dtype)
+
+
+_project.defvjp(_project_fwd, _project_bwd)
+
+
+def project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None) -> jax.Array:
+    """``jnp.einsum(spec, x, kernel)`` for an activation x and a weight kernel, same result.
+
+    Its VJP is written out as two einsums, d_x = grad·kernel and d_kernel = x·grad, the latter
+    with the smaller of x and grad as the operand XLA:CPU transposes. Autodiff's transposed
+    dot_general often makes it copy the larger one (e.g. the [tokens, 4·D] gradient of an MLP
+    up-projection): 1.5× faster weight-gradient matmuls for a [4104, 256] × [256, 2048] projection.
+    ``out_dtype``: ``preferred_element_type`` of the forward einsum (e.g. float32 logits).
+    """
+    return _project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype)
 
 
 def logical_param(module: nn.Module, name: str, init, shape: tuple[int, ...], axes, dtype) -> jax.Array:
@@ -69,7 +121,7 @@ class Dense(nn.Module):
         kernel = logical_param(
             self, "kernel", _fan_in_init(0, 1), (x.shape[-1], self.features), self.axes, self.param_dtype
         )
-        return jnp.einsum("...d,df->...f", x.astype(self.dtype), kernel.astype(self.dtype))
+        return project("...d,df->...f", x.astype(self.dtype), kernel.astype(self.dtype))
 
 
 def rope(x: jax.Array, positions: jax.Array, theta: float) -> jax.Array:
@@ -106,10 +158,13 @@ def attend(
     and ``k_positions`` [B, S] (int32, −1 = empty slot) the mask is computed from positions:
     key visible iff 0 ≤ k_pos ≤ q_pos and q_pos − k_pos < sliding_window — the cached path.
     ``causal=False`` and no positions: full (cross / encoder) attention.
-    ``implementation`` ("xla" / "cudnn" / None = XLA) is passed to ``jax.nn.dot_product_attention``
-    on the position-free paths; cuDNN (GPU, bf16/fp16) never materialises the [T, S] scores.
+    Position-free paths: ``implementation`` "xla" / None runs :func:`dense_attention`; "cudnn"
+    (GPU, bf16/fp16) runs ``jax.nn.dot_product_attention``'s fused kernel, which never
+    materialises the [T, S] scores.
     """
     if q_positions is None and k_positions is None:
+        if implementation in (None, "xla"):
+            return dense_attention(q, k, v, causal, sliding_window)
         window = None if sliding_window is None else (int(sliding_window) - 1, 0)
         return jax.nn.dot_product_attention(
             q,
@@ -127,6 +182,75 @@ def attend(
     if sliding_window is not None:
         mask = mask & (qp - kp < sliding_window)
     return jax.nn.dot_product_attention(q, k, v, mask=mask).astype(q.dtype)
+
+
+def _score_mask(num_queries: int, num_keys: int, causal: bool, sliding_window: int | None):
+    """[T, S] bool visibility of key s to query t (None = all visible)."""
+    if not causal:
+        return None
+    query = jnp.arange(num_queries)[:, None]
+    key = jnp.arange(num_keys)[None, :]
+    mask = key <= query
+    if sliding_window is not None:
+        mask = mask & (query - key < sliding_window)
+    return mask
+
+
+def _dense_probs(q: jax.Array, k: jax.Array, causal: bool, sliding_window: int | None) -> jax.Array:
+    """Head-major q [B, H, T, Dh], k [B, H, S, Dh] → softmax probabilities [B, H, T, S] float32."""
+    scores = jnp.einsum("bhtd,bhsd->bhts", q, k, preferred_element_type=jnp.float32)
+    scores = scores * (q.shape[-1] ** -0.5)
+    mask = _score_mask(q.shape[2], k.shape[2], causal, sliding_window)
+    if mask is not None:
+        scores = jnp.where(mask, scores, -jnp.inf)
+    return jax.nn.softmax(scores, axis=-1)
+
+
+def _dense_forward(q, k, v, causal, sliding_window):
+    probs = _dense_probs(q, k, causal, sliding_window)
+    return jnp.einsum("bhts,bhsd->bhtd", probs.astype(v.dtype), v), probs
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _dense_attention_head_major(q, k, v, causal, sliding_window):
+    return _dense_forward(q, k, v, causal, sliding_window)[0]
+
+
+def _dense_attention_fwd(q, k, v, causal, sliding_window):
+    out, probs = _dense_forward(q, k, v, causal, sliding_window)
+    return out, (q, k, v, probs, out)
+
+
+def _dense_attention_bwd(causal, sliding_window, residuals, d_out):
+    # FlashAttention's identity: Σ_s dP·P = Σ_d dO·O, a reduction over Dh instead of over the keys.
+    q, k, v, probs, out = residuals
+    d_v = jnp.einsum("bhts,bhtd->bhsd", probs.astype(d_out.dtype), d_out)
+    d_probs = jnp.einsum("bhtd,bhsd->bhts", d_out, v, preferred_element_type=jnp.float32)
+    row_dot = jnp.sum(d_out.astype(jnp.float32) * out.astype(jnp.float32), axis=-1, keepdims=True)
+    d_scores = (probs * (d_probs - row_dot) * (q.shape[-1] ** -0.5)).astype(q.dtype)
+    d_q = jnp.einsum("bhts,bhsd->bhtd", d_scores, k)
+    d_k = jnp.einsum("bhts,bhtd->bhsd", d_scores, q)
+    return d_q.astype(q.dtype), d_k.astype(k.dtype), d_v.astype(v.dtype)
+
+
+_dense_attention_head_major.defvjp(_dense_attention_fwd, _dense_attention_bwd)
+
+
+def dense_attention(
+    q: jax.Array, k: jax.Array, v: jax.Array, causal: bool = True, sliding_window: int | None = None
+) -> jax.Array:
+    """Attention with materialised scores: q [B, T, H, Dh], k, v [B, S, H, Dh] → [B, T, H, Dh].
+
+    Causal keys are the queries' own positions (S == T); ``sliding_window`` W keeps keys
+    p−W < s ≤ p. Computed head-major ([B, H, T, Dh], one contiguous matrix per head) with a
+    hand-written VJP that reuses the saved probabilities: on XLA:CPU this runs the training
+    step ~1.25× faster than ``jax.nn.dot_product_attention``'s XLA path, whose [B, T, H, Dh]
+    batched matmuls and softmax-backward reductions over the keys are slow there
+    (benchmarks/train.py). Softmax in float32; values and output in q's dtype.
+    """
+    swap = functools.partial(jnp.swapaxes, axis1=1, axis2=2)
+    out = _dense_attention_head_major(swap(q), swap(k), swap(v), causal, sliding_window)
+    return swap(out).astype(q.dtype)
 
 
 def init_kv_cache(batch: int, cache_len: int, heads: int, head_dim: int, dtype: Dtype = jnp.float32) -> dict:
@@ -192,7 +316,7 @@ class SelfAttention(nn.Module):
         self, x: jax.Array, positions: jax.Array | None
     ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """x [B, T, D], positions [B, T] int32 (ignored without RoPE) → q, k, v [B, T, H, Dh]."""
-        qkv = jnp.einsum("btd,sdhk->sbthk", x.astype(self.dtype), self.qkv.astype(self.dtype))
+        qkv = project("btd,sdhk->sbthk", x.astype(self.dtype), self.qkv.astype(self.dtype))
         q, k, v = qkv[0], qkv[1], qkv[2]
         if self.use_rope:
             q, k = rope(q, positions, self.rope_theta), rope(k, positions, self.rope_theta)
@@ -200,7 +324,7 @@ class SelfAttention(nn.Module):
 
     def project_out(self, o: jax.Array) -> jax.Array:
         """o [B, T, H, Dh] → [B, T, D]."""
-        return jnp.einsum("bthk,hkd->btd", o.astype(self.dtype), self.out.astype(self.dtype))
+        return project("bthk,hkd->btd", o.astype(self.dtype), self.out.astype(self.dtype))
 
     def __call__(
         self,
@@ -277,15 +401,15 @@ class CrossAttention(nn.Module):
 
     def project_kv(self, cond: jax.Array) -> tuple[jax.Array, jax.Array]:
         """cond [B, M, Dc] → k, v [B, M, H, Dh]: computed once per sequence when sampling."""
-        kv = jnp.einsum("bmc,schk->sbmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
+        kv = project("bmc,schk->sbmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
         return kv[0], kv[1]
 
     def __call__(self, x: jax.Array, cond) -> jax.Array:
         """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D]."""
         k, v = cond if isinstance(cond, tuple) else self.project_kv(cond)
-        q = jnp.einsum("btd,dhk->bthk", x.astype(self.dtype), self.q.astype(self.dtype))
+        q = project("btd,dhk->bthk", x.astype(self.dtype), self.q.astype(self.dtype))
         o = attend(q, k.astype(q.dtype), v.astype(q.dtype), causal=False, implementation=self.attention_impl)
-        return jnp.einsum("bthk,hkd->btd", o, self.out.astype(self.dtype))
+        return project("bthk,hkd->btd", o, self.out.astype(self.dtype))
 
 
 class Mlp(nn.Module):
@@ -307,15 +431,18 @@ class Mlp(nn.Module):
         wo = logical_param(
             self, "wo", _fan_in_init(0, 1), (hidden, width), ("mlp", "embed"), self.param_dtype
         )
-        h = jnp.einsum("btd,sdf->sbtf", x.astype(self.dtype), wi.astype(self.dtype))
+        x = x.astype(self.dtype)
         if self.kind == "swiglu":
-            h = nn.silu(h[0]) * h[1]
+            # [B, T, 2, F], not [2, B, T, F]: the gradient of the two slices is then one contiguous
+            # [B·T, 2F] block instead of a padded stack (a ~10 % faster train step on XLA:CPU).
+            h = project("btd,sdf->btsf", x, wi.astype(self.dtype))
+            h = nn.silu(h[..., 0, :]) * h[..., 1, :]
         elif self.kind == "gelu":
-            h = nn.gelu(h[0])
+            h = nn.gelu(project("btd,df->btf", x, wi[0].astype(self.dtype)))
         else:
             raise ValueError(f"unknown mlp kind {self.kind!r} (expected 'swiglu' or 'gelu')")
         h = constrain(h, ("batch", "length", "mlp"))
-        return jnp.einsum("btf,fd->btd", h, wo.astype(self.dtype))
+        return project("btf,fd->btd", h, wo.astype(self.dtype))
 
 
 class DecoderBlock(nn.Module):
