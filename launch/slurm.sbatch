@@ -32,7 +32,8 @@ source "$VENV/bin/activate"
 WORKDIR_ARG=()
 if [[ -n "${WORKDIR:-}" ]]; then WORKDIR_ARG=(--workdir "$WORKDIR"); fi
 
-COORDINATOR="$(scontrol show hostnames "$SLURM_JOB_NODELIST" | head -n 1):${PORT:-12355}"
+# sed reads the whole list (head would close the pipe early: SIGPIPE fails the job under pipefail).
+COORDINATOR="$(scontrol show hostnames "$SLURM_JOB_NODELIST" | sed -n 1p):${PORT:-12355}"
 export COORDINATOR
 echo "coordinator $COORDINATOR, $SLURM_NTASKS processes on $SLURM_JOB_NUM_NODES nodes" >&2
 

@@ -176,24 +176,24 @@ def attend(
         ).astype(q.dtype)
     if q_positions is None or k_positions is None:
         raise ValueError("attend: give both q_positions and k_positions, or neither")
-    qp = q_positions[:, None, :, None]  # [B, 1, T, 1]
-    kp = k_positions[:, None, None, :]  # [B, 1, 1, S]
-    mask = (kp >= 0) & (kp <= qp)
-    if sliding_window is not None:
-        mask = mask & (qp - kp < sliding_window)
+    mask = _visible(q_positions[:, None, :, None], k_positions[:, None, None, :], sliding_window)
     return jax.nn.dot_product_attention(q, k, v, mask=mask).astype(q.dtype)
+
+
+def _visible(q_pos: jax.Array, k_pos: jax.Array, sliding_window: int | None) -> jax.Array:
+    """The one mask rule: key visible iff 0 ≤ k_pos ≤ q_pos and q_pos − k_pos < sliding_window
+    (positions broadcast against each other; k_pos −1 = empty cache slot)."""
+    mask = (k_pos >= 0) & (k_pos <= q_pos)
+    if sliding_window is not None:
+        mask = mask & (q_pos - k_pos < sliding_window)
+    return mask
 
 
 def _score_mask(num_queries: int, num_keys: int, causal: bool, sliding_window: int | None):
     """[T, S] bool visibility of key s to query t (None = all visible)."""
     if not causal:
         return None
-    query = jnp.arange(num_queries)[:, None]
-    key = jnp.arange(num_keys)[None, :]
-    mask = key <= query
-    if sliding_window is not None:
-        mask = mask & (query - key < sliding_window)
-    return mask
+    return _visible(jnp.arange(num_queries)[:, None], jnp.arange(num_keys)[None, :], sliding_window)
 
 
 def _dense_probs(q: jax.Array, k: jax.Array, causal: bool, sliding_window: int | None) -> jax.Array:
@@ -243,10 +243,10 @@ def dense_attention(
 
     Causal keys are the queries' own positions (S == T); ``sliding_window`` W keeps keys
     p−W < s ≤ p. Computed head-major ([B, H, T, Dh], one contiguous matrix per head) with a
-    hand-written VJP that reuses the saved probabilities: on XLA:CPU this runs the training
-    step ~1.25× faster than ``jax.nn.dot_product_attention``'s XLA path, whose [B, T, H, Dh]
-    batched matmuls and softmax-backward reductions over the keys are slow there
-    (benchmarks/train.py). Softmax in float32; values and output in q's dtype.
+    hand-written VJP that reuses the saved probabilities: on XLA:CPU the small-config train
+    step ran ~1.25× faster (interleaved in one process, README) than with
+    ``jax.nn.dot_product_attention``'s XLA path, whose [B, T, H, Dh] batched matmuls and
+    softmax-backward reductions over the keys are slow there. Softmax in float32.
     """
     swap = functools.partial(jnp.swapaxes, axis1=1, axis2=2)
     out = _dense_attention_head_major(swap(q), swap(k), swap(v), causal, sliding_window)
