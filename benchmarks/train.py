@@ -6,7 +6,7 @@
 Prints one JSON object per line:
 
 * ``{"name": "matmul_peak", "peak_flops_per_s", ...}``: the best float32 [N, N] @ [N, N] rate of
-  this process (2·N³ FLOPs per product), measured right before the train steps.
+  this process (2·N³ FLOPs per product), measured right before and right after each config's steps.
 * per config and device count, ``{"name": "train_step", "config", "devices", "tokens_per_s",
   "step_time_s", "model_flops_per_step", "hardware_flops_per_step", "peak_flops_per_s", "mfu", ...}``.
 
@@ -17,7 +17,8 @@ model's forward pass on the step's batch [B, W] tokens and [B, P, 6] points; the
 is counted as twice the forward (the usual 6·N·T convention, generalized to attention, the
 hourglass's shortened levels and the encoder). ``hardware_flops_per_step`` is XLA's count for the
 whole compiled train step (backward, AdamW and any rematerialization included).
-``mfu = model_flops_per_step / step_time_s / peak_flops_per_s``.
+``mfu = model_flops_per_step / step_time_s / peak_flops_per_s``, with the higher of the two peak
+readings around the config's steps (the conservative choice on a CPU whose peak drifts).
 
 Step time is the median of ``--steps`` timed runs of the AOT-compiled, state-donating train step
 (the same jitted step as ``python -m sato_jax.train``) on one fixed synthetic batch, after one
@@ -145,18 +146,20 @@ def bench_config(config: str, steps: int, batch: int | None, window: int | None,
 
 
 def run_worker(args) -> None:
-    """Peak, then each config, in this process; one JSON line each."""
-    peak = measure_matmul_peak()
-    print(json.dumps({**peak, "devices": _device_count()}), flush=True)
+    """Per config: peak, train steps, peak again, in this process; one JSON line each.
+
+    The MFU divides by the higher of the two peak readings around the config's steps: on a shared
+    CPU the peak itself varies by tens of percent, and the higher reading gives the lower MFU.
+    """
     for config in args.configs:
+        peak_before = measure_matmul_peak()
+        print(json.dumps({**peak_before, "devices": _device_count()}), flush=True)
         row = bench_config(config, args.steps, args.batch, args.window, args.points)
-        mfu = row["model_flops_per_step"] / row["step_time_s"] / peak["peak_flops_per_s"]
-        print(
-            json.dumps(
-                {"name": "train_step", **row, "peak_flops_per_s": peak["peak_flops_per_s"], "mfu": mfu}
-            ),
-            flush=True,
-        )
+        peak_after = measure_matmul_peak()
+        print(json.dumps({**peak_after, "devices": _device_count()}), flush=True)
+        peak = max(peak_before["peak_flops_per_s"], peak_after["peak_flops_per_s"])
+        mfu = row["model_flops_per_step"] / row["step_time_s"] / peak
+        print(json.dumps({"name": "train_step", **row, "peak_flops_per_s": peak, "mfu": mfu}), flush=True)
 
 
 def _device_count() -> int:

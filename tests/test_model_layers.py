@@ -8,7 +8,16 @@ import numpy as np
 
 from sato_jax.model.encoder import farthest_point_indices, fixed_subset, fourier_features
 from sato_jax.model.hourglass import Shorten, Upsample
-from sato_jax.model.layers import SelfAttention, attend, dense_attention, init_kv_cache, project, rope
+from sato_jax.model.layers import (
+    SelfAttention,
+    attend,
+    dense_attention,
+    init_kv_cache,
+    project,
+    project_each,
+    rope,
+    swiglu,
+)
 
 
 def _rand(shape, seed=0):
@@ -61,6 +70,31 @@ def test_project_and_its_hand_written_gradient_equal_einsum():
             np.testing.assert_allclose(grad, ref_grad, atol=1e-4, err_msg=spec)
 
 
+def test_project_each_and_its_gradient_equal_slices_of_the_stacked_einsum():
+    x, kernel = _rand((2, 5, 8), 40), _rand((3, 8, 2, 4), 41)
+
+    def stacked(a, b):
+        out = jnp.einsum("btd,sdhk->sbthk", a, b)
+        return out[0], out[1], out[2]
+
+    outs, vjp = jax.vjp(lambda a, b: project_each("btd,dhk->bthk", a, b), x, kernel)
+    ref_outs, ref_vjp = jax.vjp(stacked, x, kernel)
+    for out, ref_out in zip(outs, ref_outs):
+        np.testing.assert_allclose(out, ref_out, atol=1e-5)
+    d_outs = tuple(_rand(out.shape, 42 + i) for i, out in enumerate(outs))
+    for grad, ref_grad in zip(vjp(d_outs), ref_vjp(d_outs)):
+        np.testing.assert_allclose(grad, ref_grad, atol=1e-4)
+
+
+def test_swiglu_and_its_hand_written_gradient_equal_autodiff_of_silu_gate_times_up():
+    gate, up, d_out = _rand((3, 7, 16), 50) * 4, _rand((3, 7, 16), 51), _rand((3, 7, 16), 52)
+    out, vjp = jax.vjp(swiglu, gate, up)
+    ref_out, ref_vjp = jax.vjp(lambda g, u: jax.nn.silu(g) * u, gate, up)
+    np.testing.assert_allclose(out, ref_out, atol=1e-6)
+    for grad, ref_grad in zip(vjp(d_out), ref_vjp(d_out)):
+        np.testing.assert_allclose(grad, ref_grad, atol=1e-5)
+
+
 def test_one_token_steps_through_a_ring_buffer_cache_equal_the_windowed_full_pass():
     attn = SelfAttention(width=16, heads=2)
     length, window = 11, 4
@@ -89,6 +123,17 @@ def test_rope_preserves_norm_and_makes_scores_depend_on_relative_position():
     np.testing.assert_allclose(jnp.linalg.norm(rope(q, jnp.array([[5]]), 1e4)), jnp.linalg.norm(q), rtol=1e-6)
     np.testing.assert_allclose(score(3, 1), score(10, 8), rtol=1e-5)
     assert abs(score(3, 1) - score(3, 2)) > 1e-4
+
+
+def test_rope_rotates_each_pair_of_halves_by_position_times_frequency():
+    x, positions = _rand((2, 5, 3, 8), 6), jnp.array([[0, 1, 2, 3, 4], [7, 3, 9, 1, 0]])
+    freq = 100.0 ** (-np.arange(4) / 4)
+    angle = np.asarray(positions, np.float64)[..., None, None] * freq  # [B, T, 1, Dh/2]
+    x1, x2 = np.split(np.asarray(x, np.float64), 2, axis=-1)
+    expected = np.concatenate(
+        [x1 * np.cos(angle) - x2 * np.sin(angle), x2 * np.cos(angle) + x1 * np.sin(angle)], axis=-1
+    )
+    np.testing.assert_allclose(rope(x, positions, 100.0), expected, atol=1e-5)
 
 
 def test_shorten_inner_token_j_pools_outer_tokens_jk_minus_k_plus_1_to_jk():

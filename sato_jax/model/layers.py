@@ -86,6 +86,17 @@ def project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None) -> jax.A
     return _project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype)
 
 
+def project_each(spec: str, x: jax.Array, stacked_kernel: jax.Array) -> tuple[jax.Array, ...]:
+    """``project(spec, x, kernel)`` for each kernel of a stack [S, ...] (e.g. q, k, v), as a tuple.
+
+    Separate projections rather than one einsum over the stack and a slice of its output:
+    autodiff turns each output slice into a zero-padded stack-sized gradient and sums them,
+    three full passes over a [S, B, T, ...] buffer (~5 % of the small-config step on XLA:CPU);
+    here d_x is a sum of S matmuls and only the small kernel gradient is stacked.
+    """
+    return tuple(project(spec, x, stacked_kernel[i]) for i in range(stacked_kernel.shape[0]))
+
+
 def logical_param(module: nn.Module, name: str, init, shape: tuple[int, ...], axes, dtype) -> jax.Array:
     """A parameter annotated with logical axes (returned unboxed)."""
     return module.param(name, nn.with_logical_partitioning(init, axes), shape, dtype)
@@ -132,11 +143,14 @@ def rope(x: jax.Array, positions: jax.Array, theta: float) -> jax.Array:
     """
     half = x.shape[-1] // 2
     freq = theta ** (-jnp.arange(half, dtype=jnp.float32) / half)  # [Dh/2]
-    angle = positions.astype(jnp.float32)[..., None, None] * freq  # [B, T, 1, Dh/2]
+    angle = positions.astype(jnp.float32)[..., None, None, None] * freq  # [B, T, 1, 1, Dh/2]
     sin, cos = jnp.sin(angle), jnp.cos(angle)
-    x1, x2 = jnp.split(x.astype(jnp.float32), 2, axis=-1)
-    out = jnp.concatenate([x1 * cos - x2 * sin, x2 * cos + x1 * sin], axis=-1)
-    return out.astype(x.dtype)
+    # Halves (x1, x2) as an axis of size 2: out = (x1·cos − x2·sin, x2·cos + x1·sin) is then one
+    # element-wise expression over x and its flipped halves, no concatenate (slow on XLA:CPU).
+    halves = x.astype(jnp.float32).reshape(*x.shape[:-1], 2, half)  # [B, T, H, 2, Dh/2]
+    signed_sin = jnp.array([[-1.0], [1.0]], jnp.float32) * sin  # [B, T, 1, 2, Dh/2]
+    out = halves * cos + jnp.flip(halves, axis=-2) * signed_sin
+    return out.reshape(x.shape).astype(x.dtype)
 
 
 def attend(
@@ -316,8 +330,7 @@ class SelfAttention(nn.Module):
         self, x: jax.Array, positions: jax.Array | None
     ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """x [B, T, D], positions [B, T] int32 (ignored without RoPE) → q, k, v [B, T, H, Dh]."""
-        qkv = project("btd,sdhk->sbthk", x.astype(self.dtype), self.qkv.astype(self.dtype))
-        q, k, v = qkv[0], qkv[1], qkv[2]
+        q, k, v = project_each("btd,dhk->bthk", x.astype(self.dtype), self.qkv.astype(self.dtype))
         if self.use_rope:
             q, k = rope(q, positions, self.rope_theta), rope(k, positions, self.rope_theta)
         return q, k, v
@@ -401,8 +414,8 @@ class CrossAttention(nn.Module):
 
     def project_kv(self, cond: jax.Array) -> tuple[jax.Array, jax.Array]:
         """cond [B, M, Dc] → k, v [B, M, H, Dh]: computed once per sequence when sampling."""
-        kv = project("bmc,schk->sbmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
-        return kv[0], kv[1]
+        k, v = project_each("bmc,chk->bmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
+        return k, v
 
     def __call__(self, x: jax.Array, cond) -> jax.Array:
         """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D]."""
@@ -410,6 +423,31 @@ class CrossAttention(nn.Module):
         q = project("btd,dhk->bthk", x.astype(self.dtype), self.q.astype(self.dtype))
         o = attend(q, k.astype(q.dtype), v.astype(q.dtype), causal=False, implementation=self.attention_impl)
         return project("bthk,hkd->btd", o, self.out.astype(self.dtype))
+
+
+@jax.custom_vjp
+def swiglu(gate: jax.Array, up: jax.Array) -> jax.Array:
+    """silu(gate) · up, element-wise (gate, up [..., F] → [..., F]).
+
+    Its VJP keeps only the two inputs and recomputes the sigmoid: one fused pass forward and
+    one backward, where autodiff stored and re-read sigmoid and silu intermediates
+    (memory-bound passes over [tokens, F] on XLA:CPU).
+    """
+    return nn.silu(gate) * up
+
+
+def _swiglu_fwd(gate, up):
+    return swiglu(gate, up), (gate, up)
+
+
+def _swiglu_bwd(residuals, grad):
+    gate, up = residuals
+    sigmoid = jax.nn.sigmoid(gate)
+    d_gate = grad * up * sigmoid * (1 + gate * (1 - sigmoid))  # d silu(g)/dg = σ(g)(1 + g(1 − σ(g)))
+    return d_gate.astype(gate.dtype), (grad * gate * sigmoid).astype(up.dtype)
+
+
+swiglu.defvjp(_swiglu_fwd, _swiglu_bwd)
 
 
 class Mlp(nn.Module):
@@ -433,10 +471,8 @@ class Mlp(nn.Module):
         )
         x = x.astype(self.dtype)
         if self.kind == "swiglu":
-            # [B, T, 2, F], not [2, B, T, F]: the gradient of the two slices is then one contiguous
-            # [B·T, 2F] block instead of a padded stack (a ~10 % faster train step on XLA:CPU).
-            h = project("btd,sdf->btsf", x, wi.astype(self.dtype))
-            h = nn.silu(h[..., 0, :]) * h[..., 1, :]
+            gate, up = project_each("btd,df->btf", x, wi.astype(self.dtype))
+            h = swiglu(gate, up)
         elif self.kind == "gelu":
             h = nn.gelu(project("btd,df->btf", x, wi[0].astype(self.dtype)))
         else:
