@@ -25,6 +25,12 @@ Step time is the median of ``--steps`` timed runs of the AOT-compiled, state-don
 untimed run. Device counts other than the current process's run in a subprocess with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (data parallel, mesh data=N). The CPU is
 shared with other work: figures on a loaded machine are noisy lower bounds.
+
+Workers run with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` unless ``--malloc-hugepages off``:
+XLA:CPU allocates each step's temporary buffers with malloc, which serves the large ones with
+fresh mmaps, so every step page-faults about 2 GB of 4 KiB pages (~500K minor faults per small-
+config step); with transparent huge pages for malloc (kernel THP mode "madvise" or "always") that
+drops ~7×. Export the same variable for CPU training runs (``launch/local_multihost.sh`` does).
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ import statistics
 import subprocess
 import sys
 import time
+
+HUGEPAGE_TUNABLE = "glibc.malloc.hugetlb=1"
 
 
 def measure_matmul_peak(n: int = 2048, repeats: int = 10) -> dict:
@@ -159,7 +167,19 @@ def run_worker(args) -> None:
         print(json.dumps({**peak_after, "devices": _device_count()}), flush=True)
         peak = max(peak_before["peak_flops_per_s"], peak_after["peak_flops_per_s"])
         mfu = row["model_flops_per_step"] / row["step_time_s"] / peak
-        print(json.dumps({"name": "train_step", **row, "peak_flops_per_s": peak, "mfu": mfu}), flush=True)
+        tunables = os.environ.get("GLIBC_TUNABLES", "")
+        print(
+            json.dumps(
+                {
+                    "name": "train_step",
+                    **row,
+                    "peak_flops_per_s": peak,
+                    "mfu": mfu,
+                    "glibc_tunables": tunables,
+                }
+            ),
+            flush=True,
+        )
 
 
 def _device_count() -> int:
@@ -186,6 +206,13 @@ def main(argv: list[str] | None = None) -> int:
         default=[1, 8],
         help="forced CPU device counts to compare (each in its own subprocess)",
     )
+    parser.add_argument(
+        "--malloc-hugepages",
+        choices=("on", "off"),
+        default="on",
+        help="run the workers with GLIBC_TUNABLES=glibc.malloc.hugetlb=1 (transparent huge pages for "
+        "malloc; see the module docstring); off = the environment as it is",
+    )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -200,6 +227,10 @@ def main(argv: list[str] | None = None) -> int:
             "JAX_PLATFORMS": "cpu",
             "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices} {os.environ.get('XLA_FLAGS', '')}",
         }
+        if args.malloc_hugepages == "on":
+            env["GLIBC_TUNABLES"] = ":".join(
+                filter(None, [os.environ.get("GLIBC_TUNABLES"), HUGEPAGE_TUNABLE])
+            )
         proc = subprocess.run(
             [sys.executable, "-m", "benchmarks.train", "--worker", *passthrough], env=env, text=True
         )

@@ -6,7 +6,8 @@
 #
 # Variables: PORT (coordinator port on 127.0.0.1; default: a free one), LOG_DIR (per-process logs
 # process_<i>.log; default: a new temp dir), DEVICES_PER_PROCESS (forced CPU devices each; default 1),
-# PYTHON (default: python).
+# PYTHON (default: python), GLIBC_TUNABLES (default glibc.malloc.hugetlb=1: huge pages for the
+# per-step XLA:CPU buffers, ~7x fewer page faults).
 # Exits non-zero if any process fails (the others are then stopped).
 set -uo pipefail
 
@@ -30,7 +31,7 @@ stop_all() {
 trap 'stop_all; exit 130' INT TERM
 
 for ((i = 0; i < N; i++)); do
-  JAX_PLATFORMS=cpu \
+  JAX_PLATFORMS=cpu GLIBC_TUNABLES="${GLIBC_TUNABLES:-glibc.malloc.hugetlb=1}" \
     XLA_FLAGS="--xla_force_host_platform_device_count=${DEVICES_PER_PROCESS} ${XLA_FLAGS:-}" \
     SATO_COORDINATOR_ADDRESS="127.0.0.1:${PORT}" SATO_NUM_PROCESSES="$N" SATO_PROCESS_ID="$i" \
     "$PYTHON" -m sato_jax.train --distributed on --no-progress "$@" >"$LOG_DIR/process_$i.log" 2>&1 &
