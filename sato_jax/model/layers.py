@@ -414,8 +414,7 @@ class CrossAttention(nn.Module):
 
     def project_kv(self, cond: jax.Array) -> tuple[jax.Array, jax.Array]:
         """cond [B, M, Dc] → k, v [B, M, H, Dh]: computed once per sequence when sampling."""
-        k, v = project_each("bmc,chk->bmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
-        return k, v
+        return project_each("bmc,chk->bmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
 
     def __call__(self, x: jax.Array, cond) -> jax.Array:
         """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D]."""
