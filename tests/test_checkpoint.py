@@ -25,7 +25,6 @@ def _state(seed: int) -> dict:
             "b": jnp.zeros((3,), jnp.bfloat16),
         },
         "opt_state": (jnp.asarray(rng.normal(size=(4, 3)), jnp.float32),),
-        "rng": jax.random.PRNGKey(seed),
     }
 
 
@@ -71,6 +70,24 @@ def test_keep_n_deletes_old_steps_and_ignores_unfinished_ones(tmp_path):
     assert reopened.all_steps() == [2, 3] and reopened.latest_step() == 3
     restored, step = checkpointing.restore_checkpoint(reopened, _abstract(_state(3)), None)
     assert step == 3 and int(restored["step"]) == 3
+
+
+def test_checkpoint_with_the_legacy_rng_entry_still_resumes_without_it(tmp_path):
+    # Earlier versions kept an (unused) "rng" key in the train state; their checkpoints must resume.
+    manager = checkpointing.make_checkpoint_manager(str(tmp_path), CheckpointConfig(async_save=False))
+    state = _state(4)
+    checkpointing.save_checkpoint(manager, 4, {**state, "rng": jax.random.PRNGKey(4)}, None)
+    restored, step = checkpointing.restore_checkpoint(manager, _abstract(state), None)
+    assert step == 4 and sorted(restored) == sorted(state)
+    np.testing.assert_array_equal(np.asarray(restored["params"]["w"]), np.asarray(state["params"]["w"]))
+
+
+def test_restore_fails_when_the_checkpoint_lacks_an_entry_of_the_state(tmp_path):
+    manager = checkpointing.make_checkpoint_manager(str(tmp_path), CheckpointConfig(async_save=False))
+    state = _state(2)
+    checkpointing.save_checkpoint(manager, 2, state, None)
+    with pytest.raises(ValueError, match="extra"):
+        checkpointing.restore_checkpoint(manager, _abstract({**state, "extra": jnp.zeros(3)}), None)
 
 
 def test_resume_without_checkpoint_names_the_directory(tmp_path):

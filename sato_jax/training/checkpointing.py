@@ -95,11 +95,29 @@ def restore_checkpoint(
     step = manager.latest_step() if step is None else step
     if step is None:
         raise CheckpointNotFoundError(f"--resume: no complete checkpoint in {manager.directory}")
-    items = {STATE_ITEM: ocp.args.StandardRestore(abstract_state)}
+    target = dict(abstract_state)
+    legacy_keys = _legacy_state_keys(manager, step)
+    for key in legacy_keys:  # placed like the step counter (replicated)
+        legacy = _LEGACY_STATE_ITEMS[key]
+        target[key] = jax.ShapeDtypeStruct(legacy.shape, legacy.dtype, sharding=abstract_state["step"].sharding)
+    items = {STATE_ITEM: ocp.args.StandardRestore(target)}
     if data_iterator is not None:
         items[DATA_ITEM] = grain.checkpoint.CheckpointRestore(IteratorStateRestorer(data_iterator))
     restored = manager.restore(step, args=ocp.args.Composite(**items))
-    return restored[STATE_ITEM], int(step)
+    state = {key: value for key, value in restored[STATE_ITEM].items() if key not in legacy_keys}
+    return state, int(step)
+
+
+# Train-state entries that earlier versions saved and this one no longer keeps (the never-consumed
+# ``rng`` key): restored from old checkpoints so that they still resume, then dropped.
+_LEGACY_STATE_ITEMS = {"rng": jax.ShapeDtypeStruct((2,), jax.numpy.uint32)}
+
+
+def _legacy_state_keys(manager: ocp.CheckpointManager, step: int) -> tuple[str, ...]:
+    """The legacy entries present in checkpoint ``step`` (read from its metadata, not its arrays)."""
+    state_dir = epath.Path(manager.directory) / str(step) / STATE_ITEM
+    tree = ocp.StandardCheckpointer().metadata(state_dir).item_metadata
+    return tuple(key for key in _LEGACY_STATE_ITEMS if key in tree)
 
 
 def _resolve_state_dir(path: str) -> epath.Path:

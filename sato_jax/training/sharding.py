@@ -47,7 +47,7 @@ def state_shardings(
         transform_non_params=lambda _: rep,
         is_leaf=lambda x: isinstance(x, jax.ShapeDtypeStruct),
     )
-    return {"step": rep, "params": param_shardings, "opt_state": opt_shardings, "rng": rep}
+    return {"step": rep, "params": param_shardings, "opt_state": opt_shardings}
 
 
 def init_sharded_state(
@@ -88,9 +88,3 @@ def global_batch(local_batch: dict, sharding: NamedSharding) -> dict:
         for key, value in local_batch.items()
     }
 
-
-def abstract_batch(batch_shapes: dict, sharding: NamedSharding) -> dict:
-    """``{key: (global shape, dtype)}`` → ShapeDtypeStructs with the batch sharding (for AOT compile)."""
-    return {
-        k: jax.ShapeDtypeStruct(shape, dtype, sharding=sharding) for k, (shape, dtype) in batch_shapes.items()
-    }

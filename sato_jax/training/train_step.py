@@ -4,9 +4,10 @@ Train state is a plain dict pytree (saved by Orbax as is)::
 
     {"step": int32[],                  # optimizer steps taken
      "params": PyTree,                 # the model's params (param_dtype)
-     "opt_state": optax state,         # AdamW moments, clipping state, counters
-     "rng": uint32[2]}                 # base key of the run (raw PRNGKey data); per-step keys are
-                                       # fold_in(rng, step), so resume reproduces them exactly
+     "opt_state": optax state}         # AdamW moments, clipping state, counters
+
+Nothing in a step is random (no dropout; the data pipeline draws rotations, points and crops from
+its own seed), so the state holds no RNG key.
 
 A batch is a dict of arrays: ``inputs``/``targets`` int32 [B, L], ``loss_mask`` [B, L],
 ``points`` float32 [B, P, 6] (xyz, normal).
@@ -38,7 +39,8 @@ def make_init_state(init_fn, optimizer: optax.GradientTransformation, window: in
     """
 
     def init_state(rng: jax.Array) -> TrainState:
-        param_rng, train_rng = jax.random.split(rng)
+        # Split as before the state lost its (never consumed) train key: same seed, same params.
+        param_rng, _ = jax.random.split(rng)
         tokens = jnp.zeros((1, window), jnp.int32)
         points = jnp.zeros((1, num_points, 6), jnp.float32)
         params = init_fn(param_rng, tokens, points)
@@ -46,7 +48,6 @@ def make_init_state(init_fn, optimizer: optax.GradientTransformation, window: in
             "step": jnp.zeros((), jnp.int32),
             "params": params,
             "opt_state": optimizer.init(params),
-            "rng": train_rng,
         }
 
     return init_state
@@ -129,7 +130,6 @@ def make_train_step(
             "step": state["step"] + 1,
             "params": optax.apply_updates(params, updates),
             "opt_state": opt_state,
-            "rng": state["rng"],
         }
         new_state = jax.tree.map(lambda new, old: jnp.where(finite, new, old), candidate, state)
         metrics = {
