@@ -174,6 +174,28 @@ def test_crop_start_reaches_both_ends_of_the_fully_inside_range():
     assert starts == {0, 1, 2, 3}  # 19 (input, target) pairs, windows of 16: starts 0..3
 
 
+def test_crop_start_covers_every_position_evenly_bos_and_eos_included():
+    # Issue target: L = 40,000, W = 9,216, 200,000 draws; a position counts as covered when it is an
+    # input or a target of the window (s .. s+W).
+    length, window, draws = 40_000, 9_216, 200_000
+    rng = np.random.default_rng(0)
+    starts = np.array([crop_start(length, window, rng) for _ in range(draws)])
+    last = length - 1 - window
+    assert starts.min() == 0 and starts.max() == last  # every window full: no PAD inside
+    cover = np.zeros(length + 1, np.int64)
+    np.add.at(cover, starts, 1)
+    np.add.at(cover, starts + window + 1, -1)
+    coverage = np.cumsum(cover)[:length]
+    assert coverage.min() >= 0.9 * np.median(coverage)
+    assert coverage[0] >= 0.9 * np.median(coverage) and coverage[-1] >= 0.9 * np.median(coverage)
+
+
+def test_crop_start_is_deterministic_under_the_seed():
+    a = [crop_start(5_000, 512, np.random.default_rng(11)) for _ in range(3)]
+    b = [crop_start(5_000, 512, np.random.default_rng(11)) for _ in range(3)]
+    assert a == b
+
+
 # ----------------------------------------------------------------------------- rotation & points
 def test_rotate_z_is_an_exact_quarter_turn():
     v = np.random.default_rng(0).normal(size=(50, 3))

@@ -67,9 +67,21 @@ def rotate_z(vertices: np.ndarray, quarter_turns: int) -> np.ndarray:
 
 
 def crop_start(num_tokens: int, window: int, rng: np.random.Generator) -> int:
-    """Start of the training window: uniform over the fully-inside windows, 0 for short sequences."""
+    """Start of the training window over a sequence of ``num_tokens`` tokens (BOS … EOS).
+
+    A window at start s holds inputs ``s .. s+W−1`` and targets ``s+1 .. s+W``; ``last = L−1−W`` is
+    the start of the last full window (its last target is EOS). Drawing s uniformly over the full
+    windows ``[0, last]`` would cover a position p < W in only p+1 windows and the BOS / EOS windows
+    once in ``last+1`` draws, so the start of a mesh and when to stop would be learnt almost only from
+    short meshes. Instead s is uniform over ``[−(W−1), last+W−1]`` and clamped to ``[0, last]``: the
+    clamped mass lands on the BOS and EOS windows, every position is covered by W (±1) of the
+    ``last+2W−1`` outcomes, and every window stays full. Sequences with ``L−1 ≤ W`` start at 0.
+    One ``rng.integers`` draw, so the choice is deterministic under the pipeline's seed.
+    """
     last = num_tokens - 1 - window
-    return int(rng.integers(0, last + 1)) if last > 0 else 0
+    if last <= 0:
+        return 0
+    return int(np.clip(rng.integers(-(window - 1), last + window), 0, last))
 
 
 def crop_window(tokens: np.ndarray, start: int, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
