@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from sato_jax.config import ConfigError, load_config
-    from sato_jax.training.checkpointing import CheckpointNotFoundError
+    from sato_jax.training.checkpointing import CheckpointMismatchError, CheckpointNotFoundError
     from sato_jax.training.loop import TrainingDiverged, run_training
     from sato_jax.training.preemption import StopRequest
 
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 tensorboard=not args.no_tensorboard,
             )
-    except (ConfigError, CheckpointNotFoundError) as err:
+    except (ConfigError, CheckpointNotFoundError, CheckpointMismatchError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except TrainingDiverged as err:

@@ -140,5 +140,25 @@ def test_load_params_errors_name_the_problem(tmp_path):
     manager = checkpointing.make_checkpoint_manager(str(tmp_path / "ck"), CheckpointConfig(async_save=False))
     checkpointing.save_checkpoint(manager, 1, _state(1), None)
     wrong = {**abstract, "w": jax.ShapeDtypeStruct((5, 3), jnp.float32, sharding=abstract["w"].sharding)}
-    with pytest.raises(Exception, match="(?i)shape"):
+    with pytest.raises(
+        checkpointing.CheckpointMismatchError, match=r"parameter \['w'\] has shape \(4, 3\).* but \(5, 3\)"
+    ):
         checkpointing.load_params(str(tmp_path / "ck"), wrong)
+    extra = {**abstract, "z": jax.ShapeDtypeStruct((2,), jnp.float32, sharding=abstract["w"].sharding)}
+    with pytest.raises(checkpointing.CheckpointMismatchError, match=r"\['z'\].*not in the checkpoint"):
+        checkpointing.load_params(str(tmp_path / "ck"), extra)
+
+
+def test_load_params_resolves_relative_paths_and_the_recorded_checkpoint_dir(tmp_path, monkeypatch):
+    # A workdir whose config.yaml records checkpoint.dir elsewhere (what train writes for gs:// runs).
+    elsewhere = tmp_path / "bucket" / "ck"
+    manager = checkpointing.make_checkpoint_manager(str(elsewhere), CheckpointConfig(async_save=False))
+    checkpointing.save_checkpoint(manager, 3, _state(3), None)
+    manager.close()
+    workdir = tmp_path / "runs" / "stage1"
+    workdir.mkdir(parents=True)
+    (workdir / "config.yaml").write_text(f"checkpoint:\n  dir: {elsewhere}\n")
+    monkeypatch.chdir(tmp_path)
+    assert checkpointing.params_state_dir("runs/stage1") == elsewhere / "3" / "state"
+    params = checkpointing.load_params("runs/stage1", _abstract(_state(0))["params"])
+    np.testing.assert_array_equal(np.asarray(params["w"]), np.asarray(_state(3)["params"]["w"]))

@@ -15,6 +15,7 @@ from sato_jax.config_schema import ConfigError
         ("data.procedural.families=[teapot]", "teapot"),
         ("data.filters.min_faces=20000", "min_faces"),
         ("data.source=directory", "data.path"),
+        ("data.path=/nonexistent", "data.path='/nonexistent' is set but data.source is 'procedural'"),
         ("data.filters.count_faces_as=quads", "count_faces_as"),
     ],
 )

@@ -42,7 +42,8 @@ def save_workdir(path, overrides=()):
     params = jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape) * 0.3, s.dtype), shapes)
     os.makedirs(path, exist_ok=True)
     dump_config(cfg, os.path.join(path, "config.yaml"))
-    manager = checkpointing.make_checkpoint_manager(os.path.join(path, "checkpoints"), cfg.checkpoint)
+    checkpoint_dir = cfg.checkpoint.dir or os.path.join(path, "checkpoints")  # as train places them
+    manager = checkpointing.make_checkpoint_manager(checkpoint_dir, cfg.checkpoint)
     checkpointing.save_checkpoint(manager, 7, {"params": params, "step": jnp.asarray(7)}, None)
     manager.wait_until_finished()
     return cfg, params
@@ -151,6 +152,17 @@ def test_cli_errors_name_the_problem(workdir, input_mesh, tmp_path, capsys):
         os.makedirs(empty / "checkpoints")
         (empty / "config.yaml").write_text((workdir[0] / "config.yaml").read_text())
         load_params_for_inference(str(empty))
+
+
+def test_checkpoints_written_to_checkpoint_dir_are_found_from_the_workdir(tmp_path):
+    elsewhere = tmp_path / "bucket" / "ck"
+    cfg, params = save_workdir(str(tmp_path / "run"), [f"checkpoint.dir={elsewhere}"])
+    assert not (tmp_path / "run" / "checkpoints").exists()
+    _, got = load_params_for_inference(str(tmp_path / "run"))
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    _, by_step = load_params_for_inference(str(tmp_path / "run"), step=7)
+    assert jax.tree.structure(by_step) == jax.tree.structure(params)
 
 
 def test_help_explains_every_flag(capsys):

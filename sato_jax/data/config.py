@@ -77,6 +77,12 @@ class DataConfig:
     def validate(self):
         if self.source != "procedural" and not self.path:
             raise ValueError(f"data.path must be set when data.source={self.source!r}")
+        if self.source == "procedural" and self.path:
+            # Training on built-in meshes while the user named a dataset would be silently wrong.
+            raise ValueError(
+                f"data.path={self.path!r} is set but data.source is 'procedural' (built-in meshes, no path): "
+                "set data.source to 'directory' or 'arrayrecord', or data.path to ''"
+            )
         if self.window < 2:
             raise ValueError("data.window must be >= 2")
         if not 0 <= self.seed < 2**32:

@@ -18,7 +18,8 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
     """``(cfg, params)`` from a training workdir (``sato_jax.train`` layout).
 
     Reads ``WORKDIR/config.yaml`` (the resolved config the trainer wrote) and restores only the
-    params of the newest complete checkpoint under ``WORKDIR/checkpoints`` (or of ``step``), onto
+    params of the newest complete checkpoint (or of ``step``) where the run wrote them
+    (``WORKDIR/checkpoints``, or the ``checkpoint.dir`` its config.yaml records), onto
     the first local device, via the training package's ``load_params``. Raises
     InferenceCheckpointError naming the workdir for a missing directory, config or checkpoint, a
     config that no longer validates, or params whose shapes do not match the config's model.
@@ -40,9 +41,9 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
         raise InferenceCheckpointError(
             f"{config_path} is not a valid config for this version: {err}"
         ) from None
-    root = os.path.join(workdir, "checkpoints")
-    path = os.path.join(root, str(step)) if step is not None else workdir
-    if step is not None and not os.path.isdir(path):
+    root = checkpointing.workdir_checkpoint_dir(workdir)  # checkpoint.dir when the run set one
+    path = str(root / str(step)) if step is not None else str(root)
+    if step is not None and not (root / str(step)).is_dir():
         raise InferenceCheckpointError(f"{workdir}: no checkpoint for step {step} under {root}")
     device = jax.local_devices()[0]
     sharding = jax.sharding.SingleDeviceSharding(device)
@@ -53,7 +54,7 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
         params = checkpointing.load_params(path, abstract)
     except checkpointing.CheckpointNotFoundError as err:
         raise InferenceCheckpointError(f"{workdir}: no complete checkpoint ({err})") from None
-    except ValueError as err:
+    except checkpointing.CheckpointMismatchError as err:
         raise InferenceCheckpointError(
             f"{workdir}: checkpoint does not match the model of its config.yaml: {err}"
         ) from None

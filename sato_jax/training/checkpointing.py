@@ -14,6 +14,7 @@ from typing import Any
 import grain
 import jax
 import orbax.checkpoint as ocp
+import yaml
 from etils import epath
 
 from sato_jax.training.config import CheckpointConfig
@@ -71,8 +72,7 @@ def make_checkpoint_manager(directory: str, cfg: CheckpointConfig) -> ocp.Checkp
     options = ocp.CheckpointManagerOptions(
         max_to_keep=cfg.keep, enable_async_checkpointing=cfg.async_save, create=True
     )
-    directory = directory if "://" in directory else os.path.abspath(directory)
-    return ocp.CheckpointManager(epath.Path(directory), options=options)
+    return ocp.CheckpointManager(epath.Path(resolve_path(directory)), options=options)
 
 
 def save_checkpoint(
@@ -99,7 +99,9 @@ def restore_checkpoint(
     legacy_keys = _legacy_state_keys(manager, step)
     for key in legacy_keys:  # placed like the step counter (replicated)
         legacy = _LEGACY_STATE_ITEMS[key]
-        target[key] = jax.ShapeDtypeStruct(legacy.shape, legacy.dtype, sharding=abstract_state["step"].sharding)
+        target[key] = jax.ShapeDtypeStruct(
+            legacy.shape, legacy.dtype, sharding=abstract_state["step"].sharding
+        )
     items = {STATE_ITEM: ocp.args.StandardRestore(target)}
     if data_iterator is not None:
         items[DATA_ITEM] = grain.checkpoint.CheckpointRestore(IteratorStateRestorer(data_iterator))
@@ -120,26 +122,88 @@ def _legacy_state_keys(manager: ocp.CheckpointManager, step: int) -> tuple[str, 
     return tuple(key for key in _LEGACY_STATE_ITEMS if key in tree)
 
 
-def _resolve_state_dir(path: str) -> epath.Path:
-    """``path`` (local or gs://) may be a workdir, its ``checkpoints`` dir, or one step dir; → the step's ``state`` dir."""
-    path = epath.Path(path)
+class CheckpointMismatchError(ValueError):
+    """A checkpoint's params do not fit this model; the message names the first differing parameter."""
+
+
+def resolve_path(path: str) -> str:
+    """A local path made absolute against the current directory (Orbax wants absolute paths); URLs as is."""
+    return path if "://" in path else os.path.abspath(path)
+
+
+def workdir_checkpoint_dir(workdir: str) -> epath.Path:
+    """Where ``python -m sato_jax.train`` wrote a workdir's checkpoints.
+
+    ``WORKDIR/checkpoints`` unless the workdir's resolved ``config.yaml`` records a ``checkpoint.dir``
+    (e.g. gs://...); read with plain YAML so that an older or foreign config still locates its steps.
+    """
+    workdir = epath.Path(workdir)
+    config_path = workdir / "config.yaml"
+    if config_path.is_file():
+        try:
+            recorded = (yaml.safe_load(config_path.read_text()) or {}).get("checkpoint", {}).get("dir")
+        except (yaml.YAMLError, AttributeError):
+            recorded = None
+        if recorded:
+            return epath.Path(resolve_path(str(recorded)))
+    return workdir / "checkpoints"
+
+
+def params_state_dir(path: str) -> epath.Path:
+    """``path`` (local or gs://) may be a workdir, its checkpoint dir, or one step dir; → the step's ``state`` dir."""
+    path = epath.Path(resolve_path(path))
     if (path / STATE_ITEM).is_dir():
         return path / STATE_ITEM
-    root = path / "checkpoints" if (path / "checkpoints").is_dir() else path
-    if not root.is_dir():
-        raise CheckpointNotFoundError(f"train.init_from: {path} does not exist")
-    steps = ocp.utils.checkpoint_steps(root)
+    if not path.is_dir():
+        raise CheckpointNotFoundError(f"{path} does not exist")
+    if (path / "config.yaml").is_file():  # a workdir: its checkpoints may live elsewhere
+        root = workdir_checkpoint_dir(path)
+    elif (path / "checkpoints").is_dir():
+        root = path / "checkpoints"
+    else:
+        root = path
+    steps = ocp.utils.checkpoint_steps(root) if root.is_dir() else []
     if not steps:
-        raise CheckpointNotFoundError(f"train.init_from: no complete checkpoint under {path}")
+        raise CheckpointNotFoundError(f"no complete checkpoint under {root}")
     return root / str(max(steps)) / STATE_ITEM
+
+
+def _first_param_mismatch(stored: Any, abstract_params: Any) -> str | None:
+    """The first parameter whose presence or shape differs between checkpoint metadata and model."""
+    stored_shapes = {
+        jax.tree_util.keystr(k): tuple(m.shape) for k, m in jax.tree_util.tree_leaves_with_path(stored)
+    }
+    for key, leaf in jax.tree_util.tree_leaves_with_path(abstract_params):
+        name = jax.tree_util.keystr(key)
+        if name not in stored_shapes:
+            return f"parameter {name} (shape {tuple(leaf.shape)}) is not in the checkpoint"
+        if stored_shapes[name] != tuple(leaf.shape):
+            return f"parameter {name} has shape {stored_shapes[name]} in the checkpoint but {tuple(leaf.shape)} in this model"
+    model_names = {jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_leaves_with_path(abstract_params)}
+    extra = sorted(set(stored_shapes) - model_names)
+    if extra:
+        return (
+            f"the checkpoint has parameter {extra[0]} (shape {stored_shapes[extra[0]]}) that this model lacks"
+        )
+    return None
 
 
 def load_params(path: str, abstract_params: Any) -> Any:
     """Only the params of a checkpoint (stage II from I, stage III from I/II), in the given shardings.
 
-    ``abstract_params``: tree of ShapeDtypeStruct with ``.sharding``; shapes must match the checkpoint.
+    ``path``: a workdir (its checkpoint dir is found as :func:`workdir_checkpoint_dir` says), a
+    checkpoint dir or one step dir; relative paths resolve against the current directory.
+    ``abstract_params``: tree of ShapeDtypeStruct with ``.sharding``. Shapes are compared with the
+    checkpoint's metadata before anything is read; a difference raises :class:`CheckpointMismatchError`.
+    The step read is ``params_state_dir(path).parent``.
     """
-    state_dir = _resolve_state_dir(path)
+    state_dir = params_state_dir(path)
+    stored = ocp.StandardCheckpointer().metadata(state_dir).item_metadata
+    if "params" not in stored:
+        raise CheckpointMismatchError(f"{state_dir} holds no params")
+    problem = _first_param_mismatch(stored["params"], abstract_params)
+    if problem:
+        raise CheckpointMismatchError(f"{state_dir.parent}: {problem}")
     target = {"params": abstract_params}
     restored = ocp.PyTreeCheckpointer().restore(
         state_dir,
@@ -149,12 +213,4 @@ def load_params(path: str, abstract_params: Any) -> Any:
             partial_restore=True,
         ),
     )
-    params = restored["params"]
-    mismatched = [
-        jax.tree_util.keystr(k)
-        for (k, a), b in zip(jax.tree_util.tree_leaves_with_path(abstract_params), jax.tree.leaves(params))
-        if a.shape != b.shape
-    ]
-    if mismatched:
-        raise ValueError(f"train.init_from: parameter shapes differ from this model's at {mismatched[:5]}")
-    return params
+    return restored["params"]

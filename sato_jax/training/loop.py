@@ -198,8 +198,12 @@ def run_training(
         elif resume:
             say(f"{prefix}--resume: no checkpoint in {manager.directory} yet, starting at step 0")
         if start_step == 0 and cfg.train.init_from:
-            state["params"] = checkpointing.load_params(cfg.train.init_from, abstract_state["params"])
-            say(f"{prefix}initialized params from {cfg.train.init_from}")
+            try:
+                source = str(checkpointing.params_state_dir(cfg.train.init_from).parent)
+                state["params"] = checkpointing.load_params(source, abstract_state["params"])
+            except (checkpointing.CheckpointNotFoundError, checkpointing.CheckpointMismatchError) as err:
+                raise type(err)(f"train.init_from: {err}") from None
+            say(f"{prefix}initialized params from {source} (train.init_from: {cfg.train.init_from})")
 
         train_step = jax.jit(
             make_train_step(parts.apply, optimizer, schedule, cfg.train.grad_accum, mesh),
