@@ -5,7 +5,8 @@ on a TPU pod slice or on a GPU cluster, unchanged (SPEC §5). Writes to the work
 ``config.yaml`` (resolved config), ``metrics.jsonl`` (one object per logged step: step, loss,
 tokens_per_s, ...; eval records: step, eval_loss), ``tensorboard/`` and ``checkpoints/``.
 
-Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments,
+Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments (or the
+workdir is locked by another run, or no checkpoint restores),
 3 training diverged (NaN/Inf; the last good checkpoint is kept).
 """
 
@@ -81,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     from sato_jax.training.checkpointing import CheckpointMismatchError, CheckpointNotFoundError
     from sato_jax.training.loop import TrainingDiverged, run_training
     from sato_jax.training.preemption import StopRequest
+    from sato_jax.training.workdir_lock import WorkdirLockedError
 
     try:
         cfg = load_config(args.config, args.overrides)
@@ -98,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 tensorboard=not args.no_tensorboard,
             )
-    except (ConfigError, CheckpointNotFoundError, CheckpointMismatchError) as err:
+    except (ConfigError, CheckpointNotFoundError, CheckpointMismatchError, WorkdirLockedError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except TrainingDiverged as err:

@@ -141,3 +141,14 @@ def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp
     assert {s for s, _ in cut_rows} == set(range(1, 14))
     for step, loss in cut_rows:  # every step, including those run twice, bit-identical
         assert loss == reference[step], (step, loss, reference[step])
+
+
+def test_locked_workdir_is_one_line_and_exit_2(tmp_path, capsys):
+    import socket
+
+    (tmp_path / "train.lock").write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}))
+    args = ["--config", "configs/tiny.yaml", "--workdir", str(tmp_path), "--no-tensorboard", "--no-progress"]
+    assert train.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "is in use by another training run" in err, err
+    assert sorted(os.listdir(tmp_path)) == ["train.lock"]  # nothing else written

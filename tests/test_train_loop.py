@@ -181,3 +181,48 @@ def test_non_finite_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkp
         run_training(cfg, str(tmp_path), dataset_factory=poisoned, print_logs=False)
     manager = checkpointing.make_checkpoint_manager(str(tmp_path / "checkpoints"), cfg.checkpoint)
     assert manager.all_steps() == [2, 3]  # keep=2 of the tiny config; nothing saved for step 4
+
+
+def test_resume_skips_a_corrupted_newest_checkpoint_and_logs_each_step_once(uninterrupted, tmp_path, capsys):
+    _, full = uninterrupted
+    cfg = _cfg("train.steps=13", "checkpoint.every=2", "checkpoint.keep=3")
+    stop = StopRequest()
+    run_training(cfg, str(tmp_path), stop=stop, dataset_factory=StopAfter(stop, 4), print_logs=False)
+    for root, _, files in os.walk(tmp_path / "checkpoints" / "4" / "state"):
+        for name in files:  # the step directory stays "complete"; its data is garbage
+            with open(os.path.join(root, name), "wb") as f:
+                f.write(b"\0garbage")
+    resumed = run_training(cfg, str(tmp_path), resume=True, progress=False)
+    out = capsys.readouterr().out
+    assert "warning: skipping checkpoint step 4 (it does not restore:" in out
+    assert (tmp_path / "checkpoints" / "skipped-4-0").is_dir() and "moved the broken checkpoint" in out
+    assert resumed.start_step == 2 and list(resumed.losses) == list(range(3, 14))
+    assert all(resumed.losses[s] == full.losses[s] for s in range(3, 14))  # bit-exact from step 2
+    steps = [json.loads(line)["step"] for line in open(tmp_path / "metrics.jsonl")]
+    assert steps == list(range(1, 14))  # the first run's records of steps 3 and 4 were re-run: dropped
+
+
+def test_resume_when_no_checkpoint_restores_is_an_error_naming_each(tmp_path):
+    cfg = _cfg("train.steps=2", "checkpoint.every=1")
+    run_training(cfg, str(tmp_path), print_logs=False)
+    for step in ("1", "2"):
+        for root, _, files in os.walk(tmp_path / "checkpoints" / step / "state"):
+            for name in files:
+                open(os.path.join(root, name), "wb").close()
+    with pytest.raises(
+        checkpointing.CheckpointNotFoundError, match=r"no checkpoint .* restores \(step 2: .*step 1: "
+    ):
+        run_training(
+            _cfg("train.steps=3", "checkpoint.every=1"), str(tmp_path), resume=True, print_logs=False
+        )
+
+
+def test_a_second_run_into_a_locked_workdir_is_refused(tmp_path):
+    from sato_jax.training.workdir_lock import WorkdirLock, WorkdirLockedError
+
+    with WorkdirLock(str(tmp_path)):
+        with pytest.raises(WorkdirLockedError, match=f"{tmp_path} is in use by another training run"):
+            run_training(_cfg("train.steps=1"), str(tmp_path), print_logs=False)
+    assert not (tmp_path / "metrics.jsonl").exists() and not (tmp_path / "checkpoints").exists()
+    run_training(_cfg("train.steps=1"), str(tmp_path), print_logs=False)  # released: runs
+    assert not (tmp_path / "train.lock").exists()

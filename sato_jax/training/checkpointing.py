@@ -95,8 +95,22 @@ def restore_checkpoint(
     step = manager.latest_step() if step is None else step
     if step is None:
         raise CheckpointNotFoundError(f"--resume: no complete checkpoint in {manager.directory}")
+    try:
+        return _restore(manager, step, abstract_state, data_iterator, ()), int(step)
+    except ValueError as err:
+        legacy = tuple(key for key in _LEGACY_STATE_ITEMS if f"{key}:" in str(err))
+        if not legacy:
+            raise
+    return _restore(manager, step, abstract_state, data_iterator, legacy), int(step)
+
+
+# Train-state entries that earlier versions saved and this one no longer keeps (the never-consumed
+# ``rng`` key): restored from old checkpoints so that they still resume, then dropped.
+_LEGACY_STATE_ITEMS = {"rng": jax.ShapeDtypeStruct((2,), jax.numpy.uint32)}
+
+
+def _restore(manager, step: int, abstract_state: dict, data_iterator, legacy_keys: tuple[str, ...]) -> dict:
     target = dict(abstract_state)
-    legacy_keys = _legacy_state_keys(manager, step)
     for key in legacy_keys:  # placed like the step counter (replicated)
         legacy = _LEGACY_STATE_ITEMS[key]
         target[key] = jax.ShapeDtypeStruct(
@@ -106,20 +120,23 @@ def restore_checkpoint(
     if data_iterator is not None:
         items[DATA_ITEM] = grain.checkpoint.CheckpointRestore(IteratorStateRestorer(data_iterator))
     restored = manager.restore(step, args=ocp.args.Composite(**items))
-    state = {key: value for key, value in restored[STATE_ITEM].items() if key not in legacy_keys}
-    return state, int(step)
+    return {key: value for key, value in restored[STATE_ITEM].items() if key not in legacy_keys}
 
 
-# Train-state entries that earlier versions saved and this one no longer keeps (the never-consumed
-# ``rng`` key): restored from old checkpoints so that they still resume, then dropped.
-_LEGACY_STATE_ITEMS = {"rng": jax.ShapeDtypeStruct((2,), jax.numpy.uint32)}
+def set_aside(manager: ocp.CheckpointManager, step: int) -> str:
+    """Rename step ``step``'s directory to ``skipped-<step>-<n>`` (kept for inspection, no longer a step).
 
-
-def _legacy_state_keys(manager: ocp.CheckpointManager, step: int) -> tuple[str, ...]:
-    """The legacy entries present in checkpoint ``step`` (read from its metadata, not its arrays)."""
-    state_dir = epath.Path(manager.directory) / str(step) / STATE_ITEM
-    tree = ocp.StandardCheckpointer().metadata(state_dir).item_metadata
-    return tuple(key for key in _LEGACY_STATE_ITEMS if key in tree)
+    Used for a checkpoint that does not restore, so that the resumed run can save that step again.
+    Returns the new path. Call on one process only.
+    """
+    root = epath.Path(manager.directory)
+    n = 0
+    while (root / f"skipped-{step}-{n}").exists():
+        n += 1
+    target = root / f"skipped-{step}-{n}"
+    (root / str(step)).rename(target)
+    manager.reload()
+    return str(target)
 
 
 class CheckpointMismatchError(ValueError):

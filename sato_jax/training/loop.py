@@ -27,6 +27,7 @@ from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
 from sato_jax.training.preemption import StopRequest
 from sato_jax.training.sharding import batch_sharding, global_batch, init_sharded_state, replicated
 from sato_jax.training.train_step import make_eval_step, make_init_state, make_train_step
+from sato_jax.training.workdir_lock import WorkdirLock
 
 BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
 
@@ -117,6 +118,35 @@ def _next_batch(iterator, split: str) -> dict:
     return {k: batch[k] for k in BATCH_KEYS}
 
 
+def _restore_newest_intact(manager, abstract_state: dict, train_iter, say, prefix: str) -> tuple[dict, int]:
+    """Restore the newest checkpoint that restores; each one skipped is said with its reason.
+
+    A checkpoint can be complete (renamed by Orbax) and still unreadable: a disk error, a file
+    truncated or overwritten later. Raises CheckpointNotFoundError when none restores.
+    """
+    reasons, skipped = [], []
+    for step in sorted(manager.all_steps(), reverse=True):
+        try:
+            restored = checkpointing.restore_checkpoint(manager, abstract_state, train_iter, step)
+        except Exception as err:  # noqa: BLE001 - Orbax / TensorStore raise many types for broken files
+            reason = " ".join(f"{type(err).__name__}: {err}".split())[:300]
+            reasons.append(f"step {step}: {reason}")
+            skipped.append(step)
+            say(f"{prefix}warning: skipping checkpoint step {step} (it does not restore: {reason})")
+            continue
+        # The resumed run saves these steps again: move the broken ones aside (kept for inspection).
+        if jax.process_index() == 0:
+            for bad in skipped:
+                say(f"{prefix}moved the broken checkpoint to {checkpointing.set_aside(manager, bad)}")
+        if skipped and jax.process_count() > 1:
+            multihost_utils.sync_global_devices("set aside broken checkpoints")
+            manager.reload()
+        return restored
+    raise checkpointing.CheckpointNotFoundError(
+        f"--resume: no checkpoint in {manager.directory} restores ({'; '.join(reasons)})"
+    )
+
+
 def _say(line: str) -> None:
     """A log line on stdout that does not break a tqdm bar; every process prints its own."""
     tqdm.tqdm.write(line)
@@ -156,6 +186,21 @@ def run_training(
     mesh = build_device_mesh(cfg.mesh, devices)
     _check_batch_layout(cfg, mesh)
 
+    say = _say if print_logs else (lambda line: None)
+    if writer:
+        os.makedirs(workdir, exist_ok=True)
+    # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
+    with WorkdirLock(workdir, warn=say) if writer else contextlib.nullcontext():
+        return _train_in_workdir(
+            cfg, workdir, resume, stop, progress, tensorboard, say, model_factory, dataset_factory, mesh
+        )
+
+
+def _train_in_workdir(
+    cfg, workdir, resume, stop, progress, tensorboard, say, model_factory, dataset_factory, mesh
+) -> TrainSummary:
+    """The body of :func:`run_training`, run while the workdir lock is held."""
+    writer = jax.process_index() == 0
     checkpoint_dir = cfg.checkpoint.dir or os.path.join(workdir, "checkpoints")
     manager = checkpointing.make_checkpoint_manager(checkpoint_dir, cfg.checkpoint)
     latest = manager.latest_step()
@@ -166,7 +211,6 @@ def run_training(
             f"or choose another --workdir"
         )
     if writer:
-        os.makedirs(workdir, exist_ok=True)
         dump_config(cfg, os.path.join(workdir, "config.yaml"))
 
     parts = model_factory(cfg.model, mesh)
@@ -174,8 +218,6 @@ def run_training(
     schedule = make_lr_schedule(cfg.train)
     data_sharding = batch_sharding(mesh)
     rep = replicated(mesh)
-    log = MetricsLog(workdir, enabled=writer, tensorboard=tensorboard)
-    say = _say if print_logs else (lambda line: None)
     prefix = "" if writer else f"[process {jax.process_index()}] "
 
     with contextlib.ExitStack() as stack:
@@ -184,7 +226,6 @@ def run_training(
         train_iter = dataset_factory(cfg, "train")
         stack.callback(_close_iterator, train_iter)  # after the manager (LIFO): async saves read it
         stack.callback(manager.close)
-        stack.callback(log.close)
 
         init_state_fn = make_init_state(parts.init, optimizer, cfg.data.window, cfg.data.num_points)
         state, shardings, abstract_state = init_sharded_state(
@@ -193,10 +234,14 @@ def run_training(
         start_step = 0
         if resume and latest is not None:
             del state  # free the fresh init before restoring into the same shardings
-            state, start_step = checkpointing.restore_checkpoint(manager, abstract_state, train_iter, latest)
+            state, start_step = _restore_newest_intact(manager, abstract_state, train_iter, say, prefix)
             say(f"{prefix}resumed from {manager.directory} at step {start_step}")
         elif resume:
             say(f"{prefix}--resume: no checkpoint in {manager.directory} yet, starting at step 0")
+        log = MetricsLog(
+            workdir, enabled=writer, tensorboard=tensorboard, resumed_at=start_step if resume else None
+        )
+        stack.callback(log.close)
         if start_step == 0 and cfg.train.init_from:
             try:
                 source = str(checkpointing.params_state_dir(cfg.train.init_from).parent)
@@ -231,7 +276,7 @@ def run_training(
             return loss_sum / max(count, 1.0)
 
         total = cfg.train.steps
-        summary = TrainSummary(start_step, start_step, None, {}, {}, latest if resume else None)
+        summary = TrainSummary(start_step, start_step, None, {}, {}, start_step if start_step else None)
         bar = make_progress_bar(total, start_step, enabled=progress and writer)
         stack.callback(bar.close)
         compiled = None

@@ -26,18 +26,26 @@ class MetricsLog:
     make no-op calls so the training loop stays the same on every process.
     """
 
-    def __init__(self, workdir: str, enabled: bool, tensorboard: bool = True):
+    def __init__(self, workdir: str, enabled: bool, tensorboard: bool = True, resumed_at: int | None = None):
+        """``resumed_at``: the checkpoint step a resumed run continues from. Records after it (the
+        steps the interrupted run logged past its last checkpoint, which this run logs again) are
+        dropped from metrics.jsonl, and TensorBoard is told to purge its events after that step, so
+        each step appears once."""
         self.enabled = enabled
         self._jsonl = None
         self._tb = None
         if not enabled:
             return
         os.makedirs(workdir, exist_ok=True)
-        self._jsonl = open(os.path.join(workdir, "metrics.jsonl"), "a")
+        path = os.path.join(workdir, "metrics.jsonl")
+        if resumed_at is not None:
+            truncate_after(path, resumed_at)
+        self._jsonl = open(path, "a")
         if tensorboard:
             from tensorboardX import SummaryWriter  # imported lazily: it is slow to import
 
-            self._tb = SummaryWriter(os.path.join(workdir, "tensorboard"))
+            purge = None if resumed_at is None else resumed_at + 1
+            self._tb = SummaryWriter(os.path.join(workdir, "tensorboard"), purge_step=purge)
 
     def write(self, record: dict) -> None:
         """``record`` must hold ``step``; other numeric entries become TensorBoard scalars."""
@@ -50,6 +58,7 @@ class MetricsLog:
             for key, value in record.items():
                 if key != "step" and isinstance(value, (int, float)) and not isinstance(value, bool):
                     self._tb.add_scalar(key, value, record["step"])
+            self._tb.flush()  # a SIGKILL must not lose what was logged before it
 
     def close(self) -> None:
         if self._jsonl is not None:
@@ -58,6 +67,33 @@ class MetricsLog:
         if self._tb is not None:
             self._tb.close()
             self._tb = None
+
+
+def truncate_after(path: str, step: int) -> int:
+    """Drop the records of ``path`` (metrics.jsonl) with ``"step" > step`` and a torn last line.
+
+    Rewritten through a temporary file and ``os.replace`` (nothing lost if killed meanwhile).
+    Returns the number of lines dropped; a missing file is left missing.
+    """
+    if not os.path.exists(path):
+        return 0
+    kept, dropped = [], 0
+    with open(path) as f:
+        for line in f:
+            try:
+                record = json.loads(line) if line.endswith("\n") else None
+            except ValueError:
+                record = None
+            if isinstance(record, dict) and isinstance(record.get("step"), int) and record["step"] <= step:
+                kept.append(line)
+            else:
+                dropped += 1
+    if dropped:
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            f.writelines(kept)
+        os.replace(tmp, path)
+    return dropped
 
 
 def make_progress_bar(total: int, initial: int, enabled: bool) -> tqdm.tqdm:

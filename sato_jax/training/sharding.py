@@ -87,4 +87,3 @@ def global_batch(local_batch: dict, sharding: NamedSharding) -> dict:
         key: jax.make_array_from_process_local_data(sharding, np.asarray(value))
         for key, value in local_batch.items()
     }
-

@@ -1,0 +1,44 @@
+"""metrics.jsonl + TensorBoard (sato_jax.training.metrics_log): flushed per record, one line per step."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from sato_jax.training.metrics_log import MetricsLog, truncate_after
+
+
+def test_each_record_reaches_disk_before_close(tmp_path):
+    log = MetricsLog(str(tmp_path), enabled=True, tensorboard=True)
+    log.write({"step": 1, "loss": 2.5})
+    (events,) = os.listdir(tmp_path / "tensorboard")
+    assert os.path.getsize(tmp_path / "tensorboard" / events) > 0  # a SIGKILL now loses nothing
+    assert json.loads((tmp_path / "metrics.jsonl").read_text()) == {"step": 1, "loss": 2.5}
+    log.close()
+
+
+def test_truncate_after_drops_later_steps_and_a_torn_last_line(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    rows = [
+        {"step": 1, "loss": 3.0},
+        {"step": 2, "loss": 2.0},
+        {"step": 2, "eval_loss": 2.2},
+        {"step": 3, "loss": 1.0},
+    ]
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows) + '{"step": 4, "lo')
+    assert truncate_after(str(path), 2) == 2
+    assert [json.loads(line) for line in open(path)] == rows[:3]
+    assert truncate_after(str(tmp_path / "missing.jsonl"), 2) == 0
+
+
+def test_a_resumed_log_continues_after_the_checkpoint_step(tmp_path):
+    first = MetricsLog(str(tmp_path), enabled=True, tensorboard=False)
+    for step in (1, 2, 3):
+        first.write({"step": step, "loss": float(step)})
+    first.close()
+    second = MetricsLog(str(tmp_path), enabled=True, tensorboard=False, resumed_at=2)
+    second.write({"step": 3, "loss": 0.5})
+    second.close()
+    assert [json.loads(line) for line in open(tmp_path / "metrics.jsonl")] == [
+        {"step": 1, "loss": 1.0}, {"step": 2, "loss": 2.0}, {"step": 3, "loss": 0.5},
+    ]  # fmt: skip
