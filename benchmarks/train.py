@@ -5,10 +5,16 @@
 
 Prints one JSON object per line:
 
-* ``{"name": "matmul_peak", "peak_flops_per_s", ...}``: the best float32 [N, N] @ [N, N] rate of
-  this process (2·N³ FLOPs per product), measured right before and right after each config's steps.
 * per config and device count, ``{"name": "train_step", "config", "devices", "tokens_per_s",
-  "step_time_s", "model_flops_per_step", "hardware_flops_per_step", "peak_flops_per_s", "mfu", ...}``.
+  "step_time_s" (median), "step_time_min_s", "step_time_max_s", "model_flops_per_step",
+  "hardware_flops_per_step", "peak_flops_per_s" (median reading), "peak_readings", "peak_spread",
+  "disturbed", "mfu", ...}``.
+
+The matmul peak (the best float32 [N, N] @ [N, N] rate of this process, 2·N³ FLOPs per product) is
+read before the first timed step, between every two timed steps and after the last, so the peak
+and the steps see the same machine. ``mfu`` divides by the median reading; ``peak_spread`` is
+(max − min) / median of the readings, and a run whose readings spread more than 15 % is marked
+``"disturbed": true``: another job shared the CPU, and its step time is not the machine's.
 
 FLOPs formula: ``model_flops_per_step = 3 × F_fwd``, where ``F_fwd`` is XLA's FLOP count
 (``compiled.cost_analysis()["flops"]``, × devices as XLA counts the per-device partitioned program;
@@ -17,12 +23,11 @@ model's forward pass on the step's batch [B, W] tokens and [B, P, 6] points; the
 is counted as twice the forward (the usual 6·N·T convention, generalized to attention, the
 hourglass's shortened levels and the encoder). ``hardware_flops_per_step`` is XLA's count for the
 whole compiled train step (backward, AdamW and any rematerialization included).
-``mfu = model_flops_per_step / step_time_s / peak_flops_per_s``, with the higher of the two peak
-readings around the config's steps (the conservative choice on a CPU whose peak drifts).
+``mfu = model_flops_per_step / step_time_s / peak_flops_per_s`` (median step, median peak).
 
-Step time is the median of ``--steps`` timed runs of the AOT-compiled, state-donating train step
-(the same jitted step as ``python -m sato_jax.train``) on one fixed synthetic batch, after one
-untimed run. Device counts other than the current process's run in a subprocess with
+Step time is the median (with min/max) of ``--steps`` (≥ 3) timed runs of the AOT-compiled,
+state-donating train step (the same jitted step as ``python -m sato_jax.train``) on one fixed
+synthetic batch, after one untimed run. Device counts other than the current process's run in a subprocess with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (data parallel, mesh data=N). The CPU is
 shared with other work: figures on a loaded machine are noisy lower bounds.
 
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -44,9 +50,10 @@ import sys
 import time
 
 HUGEPAGE_TUNABLE = "glibc.malloc.hugetlb=1"
+DISTURBED_SPREAD = 0.15  # peak readings spreading more than this (relative to their median): disturbed
 
 
-def measure_matmul_peak(n: int = 2048, repeats: int = 10) -> dict:
+def measure_matmul_peak(n: int = 2048, repeats: int = 5) -> dict:
     """Best float32 matmul FLOP/s of this process (XLA:CPU uses all of its threads)."""
     import jax
     import jax.numpy as jnp
@@ -71,8 +78,13 @@ def _flops(compiled, num_devices: int) -> float:
     return float(analysis.get("flops", float("nan"))) * num_devices
 
 
-def bench_config(config: str, steps: int, batch: int | None, window: int | None, points: int | None) -> dict:
-    """Time the real train step of ``configs/<config>.yaml`` on all devices of this process."""
+def bench_config(
+    config: str, steps: int, batch: int | None, window: int | None, points: int | None
+) -> tuple[dict, list[float]]:
+    """Time the real train step of ``configs/<config>.yaml`` on all devices of this process.
+
+    Returns the row and the matmul-peak readings taken before, between and after the timed steps.
+    """
     import jax
     import numpy as np
 
@@ -128,12 +140,13 @@ def bench_config(config: str, steps: int, batch: int | None, window: int | None,
         )
         state, metrics = compiled(state, batch_arrays)  # untimed warm-up
         jax.block_until_ready(metrics)
-        times = []
+        times, peaks = [], [measure_matmul_peak()["peak_flops_per_s"]]
         for _ in range(steps):
             t0 = time.perf_counter()
             state, metrics = compiled(state, batch_arrays)
             jax.block_until_ready((state, metrics))
             times.append(time.perf_counter() - t0)
+            peaks.append(measure_matmul_peak()["peak_flops_per_s"])
     params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(state["params"]))
     step_time = statistics.median(times)
     return {
@@ -146,40 +159,47 @@ def bench_config(config: str, steps: int, batch: int | None, window: int | None,
         "compile_s": compile_s,
         "step_time_s": step_time,
         "step_time_min_s": min(times),
+        "step_time_max_s": max(times),
+        "timed_steps": len(times),
         "tokens_per_s": b * w / step_time,
         "model_flops_per_step": 3 * _flops(forward, jax.device_count()),
         "hardware_flops_per_step": _flops(compiled, jax.device_count()),
         "loss": float(metrics["loss"]),
+    }, peaks
+
+
+def peak_summary(readings: list[float]) -> dict:
+    """Median, spread and the disturbed flag of matmul-peak readings (FLOP/s)."""
+    median = statistics.median(readings)
+    spread = (max(readings) - min(readings)) / median
+    return {
+        "peak_flops_per_s": median,
+        "peak_readings": readings,
+        "peak_spread": spread,
+        "disturbed": spread > DISTURBED_SPREAD,
     }
 
 
 def run_worker(args) -> None:
-    """Per config: peak, train steps, peak again, in this process; one JSON line each.
-
-    The MFU divides by the higher of the two peak readings around the config's steps: on a shared
-    CPU the peak itself varies by tens of percent, and the higher reading gives the lower MFU.
-    """
+    """Per config: the timed steps with peak readings interleaved, in this process; one JSON line."""
     for config in args.configs:
-        peak_before = measure_matmul_peak()
-        print(json.dumps({**peak_before, "devices": _device_count()}), flush=True)
-        row = bench_config(config, args.steps, args.batch, args.window, args.points)
-        peak_after = measure_matmul_peak()
-        print(json.dumps({**peak_after, "devices": _device_count()}), flush=True)
-        peak = max(peak_before["peak_flops_per_s"], peak_after["peak_flops_per_s"])
-        mfu = row["model_flops_per_step"] / row["step_time_s"] / peak
-        tunables = os.environ.get("GLIBC_TUNABLES", "")
-        print(
-            json.dumps(
-                {
-                    "name": "train_step",
-                    **row,
-                    "peak_flops_per_s": peak,
-                    "mfu": mfu,
-                    "glibc_tunables": tunables,
-                }
-            ),
-            flush=True,
-        )
+        row, readings = bench_config(config, args.steps, args.batch, args.window, args.points)
+        peak = peak_summary(readings)
+        flops = row.pop("model_flops_per_step")
+        mfu = flops / row["step_time_s"] / peak["peak_flops_per_s"] if math.isfinite(flops) else None
+        out = {
+            "name": "train_step",
+            **row,
+            "model_flops_per_step": flops if math.isfinite(flops) else None,
+            **peak,
+            "mfu": mfu,
+            "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
+        }
+        if mfu is None:
+            out["mfu_reason"] = "XLA's cost analysis gave no FLOP count for the forward pass"
+        if not math.isfinite(out["hardware_flops_per_step"]):
+            out["hardware_flops_per_step"] = None
+        print(json.dumps(out, allow_nan=False), flush=True)
 
 
 def _device_count() -> int:
@@ -194,7 +214,9 @@ def main(argv: list[str] | None = None) -> int:
         description="Train-step tokens/s and MFU vs the measured matmul peak (one JSON object per line).",
     )
     parser.add_argument("--configs", nargs="+", default=["tiny", "small"], help="config names under configs/")
-    parser.add_argument("--steps", type=int, default=5, help="timed steps per config (median reported)")
+    parser.add_argument(
+        "--steps", type=int, default=5, help="timed steps per config, >= 3 (median, min and max reported)"
+    )
     # CPU-sized shapes by default: small.yaml's own 8 x 4096 tokens with 8,192 points needs > 40 GB here.
     parser.add_argument("--batch", type=int, default=8, help="global batch (0 = the config's)")
     parser.add_argument("--window", type=int, default=512, help="tokens per example (0 = the config's)")
@@ -215,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.steps < 3:
+        parser.error("--steps must be >= 3 (the median of at least three timed steps is reported)")
     if args.worker:
         run_worker(args)
         return 0
