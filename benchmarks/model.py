@@ -8,7 +8,8 @@ Prints one JSON object per line:
   "speedup", ...}`` for each sequence length: forward+backward (jitted ``value_and_grad`` of
   the token cross-entropy) of the hourglass ``levels`` / ``shortening`` against a flat
   transformer with the same total number of blocks and the same width, measured side by
-  side in the same process (median of ``--repeats`` runs of the AOT-compiled step; short lengths get an untimed warm-up run first);
+  side in the same process (one untimed warm-up run each, then ``--repeats`` ≥ 3 alternating timed
+  runs of the AOT-compiled step: median with min/max);
 * ``{"name": "paper_train_step_memory", ...}``: XLA's ``compiled.memory_analysis()`` of the
   paper-scale (configs/sato_0p5b.yaml) AdamW train step at batch 1, window 9216, 81,920
   points — lowered from ShapeDtypeStructs and compiled only, never run.
@@ -59,18 +60,18 @@ def compile_train_step(cfg, batch: int, length: int, num_points: int):
     return lambda: jax.block_until_ready(step(params, tokens, points)), compile_s
 
 
-def time_side_by_side(runs: dict, repeats: int, warmup: bool) -> dict:
-    """Alternate the runs (a, b, a, b, ...) so load changes on a shared CPU hit both; median seconds."""
-    if warmup:
-        for run in runs.values():
-            run()
+def time_side_by_side(runs: dict, repeats: int) -> dict:
+    """One untimed warm-up run each, then alternate (a, b, a, b, ...) so load changes on a shared CPU
+    hit both; ``{name: (median, min, max) seconds}``."""
+    for run in runs.values():
+        run()
     times = {name: [] for name in runs}
     for _ in range(repeats):
         for name, run in runs.items():
             start = time.perf_counter()
             run()
             times[name].append(time.perf_counter() - start)
-    return {name: statistics.median(ts) for name, ts in times.items()}
+    return {name: (statistics.median(ts), min(ts), max(ts)) for name, ts in times.items()}
 
 
 def hourglass_vs_flat(args) -> list[dict]:
@@ -90,13 +91,11 @@ def hourglass_vs_flat(args) -> list[dict]:
     flat = load_config(None, common + [f"model.levels=[{sum(args.levels)}]", "model.shortening=[]"]).model
     rows = []
     for length in tqdm(args.lengths, desc="hourglass vs flat", file=sys.stderr):
-        warmup = length <= args.warmup_below
         run_h, compile_h = compile_train_step(hourglass, args.batch, length, args.num_latents)
         run_f, compile_f = compile_train_step(flat, args.batch, length, args.num_latents)
-        repeats = args.repeats if length <= args.warmup_below else args.long_repeats
-        seconds = time_side_by_side({"hourglass": run_h, "flat": run_f}, repeats, warmup)
-        h = {"seconds": seconds["hourglass"], "compile_s": compile_h}
-        f = {"seconds": seconds["flat"], "compile_s": compile_f}
+        seconds = time_side_by_side({"hourglass": run_h, "flat": run_f}, args.repeats)
+        h = {"seconds": seconds["hourglass"][0], "compile_s": compile_h}
+        f = {"seconds": seconds["flat"][0], "compile_s": compile_f}
         tokens = args.batch * length
         row = {
             "name": "hourglass_vs_flat",
@@ -105,7 +104,11 @@ def hourglass_vs_flat(args) -> list[dict]:
             "flat_tokens_per_s": round(tokens / f["seconds"], 1),
             "speedup": round(f["seconds"] / h["seconds"], 3),
             "hourglass_step_s": round(h["seconds"], 4),
+            "hourglass_step_min_s": round(seconds["hourglass"][1], 4),
+            "hourglass_step_max_s": round(seconds["hourglass"][2], 4),
             "flat_step_s": round(f["seconds"], 4),
+            "flat_step_min_s": round(seconds["flat"][1], 4),
+            "flat_step_max_s": round(seconds["flat"][2], 4),
             "hourglass_compile_s": round(h["compile_s"], 2),
             "flat_compile_s": round(f["compile_s"], 2),
             "levels": args.levels,
@@ -116,8 +119,8 @@ def hourglass_vs_flat(args) -> list[dict]:
             "batch": args.batch,
             "num_latents": args.num_latents,
             "remat": args.remat,
-            "repeats": repeats,
-            "warmup_run": warmup,
+            "repeats": args.repeats,
+            "warmup_run": True,
             "device": jax.devices()[0].device_kind,
         }
         print(json.dumps(row), flush=True)
@@ -189,14 +192,10 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--num-latents", type=int, default=16, help="condition tokens (encoder queries)")
     parser.add_argument(
-        "--repeats", type=int, default=3, help="timed runs per model at lengths <= --warmup-below (median)"
-    )
-    parser.add_argument("--long-repeats", type=int, default=1, help="timed runs per model at longer lengths")
-    parser.add_argument(
-        "--warmup-below",
+        "--repeats",
         type=int,
-        default=4096,
-        help="do an untimed warm-up run first for lengths <= this (the step is AOT-compiled either way)",
+        default=3,
+        help="timed runs per model and length, >= 3, after one untimed warm-up run (median, min, max)",
     )
     parser.add_argument(
         "--no-remat",
@@ -214,6 +213,8 @@ def main(argv=None) -> int:
         "--num-points", type=int, default=81920, help="condition points of the memory analysis"
     )
     args = parser.parse_args(argv)
+    if args.repeats < 3:
+        parser.error("--repeats must be >= 3")
     if not args.skip_speed:
         hourglass_vs_flat(args)
     if not args.skip_memory:
