@@ -21,9 +21,9 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from sato_jax.data import Mesh, load_mesh  # noqa: E402
 from sato_jax.eval.metrics import mesh_metrics  # noqa: E402
 from sato_jax.eval.unwrap import unwrap, unwrap_distortion  # noqa: E402
+from sato_jax.mesh import Mesh, load_mesh  # noqa: E402
 
 SHARED = pathlib.Path(
     os.environ.get("SATO_SHARED_MESHES", pathlib.Path(__file__).resolve().parents[2] / "shared" / "meshes")
@@ -122,7 +122,7 @@ def bench_unwrap(repeats: int) -> None:
 
 def bench_artist_uv() -> None:
     """The files' own (artist) UV layouts, scored the same way: the paper's Ground Truth row."""
-    from sato_jax.eval.obj_uv import artist_uv_distortion
+    from sato_jax.eval.distortion import artist_uv_distortion
 
     for filename in ("spot_triangulated.obj", "bob_tri.obj", "avocado.obj", "makehuman_hair_bob01.obj"):
         if (SHARED / filename).is_file():

@@ -157,13 +157,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_train:
         train_seconds = train(args)
 
-    from sato_jax.data.mesh import Mesh
     from sato_jax.data.pipeline import rotate_z
-    from sato_jax.data.records import normalize_vertices
     from sato_jax.eval.metrics import mesh_metrics
+    from sato_jax.mesh import Mesh, normalize_vertices, write_mesh
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import load_condition_points
-    from sato_jax.sampling.export import write_mesh
     from sato_jax.sampling.sampler import Sampler
     from sato_jax.tokenizer import decode, encode
 

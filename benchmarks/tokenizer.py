@@ -20,7 +20,7 @@ import tracemalloc
 
 import numpy as np
 
-from sato_jax.data import MESH_SUFFIXES, MeshLoadError, load_mesh
+from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh
 from sato_jax.tokenizer import decode, encode_with_report, mesh_stats, roundtrip_exact
 
 DEFAULT_MESHES = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "meshes"

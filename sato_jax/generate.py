@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from sato_jax.sampling.export import OUTPUT_SUFFIXES
+from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--input",
         required=True,
         metavar="MESH_OR_POINTS",
-        help="mesh to sample the condition from (.obj/.glb/.gltf/.ply/.stl/.off), or a point cloud: "
+        help=f"mesh to sample the condition from ({'/'.join(MESH_SUFFIXES)}), or a point cloud: "
         ".npy [P, 6] xyz+normal or a .ply with nx/ny/nz",
     )
     p.add_argument(
@@ -119,9 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.num_samples < 1:
         return _fail(f"--num-samples must be >= 1, got {args.num_samples}")
 
+    from sato_jax.mesh import write_mesh
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import ConditionInputError, load_condition_points
-    from sato_jax.sampling.export import write_mesh
     from sato_jax.sampling.sampler import Sampler
     from sato_jax.tokenizer import decode
 

@@ -15,8 +15,8 @@ import sys
 
 from tqdm import tqdm
 
-from sato_jax.data import MeshLoadError, load_mesh
 from sato_jax.eval.pictures import DEFAULT_VIEWS, VIEWS, loss_curve, mesh_grid, save_png
+from sato_jax.mesh import MeshLoadError, load_mesh
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,8 +12,8 @@ from sato_jax.data.filters import (
     merge_duplicate_vertices,
     non_manifold_edge_count,
 )
-from sato_jax.data.mesh import Mesh
 from sato_jax.data.procedural import generate
+from sato_jax.mesh import Mesh
 
 RELAXED = FilterConfig(
     min_faces=1, max_faces=10**6, max_vertex_face_ratio=10.0, min_islands=1, max_islands=10**6
@@ -115,7 +115,7 @@ def test_every_reason_is_declared():
 
 @pytest.mark.skipif(not shared_mesh_paths(), reason="real test meshes (../shared/meshes) not present")
 def test_real_meshes_get_the_expected_verdicts(shared_meshes_dir):
-    from sato_jax.data import load_mesh
+    from sato_jax.mesh import load_mesh
 
     paper = FilterConfig()
     lantern = load_mesh(shared_meshes_dir / "kenney_lanternDouble.obj")  # 36 non-manifold edges

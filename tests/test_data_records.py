@@ -3,18 +3,17 @@
 import numpy as np
 import pytest
 
-from sato_jax.data.mesh import Mesh, MeshLoadError
 from sato_jax.data.procedural import generate
 from sato_jax.data.records import (
     list_shards,
     mesh_to_record,
-    normalize_vertices,
     read_records,
     record_to_mesh,
     shard_name,
     write_shard,
 )
 from sato_jax.data.sources import ArrayRecordSource
+from sato_jax.mesh import Mesh, MeshLoadError, normalize_vertices
 
 
 def test_record_round_trip_keeps_topology_and_normalizes_vertices():

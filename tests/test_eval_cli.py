@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from sato_jax.data import load_mesh
 from sato_jax.eval.pairing import pair_paths
 from sato_jax.evaluate import main
+from sato_jax.mesh import load_mesh
 
 BOX_V = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)]
 BOX_Q = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]

@@ -2,8 +2,10 @@
 
 import numpy as np
 import pytest
+from conftest import write_two_island_obj
 
 from sato_jax.eval.distortion import (
+    artist_uv_distortion,
     jacobians,
     singular_values_2x2,
     uv_distortion,
@@ -117,3 +119,17 @@ def test_mirrored_chart_is_not_flipped_but_a_folded_triangle_is():
     folded = pts.copy()
     folded[5] = [2.0 / 3.0 + 0.5, 1.0 / 3.0]  # push an interior vertex across its neighbours
     assert uv_distortion(_embed(pts), tris, folded, tris).flipped >= 1
+
+
+@pytest.mark.parametrize("k", [0.0, 0.5])
+def test_artist_uv_distortion_matches_the_analytic_shear(tmp_path, k):
+    got = artist_uv_distortion(write_two_island_obj(tmp_path / "m.obj", k))
+    root = np.sqrt(k * k + 4)
+    s1, s2 = np.sqrt((2 + k * k + k * root) / 2), np.sqrt((2 + k * k - k * root) / 2)
+    assert got.angle_distortion == pytest.approx(s1 / s2)
+    assert got.area_distortion == pytest.approx(0.0, abs=1e-12)
+
+
+def test_spot_artist_uvs_have_plausible_distortion(shared_meshes_dir):
+    got = artist_uv_distortion(shared_meshes_dir / "spot_triangulated.obj")
+    assert 0.8 < got.l2_stretch < 1.2 and 1.0 < got.angle_distortion < 2.0 and got.sym_dirichlet > 4.0

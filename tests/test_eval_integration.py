@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from sato_jax.data import load_mesh
 from sato_jax.eval import mesh_metrics, unwrap, unwrap_distortion
+from sato_jax.mesh import load_mesh
 from sato_jax.tokenizer import decode, encode
 
 

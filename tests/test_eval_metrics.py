@@ -6,8 +6,8 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sato_jax.data.mesh import Mesh
 from sato_jax.eval.metrics import mesh_metrics, normalize_to_unit_box, point_cloud_metrics
+from sato_jax.mesh import Mesh
 
 
 def _mesh(vertices, triangles) -> Mesh:

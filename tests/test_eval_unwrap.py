@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sato_jax.data.mesh import Mesh
 from sato_jax.eval.lscm import lscm_chart, shelf_pack
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion, write_uv_obj
+from sato_jax.mesh import Mesh
 
 
 def _quad_grid(n: int = 5, bend: float = 0.0) -> Mesh:

@@ -14,11 +14,9 @@ import yaml
 import sato_jax.model as model_lib
 from sato_jax import generate as generate_cli
 from sato_jax.config import dump_config, load_config
-from sato_jax.data.mesh import Mesh
-from sato_jax.data.mesh_io import load_mesh
 from sato_jax.data.procedural import generate as procedural_mesh
+from sato_jax.mesh import Mesh, load_mesh, write_mesh
 from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
-from sato_jax.sampling.export import write_mesh
 from sato_jax.training import checkpointing
 
 TINY = [

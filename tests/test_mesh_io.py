@@ -10,8 +10,7 @@ import trimesh
 from conftest import shared_mesh_paths
 from tokenizer_meshes import QUAD_OBJ
 
-from sato_jax.data import Mesh, MeshLoadError, load_mesh
-from sato_jax.data.mesh_io import uv_islands
+from sato_jax.mesh import Mesh, MeshLoadError, load_mesh, uv_islands
 
 
 def _write(tmp_path, text, name="m.obj"):

@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sato_jax.config import load_config
-from sato_jax.data.mesh import Mesh, triangulate_faces
 from sato_jax.data.pipeline import (
     crop_start,
     crop_window,
@@ -22,7 +21,7 @@ from sato_jax.data.pipeline import (
     split_ids,
 )
 from sato_jax.data.procedural import generate
-from sato_jax.data.records import normalize_vertices
+from sato_jax.mesh import Mesh, normalize_vertices, triangulate_faces
 from sato_jax.tokenizer import encode, vocab
 
 TINY = [

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from sato_jax.data.filters import face_sides
-from sato_jax.data.mesh import triangulate_faces
 from sato_jax.data.procedural import FAMILIES, MAX_FACES, MIN_FACES, generate, procedural_mesh
+from sato_jax.mesh import triangulate_faces
 
 SEEDS = (0, 1, 7)
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sato_jax.data.mesh import Mesh
 from sato_jax.eval.pictures import _polygons, island_colors, read_metrics_jsonl
+from sato_jax.mesh import Mesh
 from sato_jax.render import main
 
 BOX_V = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sato_jax.data.procedural import FAMILIES, generate
-from sato_jax.data.records import normalize_vertices
+from sato_jax.mesh import normalize_vertices
 from sato_jax.sampling import grammar
 from sato_jax.sampling.sampler import sample_tokens, sampling_params
 from sato_jax.tokenizer import decode, encode, vocab

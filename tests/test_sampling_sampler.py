@@ -10,7 +10,7 @@ import pytest
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
 from sato_jax.data.procedural import generate as procedural_mesh
-from sato_jax.data.records import normalize_vertices
+from sato_jax.mesh import normalize_vertices
 from sato_jax.sampling import grammar
 from sato_jax.sampling.sampler import Sampler, categorical_by_cdf, filter_logits, row_keys
 from sato_jax.tokenizer import decode, encode, vocab

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from tokenizer_meshes import edge_fan, fin, grid, shuffle_mesh, split_some_quads, torus
 from tokenizer_reference import compact, ref_decode, ref_encode
 
+from sato_jax.mesh import normalize_vertices
 from sato_jax.tokenizer import (
     canonical_faces,
     decode,
@@ -27,7 +28,6 @@ from sato_jax.tokenizer.quantize import (
     dequantize,
     keys_to_cells,
     level_codes,
-    normalize_vertices,
     quantize,
 )
 

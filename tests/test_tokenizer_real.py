@@ -6,7 +6,7 @@ import pytest
 from conftest import SHARED_MESHES, shared_mesh_paths
 from tokenizer_reference import ref_encode
 
-from sato_jax.data import load_mesh
+from sato_jax.mesh import load_mesh
 from sato_jax.tokenizer import encode, roundtrip_exact
 
 _SKIP = pytest.mark.skipif(not shared_mesh_paths(), reason=f"real test meshes not found at {SHARED_MESHES}")

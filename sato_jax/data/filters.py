@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from sato_jax.data.config import FilterConfig
-from sato_jax.data.mesh import Mesh
+from sato_jax.mesh import Mesh
 
 # Every reason a mesh can be rejected for, in the order the checks run.
 REJECT_REASONS: tuple[str, ...] = (

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sato_jax.data.mesh import triangulate_faces
+from sato_jax.mesh import triangulate_faces
 
 
 def sample_surface(

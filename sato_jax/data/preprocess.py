@@ -27,6 +27,7 @@ from sato_jax.data.config import DataConfig
 from sato_jax.data.filters import add_counts, empty_counts, face_count, filter_mesh
 from sato_jax.data.records import mesh_to_record, shard_name, write_shard
 from sato_jax.data.sources import list_mesh_files
+from sato_jax.mesh import MESH_SUFFIXES, load_mesh
 
 # Face-count histogram bin edges (in the filter's unit, data.filters.count_faces_as).
 HIST_EDGES: tuple[int, ...] = (0, 100, 250, 500, 1000, 2000, 4000, 8000, 16000, 32000, 64000)
@@ -47,8 +48,6 @@ def histogram(values: Sequence[int]) -> dict[str, int]:
 def process_file(args: tuple[str, str, DataConfig]) -> dict:
     """Load + filter one file (runs in a worker). Returns {record | None, reason, detail, faces}."""
     path, root, cfg = args
-    from sato_jax.data import load_mesh
-
     rel = os.path.relpath(path, root) if os.path.isdir(root) else os.path.basename(path)
     try:
         mesh = load_mesh(path)
@@ -163,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Filter and normalize a folder of meshes into ArrayRecord shards plus report.json.",
     )
     p.add_argument(
-        "--input", required=True, help="folder of .obj/.glb/.gltf/.ply/.stl/.off files (searched recursively)"
+        "--input", required=True, help=f"folder of {'/'.join(MESH_SUFFIXES)} files (searched recursively)"
     )
     p.add_argument("--output", required=True, help="output folder for shard-*.array_record and report.json")
     p.add_argument(

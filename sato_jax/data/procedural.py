@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from sato_jax.data.mesh import Mesh, triangulate_faces
+from sato_jax.mesh import Mesh, face_components, triangulate_faces
 
 MIN_FACES = 100
 MAX_FACES = 3000
@@ -92,27 +92,10 @@ def _assemble(pieces: Sequence[Piece]) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def _islands_as_components(faces: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Split every label into its edge-connected face sets; renumber densely by first face."""
-    import scipy.sparse  # lazy: loading a config (which validates family names) stays light
-    import scipy.sparse.csgraph
-
-    nf = len(faces)
-    corners = np.where(faces >= 0, faces, faces[:, :1])  # pad triangles with a repeat of v0
-    nxt = np.roll(corners, -1, axis=1)
-    keep = corners != nxt
-    a, b = np.minimum(corners, nxt)[keep], np.maximum(corners, nxt)[keep]
-    face_of = np.broadcast_to(np.arange(nf)[:, None], corners.shape)[keep]
-    order = np.lexsort((b, a))
-    a, b, face_of = a[order], b[order], face_of[order]
-    same = (a[1:] == a[:-1]) & (b[1:] == b[:-1])
-    f0, f1 = face_of[:-1][same], face_of[1:][same]
-    linked = labels[f0] == labels[f1]
-    graph = scipy.sparse.coo_matrix((np.ones(linked.sum()), (f0[linked], f1[linked])), shape=(nf, nf))
-    _, comp = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    _, first = np.unique(comp, return_index=True)
-    rank = np.empty(len(first), np.int64)
-    rank[np.argsort(first)] = np.arange(len(first))
-    return rank[comp]
+    """Split every label into its edge-connected face sets (ids numbered by first face)."""
+    # Corner ids offset per label, so faces of different labels never share an edge.
+    split = np.where(faces >= 0, faces + labels[:, None] * (int(faces.max()) + 1), -1)
+    return face_components(split, "edge")
 
 
 def _ring(radii: np.ndarray, z: float, phase: float = 0.0) -> np.ndarray:

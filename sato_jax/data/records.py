@@ -17,17 +17,9 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from sato_jax.data.mesh import Mesh, MeshLoadError
+from sato_jax.mesh import Mesh, MeshLoadError, normalize_vertices
 
 SHARD_SUFFIX = ".array_record"
-
-
-def normalize_vertices(vertices: np.ndarray) -> np.ndarray:
-    """(N, 3) → float64, bbox centre at the origin, longest bbox side 1 (SPEC §2.1 frame)."""
-    v = np.asarray(vertices, np.float64)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    extent = float(np.max(hi - lo))
-    return (v - (lo + hi) / 2) / (extent if extent > 0 else 1.0)
 
 
 def mesh_to_record(mesh: Mesh, source: str = "") -> bytes:

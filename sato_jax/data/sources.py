@@ -11,11 +11,9 @@ import os
 from collections.abc import Sequence
 
 from sato_jax.data.config import DataConfig
-from sato_jax.data.mesh import Mesh
 from sato_jax.data.procedural import procedural_mesh
 from sato_jax.data.records import list_shards, read_records, record_to_mesh
-
-MESH_EXTENSIONS: tuple[str, ...] = (".obj", ".glb", ".gltf", ".ply", ".stl", ".off")
+from sato_jax.mesh import MESH_SUFFIXES, Mesh, load_mesh
 
 
 class ProceduralSource:
@@ -37,7 +35,7 @@ class ProceduralSource:
         return procedural_mesh(index, seed=self.seed, families=self.families, quad=self.quad)
 
 
-def list_mesh_files(path: str, extensions: Sequence[str] = MESH_EXTENSIONS) -> list[str]:
+def list_mesh_files(path: str, extensions: Sequence[str] = MESH_SUFFIXES) -> list[str]:
     """Mesh files under ``path`` (recursive), sorted by relative path; ``path`` may be one file."""
     if os.path.isfile(path):
         return [path]
@@ -57,7 +55,7 @@ class DirectorySource:
         self.path = path
         self.files = list(files) if files is not None else list_mesh_files(path)
         if not self.files:
-            raise FileNotFoundError(f"data.path {path!r}: no mesh files ({', '.join(MESH_EXTENSIONS)})")
+            raise FileNotFoundError(f"data.path {path!r}: no mesh files ({', '.join(MESH_SUFFIXES)})")
 
     def __len__(self) -> int:
         return len(self.files)
@@ -66,8 +64,6 @@ class DirectorySource:
         return self.files[index]
 
     def load(self, index: int) -> Mesh:
-        from sato_jax.data import load_mesh  # the tokenizer engineer's loader (raises MeshLoadError)
-
         return load_mesh(self.files[index])
 
 

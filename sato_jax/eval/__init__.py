@@ -2,9 +2,9 @@
 
 - `metrics`: NC / CD / HD / F1@0.003 from seeded surface samples after SPEC §2.1 normalization.
 - `distortion`: per-triangle Jacobian singular values → L2 stretch, area and angle distortion,
-  symmetric Dirichlet; per-island normalization; area-weighted medians.
+  symmetric Dirichlet; per-island normalization; area-weighted medians; `artist_uv_distortion`
+  scores an OBJ's own (artist) UVs the same way (read by `sato_jax.mesh.obj.read_obj_uv`).
 - `unwrap` (+ `lscm`): one chart per predicted island (LSCM, xatlas or Blender), OBJ with `vt`.
-- `obj_uv`: an OBJ's own (artist) UVs scored the same way.
 - `pairing`, `report`: what `python -m sato_jax.evaluate` is built from.
 - `pictures`: matplotlib renders (imported on demand; not re-exported here to keep imports light).
 """

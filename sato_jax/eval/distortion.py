@@ -18,8 +18,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
+
+from sato_jax.mesh import face_components
+from sato_jax.mesh.obj import read_obj_uv
 
 METRIC_NAMES = ("l2_stretch", "area_distortion", "angle_distortion", "sym_dirichlet")
 
@@ -144,19 +145,6 @@ def normalize_island_uv_scale(
     return uv_corners * scale[inverse][:, None, None]
 
 
-def uv_chart_labels(uv_triangles: np.ndarray) -> np.ndarray:
-    """(T, 3) int UV corner indices → (T,) int64 chart id: triangles sharing a UV vertex connect."""
-    uv_triangles = np.asarray(uv_triangles, dtype=np.int64)
-    t = len(uv_triangles)
-    if t == 0:
-        return np.zeros(0, dtype=np.int64)
-    _, corner = np.unique(uv_triangles.ravel(), return_inverse=True)
-    owner = np.repeat(np.arange(t), 3)
-    size = t + int(corner.max()) + 1
-    graph = scipy.sparse.coo_matrix((np.ones(3 * t), (owner, t + corner.ravel())), shape=(size, size))
-    return scipy.sparse.csgraph.connected_components(graph, directed=False)[1][:t].astype(np.int64)
-
-
 def uv_distortion(
     vertices: np.ndarray,
     triangles: np.ndarray,
@@ -196,7 +184,7 @@ def uv_distortion(
     uv_corners = normalize_island_uv_scale(uv_corners, areas, islands)
     signed = signed_uv_areas(uv_corners)
     # The flip reference is each UV chart's dominant orientation, by area.
-    chart = uv_chart_labels(uv_triangles[valid])
+    chart = face_components(uv_triangles[valid], "vertex")  # UV charts: triangles sharing a UV vertex
     orientation = np.sign(np.bincount(chart, weights=signed))[chart]
     flipped = int(np.sum(signed * np.where(orientation == 0, 1.0, orientation) < 0))
     s1, s2 = singular_values_2x2(jacobians(corners, uv_corners))
@@ -209,3 +197,9 @@ def uv_distortion(
         degenerate_uv=int(np.sum(s2 <= 0)),
         flipped=flipped,
     )
+
+
+def artist_uv_distortion(path) -> UVDistortion:
+    """Table 7 distortion of an OBJ's own UV layout (`sato_jax.mesh.obj.read_obj_uv`: per-island
+    normalization over its vt-index islands, area-weighted medians) — the paper's "Ground Truth" row."""
+    return uv_distortion(*read_obj_uv(path))

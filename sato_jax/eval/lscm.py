@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import igl
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
+
+from sato_jax.mesh import face_components
 
 
 def _pins(vertices: np.ndarray) -> tuple[int, int]:
@@ -56,14 +56,12 @@ def lscm_chart(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     triangles = triangles[double_area > 1e-14 * max(double_area.max(initial=0.0), 1e-300)]
     if len(triangles) == 0:
         return uv
-    # Vertex-connected pieces: vertex graph with an edge per triangle side.
-    rows = triangles[:, [0, 1, 2]].ravel()
-    cols = triangles[:, [1, 2, 0]].ravel()
-    graph = scipy.sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    _, vertex_piece = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    triangle_piece = vertex_piece[triangles[:, 0]]
+    triangle_piece = face_components(triangles, "vertex")
+    # Pieces are laid out in the order of their lowest vertex id (pieces share no vertex).
+    lowest = np.full(int(triangle_piece.max()) + 1, n)
+    np.minimum.at(lowest, triangle_piece, triangles.min(axis=1))
     u_offset = 0.0
-    for piece in np.unique(triangle_piece):
+    for piece in np.argsort(lowest):
         piece_tris = triangles[triangle_piece == piece]
         used, local = np.unique(piece_tris, return_inverse=True)
         piece_uv = _lscm_connected(

@@ -22,9 +22,8 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sato_jax.data.mesh import Mesh, triangulate_faces
 from sato_jax.data.points import sample_surface
-from sato_jax.tokenizer.quantize import normalize_vertices
+from sato_jax.mesh import Mesh, normalize_vertices, triangulate_faces
 
 DEFAULT_NUM_POINTS = 100_000
 DEFAULT_F1_THRESHOLD = 0.003

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
-from sato_jax.data import MESH_SUFFIXES
+from sato_jax.mesh import MESH_SUFFIXES
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
-from sato_jax.data.mesh import Mesh  # noqa: E402
+from sato_jax.mesh import Mesh  # noqa: E402
 
 # (elevation, azimuth) in degrees; z is up (SPEC §2.1), the front looks along +y.
 VIEWS = {

@@ -14,11 +14,11 @@ import pathlib
 
 import numpy as np
 
-from sato_jax.data import Mesh, MeshLoadError, load_mesh
 from sato_jax.eval.distortion import METRIC_NAMES
 from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS, mesh_metrics
-from sato_jax.eval.obj_uv import obj_group_islands
 from sato_jax.eval.unwrap import unwrap, unwrap_distortion, write_uv_obj
+from sato_jax.mesh import Mesh, MeshLoadError, load_mesh
+from sato_jax.mesh.obj import obj_group_islands
 
 GEOMETRY_KEYS = ("nc", "cd", "hd", "f1")
 UV_KEYS = METRIC_NAMES + ("uv_islands", "uv_charts")

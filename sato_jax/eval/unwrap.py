@@ -20,12 +20,10 @@ import dataclasses
 import pathlib
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
 
-from sato_jax.data.mesh import Mesh, triangulate_faces
 from sato_jax.eval.distortion import UVDistortion, signed_uv_areas, triangle_areas_3d, uv_distortion
 from sato_jax.eval.lscm import lscm_chart, shelf_pack
+from sato_jax.mesh import Mesh, face_components, triangulate_faces
 
 BACKENDS = ("lscm", "xatlas", "bpy")
 # Large enough that xatlas's chart-growing cost never stops a chart inside an island.
@@ -82,22 +80,31 @@ def _validated(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     return vertices, faces, island
 
 
-def _edge_connected_pieces(triangles: np.ndarray) -> np.ndarray:
-    """(T, 3) int triangles → (T,) int64 id of the edge-connected piece each belongs to."""
-    t = len(triangles)
-    edges = np.sort(
-        np.stack([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]], axis=1), axis=2
+def _layout(
+    backend: str,
+    triangles: np.ndarray,
+    triangle_face: np.ndarray,
+    triangle_island: np.ndarray,
+    charts: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    num_charts: int,
+) -> UVUnwrap:
+    """Join per-chart UV blocks into one layout. charts: (triangle ids (k,), their corners (k, 3)
+    int indices into the chart's uv, uv (m, 2) float64), in order; the uv blocks are concatenated."""
+    triangle_uv = np.empty_like(triangles)
+    offset = 0
+    for tri_idx, local, uv in charts:
+        triangle_uv[tri_idx] = local + offset
+        offset += len(uv)
+    return UVUnwrap(
+        triangles=triangles,
+        triangle_face=triangle_face,
+        triangle_uv=triangle_uv,
+        uvs=np.concatenate([uv for _, _, uv in charts]),
+        triangle_island=triangle_island,
+        num_islands=len(np.unique(triangle_island)),
+        num_charts=int(num_charts),
+        backend=backend,
     )
-    edges = edges.reshape(-1, 2)
-    owner = np.repeat(np.arange(t), 3)
-    _, edge_id = np.unique(edges, axis=0, return_inverse=True)
-    edge_id = edge_id.ravel()
-    # Triangle-edge incidence graph: two triangles connect when they share an edge node.
-    graph = scipy.sparse.coo_matrix(
-        (np.ones(len(owner)), (owner, t + edge_id)), shape=(t + edge_id.max() + 1,) * 2
-    )
-    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    return labels[:t].astype(np.int64)
 
 
 def unwrap_lscm(mesh: Mesh) -> UVUnwrap:
@@ -113,11 +120,10 @@ def unwrap_lscm(mesh: Mesh) -> UVUnwrap:
     if face_island is None:
         face_island = np.zeros(len(faces), dtype=np.int64)
     triangle_island = face_island[triangle_face]
-    island_ids, island_index = np.unique(triangle_island, return_inverse=True)
+    island_index = np.unique(triangle_island, return_inverse=True)[1]
     # Pieces never span islands: label by (island, piece of the island-split graph).
     split = triangles + (island_index[:, None] * len(vertices))
-    piece = _edge_connected_pieces(split)
-    triangle_uv = np.empty_like(triangles)
+    piece = face_components(split, "edge")
     chart_uvs, chart_tris = [], []
     for piece_id in np.unique(piece):
         tri_idx = np.flatnonzero(piece == piece_id)
@@ -133,20 +139,8 @@ def unwrap_lscm(mesh: Mesh) -> UVUnwrap:
         chart_uvs.append(uv)
         chart_tris.append((tri_idx, local))
     packed = shelf_pack(chart_uvs)
-    offset = 0
-    for uv, (tri_idx, local) in zip(packed, chart_tris):
-        triangle_uv[tri_idx] = local + offset
-        offset += len(uv)
-    return UVUnwrap(
-        triangles=triangles,
-        triangle_face=triangle_face,
-        triangle_uv=triangle_uv,
-        uvs=np.concatenate(packed),
-        triangle_island=triangle_island,
-        num_islands=len(island_ids),
-        num_charts=len(packed),
-        backend="lscm",
-    )
+    charts = [(tri_idx, local, uv) for (tri_idx, local), uv in zip(chart_tris, packed)]
+    return _layout("lscm", triangles, triangle_face, triangle_island, charts, len(packed))
 
 
 def unwrap_xatlas(mesh: Mesh, max_cost: float = KEEP_ISLANDS_WHOLE_MAX_COST) -> UVUnwrap:
@@ -173,26 +167,14 @@ def unwrap_xatlas(mesh: Mesh, max_cost: float = KEEP_ISLANDS_WHOLE_MAX_COST) -> 
     pack_options.padding = 1
     atlas.generate(chart_options=chart_options, pack_options=pack_options)
 
-    triangle_uv = np.empty_like(triangles)
-    uv_blocks, offset, num_charts = [], 0, 0
+    charts, num_charts = [], 0
     for mesh_index, (tri_idx, _used) in enumerate(island_parts):
         _vmapping, indices, uvs = atlas.get_mesh(mesh_index)
         if len(indices) != len(tri_idx):
             raise RuntimeError(f"xatlas returned {len(indices)} triangles for an island of {len(tri_idx)}")
-        triangle_uv[tri_idx] = indices.astype(np.int64) + offset
-        uv_blocks.append(np.asarray(uvs, dtype=np.float64))
-        offset += len(uvs)
+        charts.append((tri_idx, indices.astype(np.int64), np.asarray(uvs, dtype=np.float64)))
         num_charts += atlas.get_mesh_chart_count(mesh_index)
-    return UVUnwrap(
-        triangles=triangles,
-        triangle_face=triangle_face,
-        triangle_uv=triangle_uv,
-        uvs=np.concatenate(uv_blocks),
-        triangle_island=triangle_island,
-        num_islands=len(island_ids),
-        num_charts=int(num_charts),
-        backend="xatlas",
-    )
+    return _layout("xatlas", triangles, triangle_face, triangle_island, charts, num_charts)
 
 
 def unwrap_bpy(mesh: Mesh) -> UVUnwrap:  # pragma: no cover - needs Blender's bpy module
@@ -228,17 +210,9 @@ def unwrap_bpy(mesh: Mesh) -> UVUnwrap:  # pragma: no cover - needs Blender's bp
     for poly in data.polygons:
         face_uv[poly.index, : poly.loop_total] = np.arange(poly.loop_start, poly.loop_start + poly.loop_total)
     triangles, triangle_face = triangulate_faces(faces)
-    triangle_uv, _ = triangulate_faces(face_uv)
-    return UVUnwrap(
-        triangles=triangles,
-        triangle_face=triangle_face,
-        triangle_uv=triangle_uv,
-        uvs=loop_uv,
-        triangle_island=face_island[triangle_face],
-        num_islands=len(np.unique(face_island)),
-        num_charts=len(np.unique(face_island)),
-        backend="bpy",
-    )
+    charts = [(np.arange(len(triangles)), triangulate_faces(face_uv)[0], loop_uv)]
+    num_charts = len(np.unique(face_island))
+    return _layout("bpy", triangles, triangle_face, face_island[triangle_face], charts, num_charts)
 
 
 def unwrap(mesh: Mesh, backend: str = "lscm") -> UVUnwrap:

@@ -10,10 +10,8 @@ import pathlib
 
 import numpy as np
 
-from sato_jax.data.mesh import MeshLoadError
-from sato_jax.data.mesh_io import MESH_SUFFIXES, load_mesh
 from sato_jax.data.points import sample_surface
-from sato_jax.data.records import normalize_vertices
+from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh, normalize_vertices
 
 POINT_SUFFIXES = (".npy", ".ply")
 

@@ -9,7 +9,7 @@ from sato_jax.tokenizer.cleanup import CleanMesh, CleanupReport, prepare_mesh
 from sato_jax.tokenizer.decode import DecodedMesh, decode
 from sato_jax.tokenizer.encode import EncodeReport, encode, encode_with_report
 from sato_jax.tokenizer.orient import orient_faces
-from sato_jax.tokenizer.quantize import dequantize, normalize_vertices, quantize
+from sato_jax.tokenizer.quantize import dequantize, quantize
 from sato_jax.tokenizer.stats import canonical_faces, mesh_stats, roundtrip_exact, sequence_stats
 
 __all__ = [
@@ -23,7 +23,6 @@ __all__ = [
     "encode",
     "encode_with_report",
     "mesh_stats",
-    "normalize_vertices",
     "orient_faces",
     "prepare_mesh",
     "quantize",

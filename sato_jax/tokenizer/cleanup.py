@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from sato_jax.data.mesh import triangulate_faces
+from sato_jax.mesh import triangulate_faces
 from sato_jax.tokenizer.quantize import cell_keys, quantize
 
 Mode = Literal["tri", "quad"]

@@ -12,7 +12,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from sato_jax.data import MESH_SUFFIXES, MeshLoadError, load_mesh
+from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh
 from sato_jax.tokenizer.encode import encode_with_report
 from sato_jax.tokenizer.stats import mesh_stats, roundtrip_exact
 

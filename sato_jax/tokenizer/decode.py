@@ -24,7 +24,7 @@ import dataclasses
 
 import numpy as np
 
-from sato_jax.data.mesh import Mesh
+from sato_jax.mesh import Mesh
 from sato_jax.tokenizer import vocab
 from sato_jax.tokenizer.orient import orient_faces
 from sato_jax.tokenizer.quantize import cell_keys, codes_to_cells, dequantize, keys_to_cells

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sato_jax.mesh.topology import edge_keys, half_edges, label_components
+
 
 def _flip(faces: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Reverse the winding of faces[mask]: triangle (a,b,c) → (a,c,b), quad (a,b,c,d) → (a,d,c,b)."""
@@ -29,9 +31,6 @@ def orient_faces(faces, vertices, position_keys=None) -> np.ndarray:
     (Möbius-like) keeps its input winding; a component is closed when it has no boundary or
     non-manifold edge, and is flipped when its signed volume is negative. Returns (F, 4) int64.
     """
-    import scipy.sparse  # lazy: keeps `import sato_jax.data` / the tokenizer light
-    from scipy.sparse.csgraph import connected_components
-
     faces = np.asarray(faces, dtype=np.int64)
     vertices = np.asarray(vertices, dtype=np.float64)
     n_faces = len(faces)
@@ -43,15 +42,8 @@ def orient_faces(faces, vertices, position_keys=None) -> np.ndarray:
         pid = np.unique(np.asarray(position_keys), return_inverse=True)[1].reshape(-1)
     corners = np.where(faces >= 0, pid[np.maximum(faces, 0)], -1)
     quad = faces[:, 3] >= 0
-    n_corner = np.where(quad, 4, 3)[:, None]
-    slot = np.arange(4)[None, :]
-    tail = corners
-    head = np.take_along_axis(corners, (slot + 1) % n_corner, axis=1)
-    valid = (slot < n_corner).reshape(-1)
-    face_of = np.repeat(np.arange(n_faces), 4)[valid]
-    tail, head = tail.reshape(-1)[valid], head.reshape(-1)[valid]
-    stride = int(pid.max(initial=0)) + 1
-    key = np.minimum(tail, head) * stride + np.maximum(tail, head)
+    face_of, tail, head = half_edges(corners)
+    key = edge_keys(tail, head)
     order = np.argsort(key, kind="stable")
     ks = key[order]
     new = np.ones(len(ks), bool)
@@ -68,8 +60,7 @@ def orient_faces(faces, vertices, position_keys=None) -> np.ndarray:
     # Node 2f = face f as is, 2f+1 = face f flipped.
     src = np.concatenate([2 * fa, 2 * fa + 1])
     dst = np.concatenate([2 * fb + same_direction, 2 * fb + 1 - same_direction])
-    graph = scipy.sparse.coo_matrix((np.ones(len(src)), (src, dst)), shape=(2 * n_faces, 2 * n_faces))
-    _, label = connected_components(graph, directed=False)
+    label = label_components(2 * n_faces, src, dst)
     keep_label, flip_label = label[0::2], label[1::2]
     group = np.minimum(keep_label, flip_label)
     _, canon = np.unique(group, return_index=True)

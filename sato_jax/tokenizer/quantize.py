@@ -1,4 +1,5 @@
-"""Normalization, 512³ quantization and the three-level hierarchical codes (SPEC §2.1).
+"""512³ quantization and the three-level hierarchical codes (SPEC §2.1); the normalization before
+quantizing is `sato_jax.mesh.normalize_vertices`.
 
 A quantized vertex is ``q = (qx, qy, qz)``, each in ``[0, 512)``. Two packed forms are used:
 
@@ -12,35 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from sato_jax.mesh.normalize import normalize_vertices
 from sato_jax.tokenizer.vocab import GRID
 
 _AXIS_BITS = 9  # log2(GRID)
-
-
-def _check_vertices(vertices) -> np.ndarray:
-    v = np.asarray(vertices, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (N, 3), got {v.shape}")
-    if v.shape[0] == 0:
-        raise ValueError("vertices is empty: nothing to normalize")
-    if not np.isfinite(v).all():
-        bad = int(np.flatnonzero(~np.isfinite(v).all(axis=1))[0])
-        raise ValueError(f"vertices contain NaN/inf (first at row {bad})")
-    return v
-
-
-def normalize_vertices(vertices) -> np.ndarray:
-    """(N, 3) float → (N, 3) float64: bounding-box centre at the origin, longest side 1.
-
-    All given vertices define the box. A box of zero extent (one point) is left unscaled, so
-    every vertex maps to the origin. Raises ValueError on empty or non-finite input.
-    """
-    v = _check_vertices(vertices)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    extent = float(np.max(hi - lo))
-    if extent <= 0.0:
-        extent = 1.0
-    return (v - (lo + hi) / 2) / extent
 
 
 def quantize(vertices) -> np.ndarray:

@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 
+from sato_jax.mesh.triangulate import triangulate_faces
+
 
 class MeshLoadError(ValueError):
     """A mesh file could not be read: the message names the file and the reason."""
@@ -44,19 +46,3 @@ class Mesh:
     def triangles(self) -> np.ndarray:
         """(T, 3) int64: every quad split as (v0, v1, v2), (v0, v2, v3) — a fan from v0."""
         return triangulate_faces(self.faces)[0]
-
-
-def triangulate_faces(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Fan-triangulate (F, 4) faces (-1 padded) → ((T, 3) triangles, (T,) source face index)."""
-    faces = np.asarray(faces, dtype=np.int64)
-    if faces.ndim != 2 or faces.shape[1] not in (3, 4):
-        raise ValueError(f"faces must be (F, 3) or (F, 4), got shape {faces.shape}")
-    first = faces[:, :3]
-    if faces.shape[1] == 3:
-        return first, np.arange(len(faces))
-    quads = np.flatnonzero(faces[:, 3] >= 0)
-    second = faces[quads][:, [0, 2, 3]]
-    tris = np.concatenate([first, second])
-    src = np.concatenate([np.arange(len(faces)), quads])
-    order = np.argsort(src, kind="stable")
-    return tris[order], src[order]

@@ -1,0 +1,31 @@
+"""The bottom layer: the `Mesh` type, mesh files (OBJ parser, trimesh formats, writers), fan
+triangulation, SPEC §2.1 normalization and face connectivity. NumPy only at import time (scipy and
+trimesh are imported where used); every other sato_jax package may import from here.
+
+- `types`:       `Mesh`, `MeshLoadError`.
+- `obj`:         the one OBJ parser (`read_obj`: positions, quads, per-corner vt, g/o groups) and
+                 the readers built on it (`read_obj_uv`, `obj_group_islands`).
+- `io`:          `load_mesh` / `write_mesh` by suffix (`MESH_SUFFIXES`, `OUTPUT_SUFFIXES`).
+- `triangulate`: `triangulate_faces` (fan from the first corner).
+- `normalize`:   `normalize_vertices` (bounding-box centre at the origin, longest side 1).
+- `topology`:    `face_components` (edge or vertex connectivity), `uv_islands`, half-edge helpers.
+"""
+
+from sato_jax.mesh.io import MESH_SUFFIXES, OUTPUT_SUFFIXES, load_mesh, write_mesh
+from sato_jax.mesh.normalize import normalize_vertices
+from sato_jax.mesh.topology import face_components, uv_islands
+from sato_jax.mesh.triangulate import triangulate_faces
+from sato_jax.mesh.types import Mesh, MeshLoadError
+
+__all__ = [
+    "MESH_SUFFIXES",
+    "OUTPUT_SUFFIXES",
+    "Mesh",
+    "MeshLoadError",
+    "face_components",
+    "load_mesh",
+    "normalize_vertices",
+    "triangulate_faces",
+    "uv_islands",
+    "write_mesh",
+]
