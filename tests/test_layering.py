@@ -1,0 +1,119 @@
+"""The package layering: no module of sato_jax imports from a higher layer (lazy imports included)."""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "sato_jax"
+
+# Lowest first; anything not listed (train, generate, evaluate, render, ...) is the top level.
+LAYERS = ["config_schema", "mesh", "tokenizer", "data", "model", "config", "training", "sampling", "eval"]
+TOP = len(LAYERS)
+# The one exception: command-line entry modules inside a package count as top level (they may
+# import anything, e.g. the composed sato_jax.config), so no other module may import them.
+CLI_MODULES = {
+    "sato_jax.data.preprocess",
+    "sato_jax.model.summary",
+    "sato_jax.model.plan",  # planned
+    "sato_jax.tokenizer.cli",
+    "sato_jax.tokenizer.__main__",
+}
+
+
+def layer(module: str) -> int:
+    """Layer index of a sato_jax module. A per-package `<pkg>.config` is a leaf that the composed
+    `sato_jax.config` may import from any level: it sits no higher than `config`."""
+    parts = module.split(".")[1:]
+    if module in CLI_MODULES or not parts or parts[0] not in LAYERS:
+        return TOP
+    level = LAYERS.index(parts[0])
+    if parts[1:2] == ["config"]:
+        level = min(level, LAYERS.index("config"))
+    return level
+
+
+def layer_name(module: str) -> str:
+    level = layer(module)
+    return "top level" if level == TOP else LAYERS[level]
+
+
+def module_names(root: pathlib.Path = ROOT) -> dict[str, pathlib.Path]:
+    """Every module under sato_jax/ → its file (a package is named by its __init__.py)."""
+    out = {}
+    for path in sorted(root.rglob("*.py")):
+        parts = ("sato_jax",) + path.relative_to(root).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def imports(source: str, module: str, is_package: bool, known: set[str]) -> list[tuple[int, str]]:
+    """(line, imported sato_jax module) for every import in `source`, in functions too; relative
+    imports resolved; `from pkg import name` names the submodule pkg.name when there is one."""
+    package = module if is_package else module.rpartition(".")[0]
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                found.append((node.lineno, sub if sub in known else base))
+    return [(line, name) for line, name in found if name == "sato_jax" or name.startswith("sato_jax.")]
+
+
+def upward_imports(sources: dict[str, tuple[str, str, bool]]) -> list[str]:
+    """sources: module → (file label, source text, is_package). One message per upward import."""
+    known = set(sources)
+    errors = []
+    for module, (label, text, is_package) in sorted(sources.items()):
+        for line, target in imports(text, module, is_package, known):
+            if layer(target) > layer(module):
+                errors.append(
+                    f"{label}:{line}: {module} ({layer_name(module)}) imports {target} "
+                    f"({layer_name(target)}), a higher layer"
+                )
+    return errors
+
+
+def test_no_module_imports_from_a_higher_layer():
+    sources = {
+        name: (str(path.relative_to(ROOT.parent)), path.read_text(), path.name == "__init__.py")
+        for name, path in module_names().items()
+    }
+    assert {"sato_jax.mesh", "sato_jax.tokenizer.quantize", "sato_jax.data.pipeline"} <= set(sources)
+    assert upward_imports(sources) == []
+
+
+def test_checker_catches_a_planted_upward_import():
+    planted = {
+        "sato_jax.data": ("data/__init__.py", "", True),
+        "sato_jax.data.pipeline": ("data/pipeline.py", "", False),
+        "sato_jax.tokenizer": ("tokenizer/__init__.py", "", True),
+        "sato_jax.tokenizer.fake": (
+            "tokenizer/fake.py",
+            "import numpy\nfrom sato_jax.mesh import Mesh\n\n\ndef f():\n    from ..data import pipeline\n",
+            False,
+        ),
+        "sato_jax.mesh.fake": ("mesh/fake.py", "from sato_jax import tokenizer\n", False),
+        "sato_jax.data.fake": ("data/fake.py", "import sato_jax.data.preprocess\n", False),
+        "sato_jax.training.config": ("training/config.py", "from sato_jax.training import loop\n", False),
+        "sato_jax.config": ("config.py", "from sato_jax.training.config import TrainConfig\n", False),
+        "sato_jax.training.loop": (
+            "training/loop.py",
+            "from sato_jax.data.pipeline import make_dataset\n",
+            False,
+        ),
+    }
+    assert upward_imports(planted) == [
+        "data/fake.py:1: sato_jax.data.fake (data) imports sato_jax.data.preprocess (top level), a higher layer",
+        "mesh/fake.py:1: sato_jax.mesh.fake (mesh) imports sato_jax.tokenizer (tokenizer), a higher layer",
+        "tokenizer/fake.py:6: sato_jax.tokenizer.fake (tokenizer) imports sato_jax.data.pipeline (data), "
+        "a higher layer",
+        "training/config.py:1: sato_jax.training.config (config) imports sato_jax.training.loop (training), "
+        "a higher layer",
+    ]
