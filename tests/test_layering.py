@@ -90,30 +90,28 @@ def test_no_module_imports_from_a_higher_layer():
 
 
 def test_checker_catches_a_planted_upward_import():
+    packages = {"sato_jax.data", "sato_jax.tokenizer"}
     planted = {
-        "sato_jax.data": ("data/__init__.py", "", True),
-        "sato_jax.data.pipeline": ("data/pipeline.py", "", False),
-        "sato_jax.tokenizer": ("tokenizer/__init__.py", "", True),
+        "sato_jax.data": "",
+        "sato_jax.data.pipeline": "",
+        "sato_jax.tokenizer": "",
         "sato_jax.tokenizer.fake": (
-            "tokenizer/fake.py",
-            "import numpy\nfrom sato_jax.mesh import Mesh\n\n\ndef f():\n    from ..data import pipeline\n",
-            False,
+            "import numpy\nfrom sato_jax.mesh import Mesh\n\n\ndef f():\n    from ..data import pipeline\n"
         ),
-        "sato_jax.mesh.fake": ("mesh/fake.py", "from sato_jax import tokenizer\n", False),
-        "sato_jax.data.fake": ("data/fake.py", "import sato_jax.data.preprocess\n", False),
-        "sato_jax.training.config": ("training/config.py", "from sato_jax.training import loop\n", False),
-        "sato_jax.config": ("config.py", "from sato_jax.training.config import TrainConfig\n", False),
-        "sato_jax.training.loop": (
-            "training/loop.py",
-            "from sato_jax.data.pipeline import make_dataset\n",
-            False,
-        ),
+        "sato_jax.mesh.fake": "from sato_jax import tokenizer\n",
+        "sato_jax.data.fake": "import sato_jax.data.preprocess\n",
+        "sato_jax.training.config": "from sato_jax.training import loop\n",
+        "sato_jax.config": "from sato_jax.training.config import TrainConfig\n",
+        "sato_jax.training.loop": "from sato_jax.data.pipeline import make_dataset\n",
     }
-    assert upward_imports(planted) == [
-        "data/fake.py:1: sato_jax.data.fake (data) imports sato_jax.data.preprocess (top level), a higher layer",
-        "mesh/fake.py:1: sato_jax.mesh.fake (mesh) imports sato_jax.tokenizer (tokenizer), a higher layer",
-        "tokenizer/fake.py:6: sato_jax.tokenizer.fake (tokenizer) imports sato_jax.data.pipeline (data), "
+    sources = {name: (f"{name}.py", text, name in packages) for name, text in planted.items()}
+    assert upward_imports(sources) == [
+        "sato_jax.data.fake.py:1: sato_jax.data.fake (data) imports sato_jax.data.preprocess (top level), "
         "a higher layer",
-        "training/config.py:1: sato_jax.training.config (config) imports sato_jax.training.loop (training), "
+        "sato_jax.mesh.fake.py:1: sato_jax.mesh.fake (mesh) imports sato_jax.tokenizer (tokenizer), "
         "a higher layer",
+        "sato_jax.tokenizer.fake.py:6: sato_jax.tokenizer.fake (tokenizer) imports sato_jax.data.pipeline "
+        "(data), a higher layer",
+        "sato_jax.training.config.py:1: sato_jax.training.config (config) imports sato_jax.training.loop "
+        "(training), a higher layer",
     ]
