@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES
+from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, write_mesh
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -119,7 +119,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.num_samples < 1:
         return _fail(f"--num-samples must be >= 1, got {args.num_samples}")
 
-    from sato_jax.mesh import write_mesh
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import ConditionInputError, load_condition_points
     from sato_jax.sampling.sampler import Sampler
