@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from sato_jax.sampling.export import OUTPUT_SUFFIXES
+from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, write_mesh
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--input",
         required=True,
         metavar="MESH_OR_POINTS",
-        help="mesh to sample the condition from (.obj/.glb/.gltf/.ply/.stl/.off), or a point cloud: "
+        help=f"mesh to sample the condition from ({'/'.join(MESH_SUFFIXES)}), or a point cloud: "
         ".npy [P, 6] xyz+normal or a .ply with nx/ny/nz",
     )
     p.add_argument(
@@ -121,7 +121,6 @@ def main(argv: list[str] | None = None) -> int:
 
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import ConditionInputError, load_condition_points
-    from sato_jax.sampling.export import write_mesh
     from sato_jax.sampling.sampler import Sampler
     from sato_jax.tokenizer import decode
 
