@@ -11,7 +11,7 @@ import pytest
 
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
-from sato_jax.model.layers import DecoderBlock
+from sato_jax.model.blocks import DecoderBlock
 from sato_jax.model.testing import quick_params
 from sato_jax.tokenizer import vocab
 

@@ -62,7 +62,7 @@ class ModelConfig:
     compute_dtype: Literal["float32", "bfloat16"] = "float32"
     param_dtype: Literal["float32", "bfloat16"] = "float32"
     remat: bool = False
-    # Attention of the full (training) pass: "xla" = layers.dense_attention (materialises the
+    # Attention of the full (training) pass: "xla" = attention.dense_attention (materialises the
     # [L, L] scores); "cudnn" (NVIDIA GPU, bfloat16 compute) = jax.nn.dot_product_attention's
     # fused flash attention.
     attention_impl: Literal["xla", "cudnn"] = "xla"

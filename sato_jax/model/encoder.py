@@ -18,8 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sato_jax.model.blocks import EncoderBlock
 from sato_jax.model.config import EncoderConfig
-from sato_jax.model.layers import Dense, EncoderBlock, RMSNorm, logical_param
+from sato_jax.model.norms import RMSNorm
+from sato_jax.model.projection import Dense, logical_param
 
 
 def fourier_features(points: jax.Array, num_freqs: int) -> jax.Array:

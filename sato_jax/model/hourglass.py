@@ -38,9 +38,11 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from sato_jax.model.blocks import DecoderBlock
 from sato_jax.model.config import ModelConfig
-from sato_jax.model.layers import DecoderBlock, RMSNorm, _fan_in_init, logical_param, project
+from sato_jax.model.norms import RMSNorm
 from sato_jax.model.partitioning import constrain
+from sato_jax.model.projection import fan_in_init, logical_param, project
 from sato_jax.tokenizer import vocab
 
 SlidingWindow = int | Sequence[int | None] | None
@@ -62,7 +64,7 @@ class Shorten(nn.Module):
         self.kernel = logical_param(
             self,
             "kernel",
-            _fan_in_init((0, 1), 2),
+            fan_in_init((0, 1), 2),
             (self.factor, self.width, self.width),
             ("shorten", "embed", "pool_out"),
             self.param_dtype,
@@ -92,7 +94,7 @@ class Upsample(nn.Module):
         self.kernel = logical_param(
             self,
             "kernel",
-            _fan_in_init(0, (1, 2)),
+            fan_in_init(0, (1, 2)),
             (self.width, self.factor, self.width),
             ("embed", "shorten", "pool_out"),
             self.param_dtype,
@@ -163,7 +165,7 @@ class HourglassDecoder(nn.Module):
         self.head = logical_param(
             self,
             "head",
-            _fan_in_init(0, 1),
+            fan_in_init(0, 1),
             (cfg.width, cfg.vocab_size),
             ("embed", "vocab"),
             kw["param_dtype"],

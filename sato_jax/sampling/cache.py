@@ -30,7 +30,7 @@ import numpy as np
 
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.hourglass import dtype_of, window_per_depth
-from sato_jax.model.layers import init_kv_cache
+from sato_jax.model.kv_cache import init_kv_cache
 
 
 class CacheSpec(NamedTuple):

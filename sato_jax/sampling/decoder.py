@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from sato_jax.model.config import ModelConfig
-from sato_jax.model.layers import init_kv_cache, update_kv_cache
+from sato_jax.model.kv_cache import init_kv_cache, update_kv_cache
 from sato_jax.model.model import SatoModel
 from sato_jax.sampling.cache import CacheSpec, empty_cache
 

@@ -1,0 +1,169 @@
+"""Transformer blocks: the SwiGLU / GELU MLP, the decoder block and the encoder block (pre-norm).
+
+Parameters stay in ``param_dtype``, compute runs in ``dtype``; norms and softmax in float32.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from sato_jax.model.attention import CrossAttention, SelfAttention
+from sato_jax.model.norms import RMSNorm
+from sato_jax.model.partitioning import constrain
+from sato_jax.model.projection import fan_in_init, logical_param, project, project_each
+
+Dtype = Any
+ACT_AXES = ("batch", "length", "embed")
+
+
+@jax.custom_vjp
+def swiglu(gate: jax.Array, up: jax.Array) -> jax.Array:
+    """silu(gate) · up, element-wise (gate, up [..., F] → [..., F]).
+
+    Its VJP keeps only the two inputs and recomputes the sigmoid: one fused pass forward and
+    one backward, where autodiff stored and re-read sigmoid and silu intermediates
+    (memory-bound passes over [tokens, F] on XLA:CPU).
+    """
+    return nn.silu(gate) * up
+
+
+def _swiglu_fwd(gate, up):
+    return swiglu(gate, up), (gate, up)
+
+
+def _swiglu_bwd(residuals, grad):
+    gate, up = residuals
+    sigmoid = jax.nn.sigmoid(gate)
+    d_gate = grad * up * sigmoid * (1 + gate * (1 - sigmoid))  # d silu(g)/dg = σ(g)(1 + g(1 − σ(g)))
+    return d_gate.astype(gate.dtype), (grad * gate * sigmoid).astype(up.dtype)
+
+
+swiglu.defvjp(_swiglu_fwd, _swiglu_bwd)
+
+
+class Mlp(nn.Module):
+    """SwiGLU (hidden = mlp_ratio·D, two input projections) or GELU MLP."""
+
+    kind: str = "swiglu"
+    mlp_ratio: float = 4.0
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        width = x.shape[-1]
+        hidden = int(round(width * self.mlp_ratio))
+        n_in = 2 if self.kind == "swiglu" else 1
+        wi = logical_param(
+            self, "wi", fan_in_init(1, 2), (n_in, width, hidden), (None, "embed", "mlp"), self.param_dtype
+        )
+        wo = logical_param(self, "wo", fan_in_init(0, 1), (hidden, width), ("mlp", "embed"), self.param_dtype)
+        x = x.astype(self.dtype)
+        if self.kind == "swiglu":
+            gate, up = project_each("btd,df->btf", x, wi.astype(self.dtype))
+            h = swiglu(gate, up)
+        elif self.kind == "gelu":
+            h = nn.gelu(project("btd,df->btf", x, wi[0].astype(self.dtype)))
+        else:
+            raise ValueError(f"unknown mlp kind {self.kind!r} (expected 'swiglu' or 'gelu')")
+        h = constrain(h, ("batch", "length", "mlp"))
+        return project("btf,fd->btd", h, wo.astype(self.dtype))
+
+
+class DecoderBlock(nn.Module):
+    """Pre-norm block: causal self-attention (RoPE) → cross-attention to cond → MLP."""
+
+    width: int
+    cond_width: int
+    heads: int
+    mlp: str = "swiglu"
+    mlp_ratio: float = 4.0
+    rope_theta: float = 10000.0
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+
+    def setup(self):
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        impl = dict(attention_impl=self.attention_impl)
+        self.self_norm = RMSNorm(**kw)
+        self.self_attn = SelfAttention(
+            self.width, self.heads, causal=True, rope_theta=self.rope_theta, **kw, **impl
+        )
+        self.cross_norm = RMSNorm(**kw)
+        self.cross_attn = CrossAttention(self.width, self.cond_width, self.heads, **kw, **impl)
+        self.mlp_norm = RMSNorm(**kw)
+        self.mlp_block = Mlp(self.mlp, self.mlp_ratio, **kw)
+
+    def cond_kv(self, cond: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """This block's cross-attention K/V [B, M, H, Dh] of the condition tokens (precompute once)."""
+        return self.cross_attn.project_kv(cond)
+
+    def __call__(
+        self,
+        x: jax.Array,
+        positions: jax.Array | None,
+        cond,
+        sliding_window: int | None = None,
+        cache: dict | None = None,
+    ):
+        """x [B, T, D] → [B, T, D]; cond: [B, M, Dc] tokens or this block's (k, v).
+
+        ``sliding_window`` is positional (static argnum 4 under ``cfg.remat``).
+
+        With ``cache`` returns (y, new_cache) — see :meth:`SelfAttention.__call__`.
+        """
+        x = constrain(x, ACT_AXES)
+        h = self.self_norm(x)
+        if cache is None:
+            x = x + self.self_attn(h, positions, sliding_window=sliding_window)
+        else:
+            a, cache = self.self_attn(h, positions, sliding_window=sliding_window, cache=cache)
+            x = x + a
+        x = x + self.cross_attn(self.cross_norm(x), cond)
+        x = x + self.mlp_block(self.mlp_norm(x))
+        x = constrain(x, ACT_AXES)
+        return x if cache is None else (x, cache)
+
+
+class EncoderBlock(nn.Module):
+    """Pre-norm encoder block: (cross-attention to points | bidirectional self-attention) → MLP."""
+
+    width: int
+    heads: int
+    cross: bool = False
+    mlp: str = "gelu"
+    mlp_ratio: float = 4.0
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+
+    @nn.compact
+    def __call__(self, x: jax.Array, context: jax.Array | None = None) -> jax.Array:
+        """x [B, M, D] (queries); context [B, P, D] (point features, cross blocks only)."""
+        kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+        x = constrain(x, ("batch", "latents", "embed"))
+        h = RMSNorm(name="attn_norm", **kw)(x)
+        if self.cross:
+            ctx = RMSNorm(name="context_norm", **kw)(context)
+            attn = CrossAttention(
+                self.width, self.width, self.heads, name="attn", attention_impl=self.attention_impl, **kw
+            )
+            x = x + attn(h, ctx)
+        else:
+            attn = SelfAttention(
+                self.width,
+                self.heads,
+                causal=False,
+                use_rope=False,
+                name="attn",
+                attention_impl=self.attention_impl,
+                **kw,
+            )
+            x = x + attn(h, None)
+        x = x + Mlp(self.mlp, self.mlp_ratio, name="mlp", **kw)(RMSNorm(name="mlp_norm", **kw)(x))
+        return constrain(x, ("batch", "latents", "embed"))

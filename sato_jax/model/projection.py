@@ -1,0 +1,107 @@
+"""Weight projections: ``project`` (an einsum with a hand-written VJP), parameters with logical axes.
+
+Every matmul of the model against a weight goes through :func:`project` or :func:`project_each`;
+every parameter is created with :func:`logical_param` (logical axis names for sharding) and most
+with :func:`fan_in_init`. :class:`Dense` is the plain 2-D projection layer built from them.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+Dtype = Any
+
+
+def fan_in_init(in_axis, out_axis):
+    """Truncated-normal initializer with variance 1 / fan-in over ``in_axis`` (one axis or a tuple)."""
+    return nn.initializers.variance_scaling(
+        1.0, "fan_in", "truncated_normal", in_axis=in_axis, out_axis=out_axis
+    )
+
+
+def logical_param(module: nn.Module, name: str, init, shape: tuple[int, ...], axes, dtype) -> jax.Array:
+    """A parameter annotated with logical axes (returned unboxed)."""
+    return module.param(name, nn.with_logical_partitioning(init, axes), shape, dtype)
+
+
+def _expand_ellipsis(spec: str, x_ndim: int) -> str:
+    """``"...d,df->...f"`` → ``"ABd,df->ABf"`` for a rank-3 x (explicit letters for the VJP's specs)."""
+    if "..." not in spec:
+        return spec
+    x_spec = spec.split(",")[0]
+    n = x_ndim - (len(x_spec) - 3)
+    letters = "".join(c for c in "ABCDEFGHIJKLMNOPQRSTUVWXYZ" if c not in spec)[:n]
+    return spec.replace("...", letters)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 3))
+def _project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype) -> jax.Array:
+    return jnp.einsum(spec, x, kernel, preferred_element_type=out_dtype)
+
+
+def _project_fwd(spec, x, kernel, out_dtype):
+    return _project(spec, x, kernel, out_dtype), (x, kernel)
+
+
+def _project_bwd(spec, out_dtype, residuals, grad):
+    x, kernel = residuals
+    inputs, out = spec.split("->")
+    x_spec, kernel_spec = inputs.split(",")
+    grad = grad.astype(x.dtype)
+    d_x = jnp.einsum(f"{out},{kernel_spec}->{x_spec}", grad, kernel)
+    # The smaller operand goes first, its kernel dimensions leading the einsum's output: XLA's
+    # dot then transposes only it; the kernel-sized result is transposed into place after.
+    (a, a_spec), (b, b_spec) = sorted(((x, x_spec), (grad, out)), key=lambda pair: pair[0].size)
+    natural = "".join(c for c in a_spec if c in kernel_spec) + "".join(
+        c for c in b_spec if c in kernel_spec and c not in a_spec
+    )
+    d_kernel = jnp.einsum(f"{a_spec},{b_spec}->{natural}", a, b)
+    d_kernel = jnp.transpose(d_kernel, [natural.index(c) for c in kernel_spec])
+    return d_x.astype(x.dtype), d_kernel.astype(kernel.dtype)
+
+
+_project.defvjp(_project_fwd, _project_bwd)
+
+
+def project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None) -> jax.Array:
+    """``jnp.einsum(spec, x, kernel)`` for an activation x and a weight kernel, same result.
+
+    Its VJP is written out as two einsums, d_x = grad·kernel and d_kernel = x·grad, the latter
+    with the smaller of x and grad as the operand XLA:CPU transposes. Autodiff's transposed
+    dot_general often makes it copy the larger one (e.g. the [tokens, 4·D] gradient of an MLP
+    up-projection): 1.5× faster weight-gradient matmuls for a [4104, 256] × [256, 2048] projection.
+    ``out_dtype``: ``preferred_element_type`` of the forward einsum (e.g. float32 logits).
+    """
+    return _project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype)
+
+
+def project_each(spec: str, x: jax.Array, stacked_kernel: jax.Array) -> tuple[jax.Array, ...]:
+    """``project(spec, x, kernel)`` for each kernel of a stack [S, ...] (e.g. q, k, v), as a tuple.
+
+    Separate projections rather than one einsum over the stack and a slice of its output:
+    autodiff turns each output slice into a zero-padded stack-sized gradient and sums them,
+    three full passes over a [S, B, T, ...] buffer (~5 % of the small-config step on XLA:CPU);
+    here d_x is a sum of S matmuls and only the small kernel gradient is stacked.
+    """
+    return tuple(project(spec, x, stacked_kernel[i]) for i in range(stacked_kernel.shape[0]))
+
+
+class Dense(nn.Module):
+    """y = x @ W for 2-D kernels with logical axes ``axes = (in, out)`` (no bias)."""
+
+    features: int
+    axes: tuple[str, str]
+    dtype: Dtype = jnp.float32
+    param_dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = logical_param(
+            self, "kernel", fan_in_init(0, 1), (x.shape[-1], self.features), self.axes, self.param_dtype
+        )
+        return project("...d,df->...f", x.astype(self.dtype), kernel.astype(self.dtype))

@@ -1,0 +1,59 @@
+"""Attention: position-masked == causal, dense kernel and its VJP, ring-buffer KV cache."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sato_jax.model.attention import SelfAttention, attend, dense_attention
+from sato_jax.model.kv_cache import init_kv_cache
+
+
+def _rand(shape, seed=0):
+    return jnp.asarray(np.random.default_rng(seed).normal(size=shape), jnp.float32)
+
+
+def test_position_masked_attention_equals_causal_attention():
+    q, k, v = _rand((2, 7, 2, 8), 0), _rand((2, 7, 2, 8), 1), _rand((2, 7, 2, 8), 2)
+    pos = jnp.broadcast_to(jnp.arange(7), (2, 7))
+    for window in (None, 3):
+        full = attend(q, k, v, sliding_window=window)
+        masked = attend(q, k, v, pos, pos, sliding_window=window)
+        np.testing.assert_allclose(full, masked, atol=1e-5)
+
+
+def test_dense_attention_and_its_hand_written_gradient_equal_jax_dot_product_attention():
+    q, k, v = _rand((2, 9, 3, 8), 4), _rand((2, 9, 3, 8), 5), _rand((2, 9, 3, 8), 6)
+    d_out = _rand((2, 9, 3, 8), 7)
+    for causal, window in ((True, None), (True, 4), (False, None)):
+        local = None if window is None else (window - 1, 0)
+
+        def reference(q, k, v, causal=causal, local=local):
+            return jax.nn.dot_product_attention(q, k, v, is_causal=causal, local_window_size=local)
+
+        def ours(q, k, v, causal=causal, window=window):
+            return dense_attention(q, k, v, causal, window)
+
+        out, vjp = jax.vjp(ours, q, k, v)
+        ref_out, ref_vjp = jax.vjp(reference, q, k, v)
+        np.testing.assert_allclose(out, ref_out, atol=1e-5)
+        for grad, ref_grad in zip(vjp(d_out), ref_vjp(d_out)):
+            np.testing.assert_allclose(grad, ref_grad, atol=1e-5)
+
+
+def test_one_token_steps_through_a_ring_buffer_cache_equal_the_windowed_full_pass():
+    attn = SelfAttention(width=16, heads=2)
+    length, window = 11, 4
+    x = _rand((1, length, 16), 3)
+    positions = jnp.arange(length)[None]
+    params = attn.init(jax.random.key(0), x, positions)
+    full = attn.apply(params, x, positions, sliding_window=window)
+    cache = init_kv_cache(1, window, 2, 8)  # cache length == window: a true ring buffer
+    step = jax.jit(lambda c, xt, pt: attn.apply(params, xt, pt, sliding_window=window, cache=c))
+    outs = []
+    for t in range(length):
+        y, cache = step(cache, x[:, t : t + 1], positions[:, t : t + 1])
+        outs.append(y)
+    np.testing.assert_allclose(jnp.concatenate(outs, axis=1), full, atol=1e-5)
+    assert sorted(np.asarray(cache["positions"][0]).tolist()) == list(range(length - window, length))
