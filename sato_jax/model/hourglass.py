@@ -25,14 +25,23 @@ caches, inner position j), expand it into k vectors and keep them; outer positio
 t..t+k−1 add vector t − jk. Every depth attends within its own positions; the sliding
 window counts tokens of that depth.
 
+The depth recursion (steps 1-5) is written once, :func:`walk_depths`; a :class:`DepthPass`
+supplies what differs between passes — how a level's blocks run, how the inner tokens are
+pooled and how the inner output is added back, and what it keeps per depth: :class:`FullPass`
+here (the training forward), the cached prefill and one-token step in
+``sato_jax.sampling.decoder`` (there ``shorten`` returns None at the phases where no inner
+token completes, and the walk then skips the inner depths).
+
 Any input length L ≥ 1 is padded at the end (with PAD) to a multiple of k_1···k_s and
 the logits are cropped back to L; end padding cannot affect earlier positions.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
+from typing import Any, Protocol
 
 import flax.linen as nn
 import jax
@@ -122,6 +131,75 @@ def window_per_depth(sliding_window: SlidingWindow, num_depths: int) -> tuple[in
     return windows
 
 
+def depth_positions(x: jax.Array) -> jax.Array:
+    """Positions 0..T−1 of a depth's tokens x [B, T, ...] → [B, T] int32 (RoPE)."""
+    return jnp.broadcast_to(jnp.arange(x.shape[1], dtype=jnp.int32), x.shape[:2])
+
+
+class DepthPass(Protocol):
+    """What one pass through the hourglass does at each stage of :func:`walk_depths`.
+
+    Implemented by the training forward (:class:`FullPass`) and by the cached sampler's prefill
+    and one-token step (``sato_jax.sampling.decoder``); each keeps whatever state it needs.
+    """
+
+    def positions(self, depth: int, x: jax.Array) -> jax.Array:
+        """[B, T] int32 positions, in depth-``depth`` tokens, of x [B, T, D] (RoPE, cache slots)."""
+        ...
+
+    def blocks(self, level: int, depth: int, x: jax.Array, positions: jax.Array) -> jax.Array:
+        """x [B, T, D] after the blocks of ``level`` (at ``depth``: its window, its caches)."""
+        ...
+
+    def shorten(self, depth: int, x: jax.Array) -> jax.Array | None:
+        """Inner tokens [B, J, D] pooled from level ``depth``'s output x, or None if none completes."""
+        ...
+
+    def upsample(self, depth: int, x: jax.Array, inner: jax.Array | None) -> jax.Array:
+        """x plus the upsampled inner-depth output ``inner`` [B, J, D] (None: no inner token ran)."""
+        ...
+
+
+def walk_depths(depth_pass: DepthPass, num_inner: int, depth: int, x: jax.Array) -> jax.Array:
+    """The hourglass at ``depth`` (steps 1-5 of the module docstring): x [B, T, D] → [B, T, D].
+
+    ``num_inner`` = s, the number of shortenings. The depth_pass decides how each step runs;
+    the walk fixes the order and which levels run at which depth.
+    """
+    positions = depth_pass.positions(depth, x)
+    x = depth_pass.blocks(depth, depth, x, positions)
+    if depth == num_inner:
+        return x
+    inner = depth_pass.shorten(depth, x)
+    if inner is not None:
+        inner = walk_depths(depth_pass, num_inner, depth + 1, inner)
+    x = depth_pass.upsample(depth, x, inner)
+    return depth_pass.blocks(2 * num_inner - depth, depth, x, positions)
+
+
+@dataclasses.dataclass(frozen=True)
+class FullPass:
+    """The training forward: every block over the whole depth, shorten / upsample the full length."""
+
+    decoder: Any  # a bound HourglassDecoder
+    cond: Any  # condition tokens [B, M, Dc] (or per-block (k, v) pairs)
+    windows: tuple[int | None, ...]
+
+    def positions(self, depth: int, x: jax.Array) -> jax.Array:
+        return depth_positions(x)
+
+    def blocks(self, level: int, depth: int, x: jax.Array, positions: jax.Array) -> jax.Array:
+        for block in self.decoder.blocks[level]:
+            x = block(x, positions, self.cond, self.windows[depth])
+        return x
+
+    def shorten(self, depth: int, x: jax.Array) -> jax.Array:
+        return self.decoder.shorten[depth](x)
+
+    def upsample(self, depth: int, x: jax.Array, inner: jax.Array) -> jax.Array:
+        return x + self.decoder.upsample[depth](inner).astype(x.dtype)
+
+
 class HourglassDecoder(nn.Module):
     """Token embedding → hourglass of DecoderBlocks → RMSNorm → logits [B, L, V] float32."""
 
@@ -187,19 +265,6 @@ class HourglassDecoder(nn.Module):
         return jnp.where(real, out, -jnp.inf)
 
     # --- full (training) pass ---------------------------------------------------------------
-    def _run_depth(self, depth: int, x: jax.Array, cond, windows) -> jax.Array:
-        num_inner = len(self.cfg.shortening)
-        positions = jnp.broadcast_to(jnp.arange(x.shape[1], dtype=jnp.int32), x.shape[:2])
-        for block in self.blocks[depth]:
-            x = block(x, positions, cond, windows[depth])
-        if depth == num_inner:
-            return x
-        inner = self._run_depth(depth + 1, self.shorten[depth](x), cond, windows)
-        x = x + self.upsample[depth](inner).astype(x.dtype)
-        for block in self.blocks[2 * num_inner - depth]:
-            x = block(x, positions, cond, windows[depth])
-        return x
-
     def __call__(self, tokens: jax.Array, cond: jax.Array, sliding_window: SlidingWindow = None) -> jax.Array:
         """tokens [B, L] int32, cond [B, M, Dc] → logits [B, L, V] float32 (t predicts t+1)."""
         length = tokens.shape[1]
@@ -208,5 +273,5 @@ class HourglassDecoder(nn.Module):
         if padded != length:
             tokens = jnp.pad(tokens, ((0, 0), (0, padded - length)), constant_values=vocab.PAD)
         windows = window_per_depth(sliding_window, len(self.cfg.shortening) + 1)
-        x = self._run_depth(0, self.embed_tokens(tokens), cond, windows)
+        x = walk_depths(FullPass(self, cond, windows), len(self.cfg.shortening), 0, self.embed_tokens(tokens))
         return self.logits(x[:, :length])

@@ -3,7 +3,8 @@
 ``dec = CachedDecoder(cfg.model)`` holds only the config and the linen module; its methods are
 pure functions of (params, cache, ...) built on the decoder's pieces (``embed_tokens``,
 ``DecoderBlock`` with ``cache=``, ``Shorten.pool``, ``Upsample.expand``, ``logits``), so the
-cached pass computes exactly what the full forward computes (see ``sato_jax.model.hourglass``):
+cached pass computes exactly what the full forward computes: both run the one depth walk
+``sato_jax.model.hourglass.walk_depths``, here with a prefill and a one-token-step ``DepthPass``:
 
 * :meth:`start` — encode the points once, precompute every block's cross-attention K/V, allocate;
 * :meth:`prefill` — run a prompt [B, L0] (BOS, or a given prefix) through every depth at once,
@@ -26,13 +27,10 @@ import jax
 import jax.numpy as jnp
 
 from sato_jax.model.config import ModelConfig
+from sato_jax.model.hourglass import depth_positions, walk_depths
 from sato_jax.model.kv_cache import init_kv_cache, update_kv_cache
 from sato_jax.model.model import SatoModel
 from sato_jax.sampling.cache import CacheSpec, empty_cache
-
-
-def _level_blocks(dec, level: int):
-    return dec.blocks[level]
 
 
 def _cond_kv_method(model, points):
@@ -54,63 +52,86 @@ def _prefill_block(block, x, positions, cond_kv, window, ring):
     return y, ring
 
 
-def _prefill_depth(dec, spec: CacheSpec, depth: int, x, state):
-    """x [B, T, D] tokens 0..T−1 of ``depth`` → outputs [B, T, D]; fills ``state`` (mutable lists)."""
-    num_inner = len(spec.shortening)
-    batch, length, width = x.shape
-    positions = jnp.broadcast_to(jnp.arange(length, dtype=jnp.int32), (batch, length))
-    window = spec.windows[depth]
-    for j, block in enumerate(_level_blocks(dec, depth)):
-        x, state["kv"][depth][j] = _prefill_block(
-            block, x, positions, state["cond"][depth][j], window, state["kv"][depth][j]
-        )
-    if depth == num_inner:
-        return x
-    k = spec.shortening[depth]
-    front = jnp.pad(x, ((0, 0), (k - 1, 0), (0, 0)))
-    state["pool"][depth] = front[:, length : length + k - 1]  # outer positions T−k+1 .. T−1
-    inner_len = -(-length // k)
-    padded = jnp.pad(x, ((0, 0), (0, inner_len * k - length), (0, 0)))
-    inner = _prefill_depth(dec, spec, depth + 1, dec.shorten[depth](padded), state)
-    expanded = dec.upsample[depth].expand(inner)  # [B, J, k, D]
-    state["up"][depth] = expanded[:, -1]
-    x = x + expanded.reshape(batch, inner_len * k, width)[:, :length].astype(x.dtype)
-    level = 2 * num_inner - depth
-    for j, block in enumerate(_level_blocks(dec, level)):
-        x, state["kv"][level][j] = _prefill_block(
-            block, x, positions, state["cond"][level][j], window, state["kv"][level][j]
-        )
-    return x
+def _step_block(block, x, positions, cond_kv, window, ring):
+    """Run one block over new tokens, attending to (and writing into) its ring buffer."""
+    return block(x, positions, cond_kv, window, cache=ring)
 
 
-def _step_depth(dec, spec: CacheSpec, depth: int, phase: int, x, position, state):
-    """One token x [B, 1, D] at ``depth`` (outer position ``position``, static ``phase``)."""
-    num_inner = len(spec.shortening)
-    batch = x.shape[0]
-    stride = spec.stride(depth)
-    positions = jnp.full((batch, 1), position // stride, jnp.int32)
-    window = spec.windows[depth]
-    for j, block in enumerate(_level_blocks(dec, depth)):
-        x, state["kv"][depth][j] = block(
-            x, positions, state["cond"][depth][j], window, cache=state["kv"][depth][j]
-        )
-    if depth == num_inner:
+class _CachedPass:
+    """A :class:`~sato_jax.model.hourglass.DepthPass` over the cache state (mutable lists).
+
+    Every block of a level runs through ``run_block`` (set by the subclass) with its
+    cross-attention K/V and its ring.
+    """
+
+    def __init__(self, dec, spec: CacheSpec, state: dict):
+        self.dec, self.spec, self.state = dec, spec, state
+
+    def blocks(self, level: int, depth: int, x, positions):
+        rings, cond = self.state["kv"][level], self.state["cond"][level]
+        for j, block in enumerate(self.dec.blocks[level]):
+            x, rings[j] = self.run_block(block, x, positions, cond[j], self.spec.windows[depth], rings[j])
         return x
-    k = spec.shortening[depth]
-    r = (phase // stride) % k  # this token's index in its group of k
-    group = jnp.concatenate([state["pool"][depth], x], axis=1)  # [B, k, D]: outer t−k+1 .. t
-    state["pool"][depth] = group[:, 1:]
-    if r == 0:  # a new inner token is complete: pool, run the inner depth once, expand
-        inner = dec.shorten[depth].pool(group[:, None])  # [B, 1, D]
-        y = _step_depth(dec, spec, depth + 1, phase, inner, position, state)
-        state["up"][depth] = dec.upsample[depth].expand(y)[:, 0]  # [B, k, D]
-    x = x + state["up"][depth][:, r : r + 1].astype(x.dtype)
-    level = 2 * num_inner - depth
-    for j, block in enumerate(_level_blocks(dec, level)):
-        x, state["kv"][level][j] = block(
-            x, positions, state["cond"][level][j], window, cache=state["kv"][level][j]
-        )
-    return x
+
+
+class _PrefillPass(_CachedPass):
+    """Tokens 0..T−1 of every depth at once (T need not be a multiple of k): fills the caches.
+
+    ``pool`` keeps the last k−1 outputs of level d (outer positions T−k+1 .. T−1), ``up`` the
+    upsampled vectors of the last (possibly partial) inner token.
+    """
+
+    run_block = staticmethod(_prefill_block)
+
+    def positions(self, depth: int, x):
+        return depth_positions(x)
+
+    def shorten(self, depth: int, x):
+        length, k = x.shape[1], self.spec.shortening[depth]
+        front = jnp.pad(x, ((0, 0), (k - 1, 0), (0, 0)))
+        self.state["pool"][depth] = front[:, length : length + k - 1]  # outer positions T−k+1 .. T−1
+        inner_len = -(-length // k)
+        padded = jnp.pad(x, ((0, 0), (0, inner_len * k - length), (0, 0)))
+        return self.dec.shorten[depth](padded)
+
+    def upsample(self, depth: int, x, inner):
+        batch, length, width = x.shape
+        expanded = self.dec.upsample[depth].expand(inner)  # [B, J, k, D]
+        self.state["up"][depth] = expanded[:, -1]
+        return x + expanded.reshape(batch, -1, width)[:, :length].astype(x.dtype)
+
+
+class _StepPass(_CachedPass):
+    """One outer token x [B, 1, D] at outer ``position``; the static ``phase`` fixes which depths run.
+
+    At depth d the token is number r = (phase // P_d) % k of its group; r == 0 completes an
+    inner token (pooled from ``pool`` and this token), whose expansion replaces ``up``.
+    """
+
+    run_block = staticmethod(_step_block)
+
+    def __init__(self, dec, spec: CacheSpec, state: dict, phase: int, position):
+        super().__init__(dec, spec, state)
+        self.phase, self.position = phase, position
+
+    def _index_in_group(self, depth: int) -> int:
+        return (self.phase // self.spec.stride(depth)) % self.spec.shortening[depth]
+
+    def positions(self, depth: int, x):
+        return jnp.full((x.shape[0], 1), self.position // self.spec.stride(depth), jnp.int32)
+
+    def shorten(self, depth: int, x):
+        group = jnp.concatenate([self.state["pool"][depth], x], axis=1)  # [B, k, D]: outer t−k+1 .. t
+        self.state["pool"][depth] = group[:, 1:]
+        if self._index_in_group(depth):
+            return None
+        return self.dec.shorten[depth].pool(group[:, None])  # [B, 1, D]
+
+    def upsample(self, depth: int, x, inner):
+        if inner is not None:
+            self.state["up"][depth] = self.dec.upsample[depth].expand(inner)[:, 0]  # [B, k, D]
+        r = self._index_in_group(depth)
+        return x + self.state["up"][depth][:, r : r + 1].astype(x.dtype)
 
 
 def _mutable(cache: dict) -> dict:
@@ -136,7 +157,7 @@ def _frozen(state: dict, position) -> dict:
 def _prefill_method(model, spec: CacheSpec, cache: dict, prompt):
     dec = model.decoder
     state = _mutable(cache)
-    x = _prefill_depth(dec, spec, 0, dec.embed_tokens(prompt), state)
+    x = walk_depths(_PrefillPass(dec, spec, state), len(spec.shortening), 0, dec.embed_tokens(prompt))
     logits = dec.logits(x[:, -1:])[:, 0]
     return logits, _frozen(state, jnp.asarray(prompt.shape[1], jnp.int32))
 
@@ -145,7 +166,8 @@ def _step_method(model, spec: CacheSpec, phase: int, cache: dict, token):
     dec = model.decoder
     state = _mutable(cache)
     position = cache["position"]
-    x = _step_depth(dec, spec, 0, phase, dec.embed_tokens(token[:, None]), position, state)
+    step = _StepPass(dec, spec, state, phase, position)
+    x = walk_depths(step, len(spec.shortening), 0, dec.embed_tokens(token[:, None]))
     logits = dec.logits(x)[:, 0]
     return logits, _frozen(state, position + 1)
 
