@@ -16,7 +16,7 @@ cached pass computes exactly what the full forward computes: both run the one de
 * :meth:`forced_logits` — teacher-forced logits of a whole sequence through prefill + the static
   step schedule (tests, benchmarks).
 
-Each method has a jitted twin ``jit_<name>`` (``spec``/``phase``/``prompt_len`` static).
+None is jitted here: callers jit them with ``spec`` / ``phase`` / ``prompt_len`` static.
 """
 
 from __future__ import annotations
@@ -181,12 +181,6 @@ class CachedDecoder:
     def __post_init__(self):
         # The sampler never differentiates: remat only changes the module class, not the params.
         object.__setattr__(self, "module", SatoModel(dataclasses.replace(self.cfg, remat=False)))
-        object.__setattr__(self, "jit_start", jax.jit(self.start, static_argnames=("spec",)))
-        object.__setattr__(self, "jit_prefill", jax.jit(self.prefill, static_argnames=("spec",)))
-        object.__setattr__(self, "jit_step", jax.jit(self.decode_step, static_argnames=("spec", "phase")))
-        object.__setattr__(
-            self, "jit_forced_logits", jax.jit(self.forced_logits, static_argnames=("spec", "prompt_len"))
-        )
 
     def start(self, params, points: jax.Array, spec: CacheSpec) -> dict:
         """points [B, P, 6] float32 → an empty cache with the condition's cross-attention K/V."""
@@ -223,7 +217,7 @@ class CachedDecoder:
         The steps run on the sampler's static schedule (a head up to the next super-step boundary,
         a ``lax.scan`` over whole super-steps, a tail). Returns (logits [B, L − prompt_len + 1, V]
         float32 at positions prompt_len−1 .. L−1, final cache). Jit it with ``spec`` and
-        ``prompt_len`` static (``self.jit_forced_logits``).
+        ``prompt_len`` static.
         """
         length, period = tokens.shape[1], spec.superstep
         cache = self.start(params, points, spec)

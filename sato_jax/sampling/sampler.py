@@ -16,7 +16,6 @@ the batch, the chunk size or the other rows.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Any, NamedTuple
 
@@ -368,7 +367,3 @@ class Sampler:
         if ((arr < 0) | (arr >= vocab.VOCAB_SIZE)).any():
             raise ValueError(f"prompt ids must lie in [0, {vocab.VOCAB_SIZE})")
         return arr.astype(np.int32)
-
-
-def superstep_of(cfg: ModelConfig) -> int:
-    return math.prod(cfg.shortening)
