@@ -13,6 +13,8 @@ this is a uniform random subset); ``learned`` — ``num_latents`` learned vector
 
 from __future__ import annotations
 
+import functools
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -98,25 +100,16 @@ class PointEncoder(nn.Module):
             idx = farthest_point_indices(points[..., :3], cfg.num_latents)
             queries = jnp.take_along_axis(x, idx[..., None], axis=1)
         block_cls = nn.remat(EncoderBlock) if self.remat else EncoderBlock
-        h = block_cls(
+        block = functools.partial(
+            block_cls,
             cfg.width,
             cfg.heads,
-            cross=True,
             mlp=cfg.mlp,
             mlp_ratio=cfg.mlp_ratio,
-            name="cross",
             attention_impl=self.attention_impl,
             **kw,
-        )(queries, x)
+        )
+        h = block(cross=True, name="cross")(queries, x)
         for i in range(cfg.num_layers):
-            h = block_cls(
-                cfg.width,
-                cfg.heads,
-                cross=False,
-                mlp=cfg.mlp,
-                mlp_ratio=cfg.mlp_ratio,
-                name=f"layer{i}",
-                attention_impl=self.attention_impl,
-                **kw,
-            )(h)
+            h = block(cross=False, name=f"layer{i}")(h)
         return RMSNorm(name="out_norm", **kw)(h)

@@ -61,23 +61,25 @@ def dtype_of(name: str):
     return {"float32": jnp.float32, "bfloat16": jnp.bfloat16}[name]
 
 
-class Shorten(nn.Module):
-    """Shift right by k−1, then pool k tokens: kernel [k, D, D] ("shorten", "embed", "pool_out")."""
+class _Resampling(nn.Module):
+    """Base of :class:`Shorten` and :class:`Upsample`: factor k, width D and one ``kernel``."""
 
     factor: int
     width: int
     dtype: jnp.dtype = jnp.float32
     param_dtype: jnp.dtype = jnp.float32
 
+    def _kernel(self, in_axis, out_axis, shape: tuple[int, ...], axes: tuple[str, ...]) -> jax.Array:
+        init = fan_in_init(in_axis, out_axis)
+        return logical_param(self, "kernel", init, shape, axes, self.param_dtype)
+
+
+class Shorten(_Resampling):
+    """Shift right by k−1, then pool k tokens: kernel [k, D, D] ("shorten", "embed", "pool_out")."""
+
     def setup(self):
-        self.kernel = logical_param(
-            self,
-            "kernel",
-            fan_in_init((0, 1), 2),
-            (self.factor, self.width, self.width),
-            ("shorten", "embed", "pool_out"),
-            self.param_dtype,
-        )
+        shape = (self.factor, self.width, self.width)
+        self.kernel = self._kernel((0, 1), 2, shape, ("shorten", "embed", "pool_out"))
 
     def pool(self, groups: jax.Array) -> jax.Array:
         """groups [B, J, k, D] (already shifted: group j = outer jk−k+1..jk) → [B, J, D]."""
@@ -91,23 +93,12 @@ class Shorten(nn.Module):
         return self.pool(shifted.reshape(batch, length // k, k, width))
 
 
-class Upsample(nn.Module):
+class Upsample(_Resampling):
     """Linear projection of each inner token to k outer tokens: kernel [D, k, D]."""
 
-    factor: int
-    width: int
-    dtype: jnp.dtype = jnp.float32
-    param_dtype: jnp.dtype = jnp.float32
-
     def setup(self):
-        self.kernel = logical_param(
-            self,
-            "kernel",
-            fan_in_init(0, (1, 2)),
-            (self.width, self.factor, self.width),
-            ("embed", "shorten", "pool_out"),
-            self.param_dtype,
-        )
+        shape = (self.width, self.factor, self.width)
+        self.kernel = self._kernel(0, (1, 2), shape, ("embed", "shorten", "pool_out"))
 
     def expand(self, y: jax.Array) -> jax.Array:
         """y [B, J, D] → [B, J, k, D]: vector r of inner token j goes to outer position jk + r."""
