@@ -13,13 +13,17 @@ this is a uniform random subset); ``learned`` — ``num_latents`` learned vector
 
 from __future__ import annotations
 
+import functools
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sato_jax.model.blocks import EncoderBlock
 from sato_jax.model.config import EncoderConfig
-from sato_jax.model.layers import Dense, EncoderBlock, RMSNorm, logical_param
+from sato_jax.model.norms import RMSNorm
+from sato_jax.model.projection import Dense, logical_param
 
 
 def fourier_features(points: jax.Array, num_freqs: int) -> jax.Array:
@@ -96,25 +100,16 @@ class PointEncoder(nn.Module):
             idx = farthest_point_indices(points[..., :3], cfg.num_latents)
             queries = jnp.take_along_axis(x, idx[..., None], axis=1)
         block_cls = nn.remat(EncoderBlock) if self.remat else EncoderBlock
-        h = block_cls(
+        block = functools.partial(
+            block_cls,
             cfg.width,
             cfg.heads,
-            cross=True,
             mlp=cfg.mlp,
             mlp_ratio=cfg.mlp_ratio,
-            name="cross",
             attention_impl=self.attention_impl,
             **kw,
-        )(queries, x)
+        )
+        h = block(cross=True, name="cross")(queries, x)
         for i in range(cfg.num_layers):
-            h = block_cls(
-                cfg.width,
-                cfg.heads,
-                cross=False,
-                mlp=cfg.mlp,
-                mlp_ratio=cfg.mlp_ratio,
-                name=f"layer{i}",
-                attention_impl=self.attention_impl,
-                **kw,
-            )(h)
+            h = block(cross=False, name=f"layer{i}")(h)
         return RMSNorm(name="out_norm", **kw)(h)
