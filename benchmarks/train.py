@@ -92,8 +92,8 @@ def bench_config(
     from sato_jax.training.device_mesh import build_device_mesh
     from sato_jax.training.loop import sato_model_parts
     from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
-    from sato_jax.training.sharding import batch_sharding, init_sharded_state, replicated
-    from sato_jax.training.train_step import make_init_state, make_train_step
+    from sato_jax.training.sharding import batch_sharding, init_sharded_state
+    from sato_jax.training.train_step import jit_train_step, make_init_state
 
     overrides = ["mesh.data=-1", "mesh.fsdp=1", "mesh.tensor=1"]
     if batch:
@@ -124,11 +124,8 @@ def bench_config(
         )
         data_sh = batch_sharding(mesh)
         batch_arrays = {k: jax.device_put(v, data_sh) for k, v in host.items()}
-        step = jax.jit(
-            make_train_step(parts.apply, optimizer, make_lr_schedule(cfg.train), cfg.train.grad_accum, mesh),
-            in_shardings=(shardings, data_sh),
-            out_shardings=(shardings, replicated(mesh)),
-            donate_argnums=(0,),
+        step = jit_train_step(
+            parts.apply, optimizer, make_lr_schedule(cfg.train), cfg.train.grad_accum, mesh, shardings
         )
         t0 = time.perf_counter()
         compiled = step.lower(state, batch_arrays).compile()

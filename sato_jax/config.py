@@ -8,6 +8,7 @@ schema. Unknown or ill-typed keys raise :class:`ConfigError` naming the key.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 from collections.abc import Sequence
@@ -109,3 +110,19 @@ def dump_config(cfg: Any, path: str) -> None:
     """Write the resolved config as YAML (re-loadable with :func:`load_config`)."""
     with open(path, "w") as f:
         yaml.safe_dump(to_dict(cfg), f, sort_keys=False)
+
+
+def add_config_arguments(
+    parser: argparse.ArgumentParser, *, config_help: str, example: str = "train.steps=20"
+) -> None:
+    """The ``--config FILE`` (required) and repeatable ``--set KEY=VALUE`` flags every config-reading
+    CLI takes; parsed into ``args.config`` and ``args.overrides`` for :func:`load_config`."""
+    parser.add_argument("--config", required=True, help=config_help)
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"override a config key (dotted path, value parsed as YAML), e.g. --set {example}; repeatable",
+    )

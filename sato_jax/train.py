@@ -16,6 +16,8 @@ import argparse
 import os
 import sys
 
+from sato_jax.config import add_config_arguments
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -25,15 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         "tensorboard/ and checkpoints/. SIGTERM/SIGINT save a checkpoint and stop; rerun with --resume. "
         "Exit status: 0 done or stopped cleanly, 2 bad config/arguments, 3 training diverged (NaN/Inf).",
     )
-    parser.add_argument("--config", required=True, help="YAML config file (e.g. configs/tiny.yaml)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config key (dotted path, value parsed as YAML), e.g. --set train.steps=20; repeatable",
-    )
+    add_config_arguments(parser, config_help="YAML config file (e.g. configs/tiny.yaml)")
     parser.add_argument("--workdir", default=None, help="output directory (default: runs/<config name>)")
     parser.add_argument(
         "--resume",

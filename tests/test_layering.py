@@ -15,7 +15,7 @@ TOP = len(LAYERS)
 CLI_MODULES = {
     "sato_jax.data.preprocess",
     "sato_jax.model.summary",
-    "sato_jax.model.plan",  # planned
+    "sato_jax.model.plan",
     "sato_jax.tokenizer.cli",
     "sato_jax.tokenizer.__main__",
 }

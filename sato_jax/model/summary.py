@@ -18,7 +18,7 @@ import sys
 
 import jax
 
-from sato_jax.config import ConfigError, load_config
+from sato_jax.config import ConfigError, add_config_arguments, load_config
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.model import param_shapes
 
@@ -96,14 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m sato_jax.model.summary",
         description="Per-module parameter counts of a config's model (jax.eval_shape: nothing is allocated).",
     )
-    parser.add_argument("--config", required=True, help="YAML config file, e.g. configs/sato_0p5b.yaml")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config value (repeatable), e.g. --set model.width=512",
+    add_config_arguments(
+        parser, config_help="YAML config file, e.g. configs/sato_0p5b.yaml", example="model.width=512"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args(argv)

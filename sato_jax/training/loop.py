@@ -26,7 +26,7 @@ from sato_jax.training.metrics_log import MetricsLog, make_progress_bar
 from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
 from sato_jax.training.preemption import StopRequest
 from sato_jax.training.sharding import batch_sharding, global_batch, init_sharded_state, replicated
-from sato_jax.training.train_step import make_eval_step, make_init_state, make_train_step
+from sato_jax.training.train_step import jit_train_step, make_eval_step, make_init_state
 from sato_jax.training.workdir_lock import WorkdirLock
 
 BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
@@ -83,7 +83,7 @@ class TrainSummary:
     last_checkpoint: int | None
 
 
-def _check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
+def check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
     global_bs, accum = cfg.train.batch_size, cfg.train.grad_accum
     dp = data_parallel_size(mesh)
     if global_bs % (dp * accum):
@@ -184,7 +184,7 @@ def run_training(
     writer = jax.process_index() == 0
     stop = stop if stop is not None else StopRequest()
     mesh = build_device_mesh(cfg.mesh, devices)
-    _check_batch_layout(cfg, mesh)
+    check_batch_layout(cfg, mesh)
 
     say = _say if print_logs else (lambda line: None)
     if writer:
@@ -250,12 +250,7 @@ def _train_in_workdir(
                 raise type(err)(f"train.init_from: {err}") from None
             say(f"{prefix}initialized params from {source} (train.init_from: {cfg.train.init_from})")
 
-        train_step = jax.jit(
-            make_train_step(parts.apply, optimizer, schedule, cfg.train.grad_accum, mesh),
-            in_shardings=(shardings, data_sharding),
-            out_shardings=(shardings, rep),
-            donate_argnums=(0,),
-        )
+        train_step = jit_train_step(parts.apply, optimizer, schedule, cfg.train.grad_accum, mesh, shardings)
         eval_step = jax.jit(
             make_eval_step(parts.apply), in_shardings=(shardings["params"], data_sharding), out_shardings=rep
         )

@@ -50,6 +50,23 @@ def state_shardings(
     return {"step": rep, "params": param_shardings, "opt_state": opt_shardings}
 
 
+def abstract_sharded_state(
+    init_state_fn: Callable[[jax.Array], dict],
+    param_shardings_fn: Callable[[Any], Any],
+    optimizer: optax.GradientTransformation,
+    mesh: jax.sharding.Mesh,
+    seed: int,
+) -> tuple[dict, dict]:
+    """``(abstract_state, shardings)`` of the train state from ``jax.eval_shape`` (nothing allocated).
+
+    ``abstract_state``'s ShapeDtypeStructs carry their shardings (for restore, AOT lowering, plans).
+    """
+    abstract = jax.eval_shape(init_state_fn, jax.random.PRNGKey(seed))
+    shardings = state_shardings(abstract, param_shardings_fn(abstract["params"]), optimizer, mesh)
+    abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings)
+    return abstract, shardings
+
+
 def init_sharded_state(
     init_state_fn: Callable[[jax.Array], dict],
     param_shardings_fn: Callable[[Any], Any],
@@ -68,13 +85,8 @@ def init_sharded_state(
     Returns:
       ``(state, shardings, abstract_state)``; ``abstract_state`` carries the shardings (for restore).
     """
-    rng = jax.random.PRNGKey(seed)
-    abstract_state = jax.eval_shape(init_state_fn, rng)
-    shardings = state_shardings(abstract_state, param_shardings_fn(abstract_state["params"]), optimizer, mesh)
-    state = jax.jit(init_state_fn, out_shardings=shardings)(rng)
-    abstract_state = jax.tree.map(
-        lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract_state, shardings
-    )
+    abstract_state, shardings = abstract_sharded_state(init_state_fn, param_shardings_fn, optimizer, mesh, seed)
+    state = jax.jit(init_state_fn, out_shardings=shardings)(jax.random.PRNGKey(seed))
     return state, shardings, abstract_state
 
 

@@ -25,6 +25,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from sato_jax.training.device_mesh import BATCH_AXES
 from sato_jax.training.loss import masked_cross_entropy_sum
+from sato_jax.training.sharding import batch_sharding, replicated
 
 ApplyFn = Callable[
     [Any, jax.Array, jax.Array], jax.Array
@@ -152,3 +153,21 @@ def make_eval_step(apply_fn: ApplyFn):
         return masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])
 
     return eval_step
+
+
+def jit_train_step(
+    apply_fn: ApplyFn,
+    optimizer: optax.GradientTransformation,
+    lr_schedule,
+    grad_accum: int,
+    mesh: jax.sharding.Mesh,
+    shardings: dict,
+):
+    """The jitted, state-donating train step with explicit shardings: what ``python -m sato_jax.train``
+    runs and ``python -m sato_jax.model.plan`` compiles. ``(state, batch) -> (state, metrics)``."""
+    return jax.jit(
+        make_train_step(apply_fn, optimizer, lr_schedule, grad_accum, mesh),
+        in_shardings=(shardings, batch_sharding(mesh)),
+        out_shardings=(shardings, replicated(mesh)),
+        donate_argnums=(0,),
+    )

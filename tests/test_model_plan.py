@@ -1,0 +1,45 @@
+"""``python -m sato_jax.model.plan``: the per-device memory plan of the real sharded train step."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+from train_helpers import SMALL_RUN
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _plan(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])}
+    env.pop("XLA_FLAGS", None)
+    return subprocess.run([sys.executable, "-m", "sato_jax.model.plan", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+
+
+def test_plan_compiles_the_sharded_step_without_touching_data_or_init_from():
+    overrides = SMALL_RUN + ["mesh.fsdp=2", "mesh.data=1", "data.source=directory", "data.path=/nonexistent",
+                             "train.init_from=/nonexistent/run"]  # fmt: skip
+    proc = _plan(
+        "--config", "configs/tiny.yaml", "--devices", "2", "--json", *[f"--set={o}" for o in overrides]
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (line,) = proc.stdout.strip().splitlines()  # --json: ONE line
+    plan = json.loads(line)
+    assert plan["devices"] == 2 and plan["mesh"] == {"data": 1, "fsdp": 2, "tensor": 1}
+    assert plan["peak_gib_per_device"] > plan["temp_gib_per_device"] > 0
+    assert plan["params_leaves_sharded"] > 0  # fsdp=2 splits the embed axis of the weights
+    temporaries = plan["largest_temporaries"]
+    assert temporaries and all(t["bytes"] > 0 and t["shape"] and t["instruction"] for t in temporaries)
+    assert temporaries == sorted(temporaries, key=lambda t: -t["bytes"])
+    assert any("jit(train_step)" in t["op"] for t in temporaries)
+
+
+def test_plan_table_and_errors():
+    proc = _plan("--config", "configs/tiny.yaml", *[f"--set={o}" for o in SMALL_RUN], "--top", "3")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "per device: arguments" in proc.stdout and "largest temporary buffers" in proc.stdout
+    bad = _plan("--config", "configs/tiny.yaml", "--devices", "3", "--set", "mesh.fsdp=2")
+    assert bad.returncode == 2 and bad.stderr.strip().startswith("error: ") and "Traceback" not in bad.stderr
