@@ -1,10 +1,15 @@
 """Parameter table of a config's model, computed with ``jax.eval_shape`` (no allocation).
 
     python -m sato_jax.model.summary --config configs/sato_0p5b.yaml [--set model.width=512] [--json]
+    python -m sato_jax.model.summary --config configs/stage1_tri.yaml --sharding [--devices 8]
+    python -m sato_jax.model.summary --config configs/stage1_tri.yaml --write-sharding FILE.json
 
 Prints one row per module (encoder / decoder parts, grouped by level) with parameter
 counts and bytes in ``param_dtype``; ``--json`` prints one JSON object with at least
-``decoder_params``, ``encoder_params`` and ``total_params``.
+``decoder_params``, ``encoder_params`` and ``total_params``. ``--sharding`` prints every
+parameter's shape, logical axes and PartitionSpec on the config's mesh (``mesh.*`` with -1
+resolved for ``--devices``), from the one rules table (``model/partitioning.py``);
+``--write-sharding`` writes the same as JSON (the golden file ``tests/golden/`` compares against).
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ import jax
 
 from sato_jax.config import ConfigError, add_config_arguments, load_config
 from sato_jax.model.config import ModelConfig
-from sato_jax.model.model import param_shapes
+from sato_jax.model.model import param_logical_axes, param_shapes
+from sato_jax.model.partitioning import MESH_AXES, logical_to_mesh_spec
 
 
 def _group_name(path: tuple) -> str:
@@ -62,6 +68,50 @@ def parameter_summary(cfg: ModelConfig) -> dict:
     }
 
 
+def resolve_mesh_shape(mesh_cfg, devices: int) -> dict[str, int]:
+    """``{data, fsdp, tensor}`` sizes of the config's mesh on ``devices`` devices (one axis may be -1)."""
+    sizes = {axis: int(getattr(mesh_cfg, axis)) for axis in MESH_AXES}
+    fixed = math.prod(v for v in sizes.values() if v != -1)
+    if devices % fixed:
+        raise ConfigError(f"mesh {sizes} does not fit {devices} devices")
+    return {axis: (devices // fixed if v == -1 else v) for axis, v in sizes.items()}
+
+
+def param_sharding_table(cfg: ModelConfig, mesh_shape: dict[str, int]) -> dict[str, dict]:
+    """``{param path: {"shape", "logical", "spec", "shard_shape"}}`` on a mesh of ``mesh_shape``.
+
+    Mesh axes of size 1 still appear in ``spec`` (the mapping is the rules table's, not the
+    device count's); ``shard_shape`` is the per-device block. Raises ConfigError when a sharded
+    dimension is not divisible by its mesh axes (a partitioning XLA would have to pad).
+    """
+    shapes = dict(
+        (jax.tree_util.keystr(k), leaf)
+        for k, leaf in jax.tree_util.tree_flatten_with_path(param_shapes(cfg))[0]
+    )
+    logical = jax.tree_util.tree_flatten_with_path(
+        param_logical_axes(cfg), is_leaf=lambda x: isinstance(x, jax.sharding.PartitionSpec)
+    )[0]
+    table = {}
+    for key, spec in logical:
+        name = jax.tree_util.keystr(key)
+        shape = tuple(shapes[name].shape)
+        mesh_spec = tuple(logical_to_mesh_spec(spec))
+        shard = []
+        for dim, entry in zip(shape, mesh_spec + (None,) * (len(shape) - len(mesh_spec))):
+            axes = () if entry is None else (entry,) if isinstance(entry, str) else tuple(entry)
+            split = math.prod(mesh_shape[a] for a in axes)
+            if dim % split:
+                raise ConfigError(f"{name}: dimension {dim} is not divisible by mesh axes {axes} ({split})")
+            shard.append(dim // split)
+        table[name] = {
+            "shape": list(shape),
+            "logical": list(spec),
+            "spec": [list(e) if isinstance(e, tuple) else e for e in mesh_spec],
+            "shard_shape": shard,
+        }
+    return table
+
+
 def format_table(summary: dict, cfg: ModelConfig) -> str:
     def depth_note(name: str) -> str:
         if name == "encoder/self_attn_layers":
@@ -100,12 +150,47 @@ def main(argv: list[str] | None = None) -> int:
         parser, config_help="YAML config file, e.g. configs/sato_0p5b.yaml", example="model.width=512"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument(
+        "--sharding", action="store_true", help="print every parameter's shape and PartitionSpec instead"
+    )
+    parser.add_argument(
+        "--devices", type=int, default=8, help="devices the mesh is resolved for with --sharding (default 8)"
+    )
+    parser.add_argument(
+        "--write-sharding",
+        metavar="FILE",
+        default=None,
+        help="write the sharding table as JSON to FILE (e.g. to rewrite tests/golden/stage1_tri_sharding_8dev.json)",
+    )
     args = parser.parse_args(argv)
     try:
         cfg = load_config(args.config, args.overrides)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.sharding or args.write_sharding:
+        try:
+            mesh_shape = resolve_mesh_shape(cfg.mesh, args.devices)
+            table = param_sharding_table(cfg.model, mesh_shape)
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        golden = {"config": args.config, "overrides": args.overrides, "devices": args.devices,
+                  "mesh": mesh_shape, "params": table}  # fmt: skip
+        if args.write_sharding:
+            with open(args.write_sharding, "w") as f:
+                json.dump(golden, f, indent=1, sort_keys=True)
+                f.write("\n")
+            print(f"wrote {len(table)} parameters' shardings to {args.write_sharding}")
+        elif args.json:
+            print(json.dumps(golden))
+        else:
+            width = max(len(k) for k in table)
+            print(f"{args.config} on {args.devices} devices, mesh {mesh_shape}")
+            for name, row in table.items():
+                print(f"{name:<{width}}  {str(tuple(row['shape'])):<20} {str(tuple(row['spec'])):<28} "
+                      f"per device {tuple(row['shard_shape'])}")  # fmt: skip
+        return 0
     summary = parameter_summary(cfg.model)
     if args.json:
         print(json.dumps({"config": args.config, **summary}))
