@@ -61,3 +61,60 @@ def test_read_obj_uv_islands_are_load_mesh_islands_per_triangle(shared_meshes_di
     vertices, triangles, _, _, island = read_obj_uv(path)
     np.testing.assert_array_equal(triangles, mesh.triangles())
     np.testing.assert_array_equal(island, np.repeat(mesh.face_island, np.where(mesh.is_quad(), 2, 1)))
+
+
+_TRI = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+
+
+@pytest.mark.parametrize(
+    "bad_face, reason",
+    [
+        ("f 1// 2//", "line 7: face needs at least 3 corners, got 2"),
+        ("f 1 2 x", "line 7: bad face corner 'x'"),
+        ("f 1 2 0", "line 7: vertex index 0 is invalid"),
+        ("f 1 2 9", "line 7: face references vertex 9 but only 4 are defined"),
+        ("f 1/1 2/1 3/7", "line 7: face references texture coordinate 7 but only 1 exist"),
+    ],
+)
+def test_a_malformed_face_is_skipped_and_counted_with_its_line(tmp_path, bad_face, reason):
+    path = tmp_path / "m.obj"
+    path.write_text(_TRI + "vt 0 0\nf 1/1 2/1 3/1\n" + bad_face + "\nf 1/1 3/1 4/1\n")
+    mesh = load_mesh(path)
+    assert mesh.num_faces == 2 and mesh.skipped_faces == 1
+    assert mesh.first_skip.startswith(reason)
+
+
+def test_vt_indices_without_vt_records_mean_no_uvs(tmp_path):
+    path = tmp_path / "m.obj"
+    path.write_text(_TRI + "f 1/24 2/25 3/26 4/27\n")
+    mesh = load_mesh(path)
+    assert mesh.num_faces == 1 and mesh.face_island is None and mesh.skipped_faces == 0
+
+
+def test_backslash_continued_face_lines_are_joined(tmp_path):
+    path = tmp_path / "m.obj"
+    path.write_text(_TRI + "f 1 2 \\\n 3 4\n")
+    mesh = load_mesh(path)
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2, 3]])
+    assert mesh.skipped_faces == 0
+
+
+def test_a_file_whose_every_face_is_malformed_is_one_error_naming_the_first(tmp_path):
+    path = tmp_path / "m.obj"
+    path.write_text(_TRI + "f 1 2\nf 1 x 3\n")
+    with pytest.raises(
+        MeshLoadError, match=r"m.obj: no usable face: all 2 face records are malformed .*line 5"
+    ):
+        load_mesh(path)
+
+
+def test_a_bad_vertex_coordinate_names_its_line(tmp_path):
+    path = tmp_path / "m.obj"
+    path.write_text("v 0 0 0\n# note\nv 1 1 zz\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(MeshLoadError, match=r"m.obj: line 3: bad vertex coordinate 'zz'"):
+        load_mesh(path)
+
+
+def test_well_formed_files_load_unchanged_and_report_no_skips(tmp_path):
+    mesh = load_mesh(write_two_island_obj(tmp_path / "m.obj"))
+    assert mesh.skipped_faces == 0 and mesh.first_skip == "" and mesh.num_faces == 2

@@ -25,26 +25,34 @@ _Y_UP_SUFFIXES = (".glb", ".gltf")
 
 def load_mesh(path) -> Mesh:
     """Read a mesh file → `Mesh` (vertices (N, 3) float64, faces (F, 4) int64 -1 padded,
-    face_island (F,) int64 or None). Raises MeshLoadError (file + reason) for a missing/unreadable
-    file, an unknown suffix, malformed face lines, out-of-range indices, NaN/inf coordinates or a
-    mesh with no face."""
+    face_island (F,) int64 or None; skipped_faces / first_skip: OBJ face records skipped as
+    malformed). Raises MeshLoadError (file + reason) for a missing/unreadable file, an unknown
+    suffix, a malformed vertex (with its line), NaN/inf coordinates or a mesh with no usable face."""
     path = pathlib.Path(path)
     suffix = path.suffix.lower()
     if not path.is_file():
         raise MeshLoadError(path, "no such file")
+    skipped, first_skip = 0, ""
     if suffix == ".obj":
         obj = read_obj(path)
         vertices, faces = obj.vertices, obj.faces
         face_island = uv_islands(faces, obj.faces_vt) if obj.any_vt else None
+        skipped, first_skip = obj.skipped_faces, obj.first_skip
     elif suffix in TRIMESH_SUFFIXES:
         vertices, faces, face_island = _read_with_trimesh(path, y_up=suffix in _Y_UP_SUFFIXES)
     else:
         raise MeshLoadError(path, f"unsupported file type {suffix!r} (supported: {', '.join(MESH_SUFFIXES)})")
+    if len(faces) == 0 and skipped:
+        raise MeshLoadError(
+            path, f"no usable face: all {skipped} face records are malformed (first: {first_skip})"
+        )
     if len(faces) == 0:
         raise MeshLoadError(path, "mesh has no faces")
     if not np.isfinite(vertices).all():
         raise MeshLoadError(path, "vertex coordinates contain NaN or inf")
-    return Mesh(vertices=vertices, faces=faces, face_island=face_island)
+    return Mesh(
+        vertices=vertices, faces=faces, face_island=face_island, skipped_faces=skipped, first_skip=first_skip
+    )
 
 
 def _read_with_trimesh(path: pathlib.Path, y_up: bool):

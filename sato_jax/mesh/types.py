@@ -25,11 +25,15 @@ class Mesh:
     vertices:    (N, 3) float64 positions (z up).
     faces:       (F, 4) int64 vertex indices; triangles have -1 in the last column.
     face_island: (F,) int64 UV-island id per face, or None when the source has no UVs.
+    skipped_faces: malformed face records the reader skipped (OBJ); first_skip: "line N: reason"
+                 of the first of them, "" when none was skipped.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     face_island: np.ndarray | None = None
+    skipped_faces: int = 0
+    first_skip: str = ""
 
     @property
     def num_faces(self) -> int:
