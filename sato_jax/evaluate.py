@@ -6,13 +6,15 @@ PRED and GT are two mesh files, or two directories whose meshes are paired by fi
 (gt/chair.obj with pred/chair.obj). Geometry: NC, CD, HD, F1@0.003 from 100K seeded samples per
 mesh after SPEC §2.1 normalization. `--uv` adds the prediction's UV distortion (its islands
 unwrapped one chart each) and the same for the ground truth's islands (`gt_` keys). Bad, empty or
-missing predictions are reported and counted as failures; they never stop the run.
+missing predictions are reported and counted as failures; they never stop the run. Exit status:
+0 when at least one pair was evaluated, 2 for bad arguments or when none was (the error line says why).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import sys
 
@@ -73,6 +75,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def strict_record(record: dict) -> dict:
+    """The record with every NaN/inf metric as None and their names in `null_reason` (JSON has no
+    NaN: the lines are written with allow_nan=False)."""
+    bad = [k for k, v in record.items() if isinstance(v, float) and not math.isfinite(v)]
+    if not bad:
+        return record
+    return {
+        **{k: (None if k in bad else v) for k, v in record.items()},
+        "null_reason": f"{', '.join(bad)}: not finite",
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -98,12 +112,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     records, sheet_rows = [], []
     for pred_path, gt_path in tqdm(
-        pairing.pairs, desc="evaluate", unit="pair", disable=None, file=sys.stderr
+        pairing.pairs, desc="evaluate", unit="pair", disable=not sys.stderr.isatty(), file=sys.stderr
     ):
         record, pred, gt = evaluate_pair(pred_path, gt_path, options)
+        record = strict_record(record)
         records.append(record)
         if args.json:
-            print(json.dumps(record), flush=True)
+            print(json.dumps(record, allow_nan=False), flush=True)
         if args.sheet is not None and len(sheet_rows) < args.sheet_max:
             name = gt_path.stem
             label = (
@@ -112,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             sheet_rows.append((pred, gt, label))
     summary = summarize(records, pairing.unmatched_pred, options)
     if args.json:
-        print(json.dumps(summary), flush=True)
+        print(json.dumps(summary, allow_nan=False), flush=True)
     else:
         print(format_table(records, summary, args.uv))
     if args.sheet is not None and sheet_rows:
@@ -120,6 +135,12 @@ def main(argv: list[str] | None = None) -> int:
 
         save_png(contact_sheet(sheet_rows), args.sheet)
         print(f"contact sheet: {args.sheet}", file=sys.stderr)
+    if records and summary["evaluated"] == 0:  # nothing to report a mean of: not a success
+        print(
+            f"error: 0 of {len(records)} pairs evaluated; first failure: {records[0]['error']}",
+            file=sys.stderr,
+        )
+        return 2
     return 0
 
 

@@ -10,6 +10,7 @@ and tokens/s per run. Any missing or incompatible checkpoint or input is one cle
 from __future__ import annotations
 
 import argparse
+import contextlib
 import pathlib
 import sys
 
@@ -112,6 +113,37 @@ def _fail(message: str) -> int:
     return 2
 
 
+def _closed_loop_callback(unraisable) -> bool:
+    err = unraisable.exc_value
+    return isinstance(err, RuntimeError) and "Event loop is closed" in str(err)
+
+
+@contextlib.contextmanager
+def quiet_checkpoint_io():
+    """Orbax / TensorStore speak through absl and Python logging (warnings about optional metadata
+    files) and, after a failed read, through tracebacks of callbacks into a closed asyncio loop:
+    while loading, only errors are logged, and those closed-loop callbacks are dropped for the rest
+    of the run, so a damaged checkpoint is the CLI's one error line."""
+    import logging
+
+    from absl import logging as absl_logging
+
+    verbosity = absl_logging.get_verbosity()
+    loggers = [logging.getLogger(name) for name in ("absl", "orbax", "asyncio", "tensorstore")]
+    levels = [lg.level for lg in loggers]
+    absl_logging.set_verbosity(absl_logging.ERROR)
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    previous = sys.unraisablehook
+    sys.unraisablehook = lambda u: None if _closed_loop_callback(u) else previous(u)
+    try:
+        yield
+    finally:
+        absl_logging.set_verbosity(verbosity)
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if pathlib.Path(args.out).suffix.lower() not in OUTPUT_SUFFIXES:
@@ -125,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     from sato_jax.tokenizer import decode
 
     try:
-        cfg, params = load_params_for_inference(args.checkpoint, args.step)
+        with quiet_checkpoint_io():
+            cfg, params = load_params_for_inference(args.checkpoint, args.step)
     except InferenceCheckpointError as err:
         return _fail(str(err))
     mode = args.mode or cfg.data.mode
@@ -155,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
             uv=uv,
             sliding_window=window,
             chunk_tokens=args.chunk_tokens,
-            progress=not args.no_progress,
+            progress=not args.no_progress and sys.stderr.isatty(),  # no bar frames in a redirected log
             compiler_options={"xla_backend_optimization_level": 0} if args.fast_compile else None,
         )
     except ValueError as err:

@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(titles) != len(args.meshes):
         parser.error(f"--titles has {len(titles)} entries for {len(args.meshes)} meshes")
     meshes = []
-    for path in tqdm(args.meshes, desc="load", unit="mesh", disable=None, file=sys.stderr):
+    for path in tqdm(args.meshes, desc="load", unit="mesh", disable=not sys.stderr.isatty(), file=sys.stderr):
         try:
             meshes.append(load_mesh(path))
         except MeshLoadError as err:

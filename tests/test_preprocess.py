@@ -110,11 +110,12 @@ def test_worker_pool_gives_the_same_records_as_one_process(mesh_dir, tmp_path):
         np.testing.assert_array_equal(a.load(i).vertices, b.load(i).vertices)
 
 
-def test_bad_arguments_exit_with_a_message(tmp_path):
-    with pytest.raises(SystemExit, match="shard-index"):
+def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
         main(_args(tmp_path, tmp_path / "o", "--num-shards", "2", "--shard-index", "2"))
-    with pytest.raises(SystemExit, match="no such mesh directory"):
-        main(["--input", str(tmp_path / "missing"), "--output", str(tmp_path / "o")])
+    assert info.value.code == 2 and "shard-index" in capsys.readouterr().err
+    assert main(["--input", str(tmp_path / "missing"), "--output", str(tmp_path / "o")]) == 2
+    assert "no such mesh directory" in capsys.readouterr().err
 
 
 def test_help_documents_every_flag():

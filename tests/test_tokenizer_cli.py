@@ -11,8 +11,9 @@ from tokenizer_meshes import QUAD_OBJ
 from sato_jax.tokenizer.cli import ROW_KEYS, main
 
 EXPECTED_KEYS = [
-    "path", "mode", "uv", "faces", "vertices", "tokens", "comp_rate", "strips", "islands",
-    "frac_c1", "frac_c2", "frac_c3", "encode_ms", "roundtrip",
+    "path", "mode", "uv", "uv_source", "faces", "vertices", "tokens", "comp_rate", "strips", "islands",
+    "frac_c1", "frac_c2", "frac_c3", "encode_ms", "roundtrip", "faces_skipped",
+    "faces_dropped_degenerate", "faces_dropped_duplicate", "null_reason",
 ]  # fmt: skip
 
 

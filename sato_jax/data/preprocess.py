@@ -8,7 +8,9 @@ array job can run one ``--shard-index`` per task (e.g. ``--shard-index $SLURM_AR
 Each shard writes ``shard-SSSSS-of-NNNNN.array_record`` and, last, its
 ``shard-SSSSS-of-NNNNN.report.json``; a shard whose report exists is skipped on a re-run
 (``--force`` redoes it). After every shard the merged ``report.json`` (counts by reject
-reason, face-count histograms, which shards are done) is rewritten from the shard reports.
+reason, face-count histograms, malformed OBJ face records skipped, which shards are done) is
+rewritten from the shard reports. Exit status: 0 done, 2 bad arguments/config or an input folder
+with no mesh file.
 """
 
 from __future__ import annotations
@@ -54,15 +56,24 @@ def process_file(args: tuple[str, str, DataConfig]) -> dict:
     except Exception as err:  # MeshLoadError or anything a broken file provokes: counted, not fatal
         return {"path": rel, "record": None, "reason": "unreadable", "detail": str(err), "faces": None}
     faces = face_count(mesh.faces, cfg.filters.count_faces_as) if len(mesh.faces) else 0
+    skipped = {"skipped_faces": mesh.skipped_faces, "first_skip": mesh.first_skip}  # malformed OBJ faces
     result = filter_mesh(mesh, cfg.filters, uv=cfg.uv)
     if not result.accepted:
-        return {"path": rel, "record": None, "reason": result.reason, "detail": result.detail, "faces": faces}
+        return {
+            "path": rel,
+            "record": None,
+            "reason": result.reason,
+            "detail": result.detail,
+            "faces": faces,
+            **skipped,
+        }
     return {
         "path": rel,
         "record": mesh_to_record(result.mesh, rel),
         "reason": None,
         "detail": "",
         "faces": faces,
+        **skipped,
     }
 
 
@@ -92,14 +103,25 @@ def run_shard(
 
     start = time.perf_counter()
     counts, faces_all, faces_kept, rejects = empty_counts(), [], [], []
+    skipped_faces = []  # files the reader skipped malformed face records of
 
     def records():
         jobs = [(f, root, cfg) for f in files]
         results = pool.imap(process_file, jobs, chunksize=4) if pool else map(process_file, jobs)
-        bar = tqdm(results, total=len(jobs), desc=f"shard {index}/{count}", unit="mesh", disable=not progress)
+        bar = tqdm(
+            results,
+            total=len(jobs),
+            desc=f"shard {index}/{count}",
+            unit="mesh",
+            disable=not progress or not sys.stderr.isatty(),  # no bar frames in a redirected log
+        )
         for res in bar:
             if res["faces"] is not None:
                 faces_all.append(res["faces"])
+            if res.get("skipped_faces"):
+                skipped_faces.append(
+                    {"path": res["path"], "faces": res["skipped_faces"], "first": res["first_skip"]}
+                )
             if res["reason"] is None:
                 counts["accepted"] += 1
                 faces_kept.append(res["faces"])
@@ -119,6 +141,8 @@ def run_shard(
         "face_histogram_readable": histogram(faces_all),
         "seconds": round(time.perf_counter() - start, 3),
         "rejects": rejects,
+        "faces_skipped": sum(s["faces"] for s in skipped_faces),
+        "skipped_faces_files": skipped_faces,
     }
     _write_json(_shard_report_path(output, index, count), report)
     return report
@@ -128,7 +152,7 @@ def merge_reports(output: str, count: int, total_files: int, cfg: DataConfig) ->
     """Combine the shard reports present in ``output`` into ``report.json``."""
     done, counts = [], empty_counts()
     hist_kept, hist_all = histogram([]), histogram([])
-    records = 0
+    records = faces_skipped = 0
     for s in range(count):
         path = _shard_report_path(output, s, count)
         if not os.path.exists(path):
@@ -140,6 +164,7 @@ def merge_reports(output: str, count: int, total_files: int, cfg: DataConfig) ->
         hist_kept = add_counts(hist_kept, rep["face_histogram_accepted"])
         hist_all = add_counts(hist_all, rep["face_histogram_readable"])
         records += rep["records"]
+        faces_skipped += rep.get("faces_skipped", 0)
     report = {
         "num_shards": count,
         "shards_done": done,
@@ -147,6 +172,7 @@ def merge_reports(output: str, count: int, total_files: int, cfg: DataConfig) ->
         "files": total_files,
         "records": records,
         "counts": counts,
+        "faces_skipped": faces_skipped,
         "face_unit": cfg.filters.count_faces_as,
         "face_histogram_accepted": hist_kept,
         "face_histogram_readable": hist_all,
@@ -191,20 +217,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from sato_jax.config import load_config
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from sato_jax.config import ConfigError, load_config
 
-    cfg = load_config(args.config, overrides=args.set).data
+    try:
+        cfg = load_config(args.config, overrides=args.set).data
+    except ConfigError as err:
+        return _fail(str(err))
     if args.num_shards < 1:
-        raise SystemExit("--num-shards must be >= 1")
+        parser.error("--num-shards must be >= 1")
     if args.shard_index is not None and not 0 <= args.shard_index < args.num_shards:
-        raise SystemExit(f"--shard-index must be in [0, {args.num_shards}), got {args.shard_index}")
+        parser.error(f"--shard-index must be in [0, {args.num_shards}), got {args.shard_index}")
     if args.workers < 1:
-        raise SystemExit("--workers must be >= 1")
+        parser.error("--workers must be >= 1")
     try:
         files = list_mesh_files(args.input)
     except FileNotFoundError as err:
-        raise SystemExit(str(err)) from None
+        return _fail(f"--input {err}")
+    if not files:
+        return _fail(f"--input {args.input!r}: no mesh files ({', '.join(MESH_SUFFIXES)}) in it")
     os.makedirs(args.output, exist_ok=True)
     shards = [args.shard_index] if args.shard_index is not None else list(range(args.num_shards))
     todo = [
@@ -228,14 +260,25 @@ def main(argv: Sequence[str] | None = None) -> int:
                 not args.no_progress,
             )
             rejected = {k: v for k, v in rep["counts"].items() if v and k != "accepted"}
-            print(f"shard {s}: {rep['records']}/{rep['files']} kept, rejected {rejected}", file=sys.stderr)
+            skipped = rep["faces_skipped"]
+            print(
+                f"shard {s}: {rep['records']}/{rep['files']} kept, rejected {rejected}"
+                + (f", {skipped} malformed face records skipped" if skipped else ""),
+                file=sys.stderr,
+            )
     finally:
         if pool is not None:
             pool.close()
             pool.join()
     report = merge_reports(args.output, args.num_shards, len(files), cfg)
-    print(json.dumps({k: report[k] for k in ("files", "records", "shards_done", "shards_missing", "counts")}))
+    keys = ("files", "records", "shards_done", "shards_missing", "counts", "faces_skipped")
+    print(json.dumps({k: report[k] for k in keys}, allow_nan=False))
     return 0
+
+
+def _fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

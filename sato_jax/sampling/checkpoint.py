@@ -21,8 +21,9 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
     params of the newest complete checkpoint (or of ``step``) where the run wrote them
     (``WORKDIR/checkpoints``, or the ``checkpoint.dir`` its config.yaml records), onto
     the first local device, via the training package's ``load_params``. Raises
-    InferenceCheckpointError naming the workdir for a missing directory, config or checkpoint, a
-    config that no longer validates, or params whose shapes do not match the config's model.
+    InferenceCheckpointError naming the workdir (or the step directory) for a missing directory,
+    config or checkpoint, a config that no longer validates, params whose shapes do not match the
+    config's model, or damaged checkpoint files — one line each.
     """
     from sato_jax import model as model_lib
     from sato_jax.training import checkpointing
@@ -58,8 +59,10 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
         raise InferenceCheckpointError(
             f"{workdir}: checkpoint does not match the model of its config.yaml: {err}"
         ) from None
+    except checkpointing.CheckpointUnreadableError as err:
+        raise InferenceCheckpointError(str(err)) from None
     except Exception as err:  # noqa: BLE001 - Orbax raises many types for a foreign or broken tree
         raise InferenceCheckpointError(
-            f"{workdir}: could not restore params ({type(err).__name__}: {str(err)[:300]})"
+            f"{workdir}: could not restore params ({checkpointing.short_error(err, 300)})"
         ) from None
     return cfg, params

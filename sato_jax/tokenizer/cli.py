@@ -20,6 +20,7 @@ ROW_KEYS = (
     "path",
     "mode",
     "uv",
+    "uv_source",
     "faces",
     "vertices",
     "tokens",
@@ -31,8 +32,32 @@ ROW_KEYS = (
     "frac_c3",
     "encode_ms",
     "roundtrip",
+    "faces_skipped",
+    "faces_dropped_degenerate",
+    "faces_dropped_duplicate",
+    "null_reason",
 )
-_MEAN_KEYS = ROW_KEYS[3:]
+_MEAN_KEYS = (
+    "faces",
+    "vertices",
+    "tokens",
+    "comp_rate",
+    "strips",
+    "islands",
+    "frac_c1",
+    "frac_c2",
+    "frac_c3",
+    "encode_ms",
+    "roundtrip",
+    "faces_skipped",
+    "faces_dropped_degenerate",
+    "faces_dropped_duplicate",
+)
+
+
+def json_line(obj: dict) -> str:
+    """One strict JSON line: non-finite floats are never written (json raises if one is left)."""
+    return json.dumps(obj, allow_nan=False)
 
 
 def find_mesh_files(paths: list[str]) -> list[pathlib.Path]:
@@ -48,7 +73,13 @@ def find_mesh_files(paths: list[str]) -> list[pathlib.Path]:
 
 
 def tokenize_file(path: pathlib.Path, mode: str, uv: bool) -> dict:
-    """Load, encode and check one mesh → a row with `ROW_KEYS`. Raises MeshLoadError/ValueError."""
+    """Load, encode and check one mesh → a row with `ROW_KEYS`. Raises MeshLoadError/ValueError.
+
+    uv_source: "vt" (islands from the OBJ's vt indices), "none" (--uv asked, the mesh has no UVs:
+    encoded without islands) or None without --uv. faces_skipped: malformed face records the
+    reader skipped; faces_dropped_*: faces clean-up removed. A value that does not exist (the
+    compression rate when no face is left) is None, with the why in null_reason.
+    """
     mesh = load_mesh(path)
     islands = mesh.face_island if uv else None
     start = time.perf_counter()
@@ -56,14 +87,16 @@ def tokenize_file(path: pathlib.Path, mode: str, uv: bool) -> dict:
     encode_ms = (time.perf_counter() - start) * 1e3
     stats = mesh_stats(tokens, report.cleanup.faces_encoded)
     exact = roundtrip_exact(mesh.vertices, mesh.faces, mode=mode, face_island=islands)
+    no_face = report.cleanup.faces_encoded == 0
     return {
         "path": str(path),
         "mode": mode,
         "uv": islands is not None,
+        "uv_source": ("vt" if islands is not None else "none") if uv else None,
         "faces": report.cleanup.faces_encoded,
         "vertices": report.cleanup.vertices_in - report.cleanup.vertices_merged,
         "tokens": stats["tokens"],
-        "comp_rate": stats["comp_rate"],
+        "comp_rate": None if no_face else stats["comp_rate"],
         "strips": stats["strips"],
         "islands": stats["islands"],
         "frac_c1": stats["frac_c1"],
@@ -71,31 +104,59 @@ def tokenize_file(path: pathlib.Path, mode: str, uv: bool) -> dict:
         "frac_c3": stats["frac_c3"],
         "encode_ms": encode_ms,
         "roundtrip": bool(exact),
+        "faces_skipped": mesh.skipped_faces,
+        "faces_dropped_degenerate": report.cleanup.faces_dropped_degenerate,
+        "faces_dropped_duplicate": report.cleanup.faces_dropped_duplicate,
+        "null_reason": "comp_rate: no face left after clean-up" if no_face else None,
+        "_first_skip": mesh.first_skip,  # for the CLI's warning line; not printed in rows
     }
 
 
 def summarize(rows: list[dict], failed: int, mode: str, uv: bool) -> dict:
-    """Means of the numeric row keys (roundtrip: the fraction that is exact)."""
+    """Means of the numeric row keys (roundtrip: the fraction that is exact); a mean over no
+    value is None, said in null_reason."""
     summary = {"summary": True, "mode": mode, "uv": uv, "meshes": len(rows), "failed": failed}
+    empty = []
     for k in _MEAN_KEYS:
-        values = [float(r[k]) for r in rows if not (isinstance(r[k], float) and np.isnan(r[k]))]
-        summary[k] = float(np.mean(values)) if values else float("nan")
+        values = [float(r[k]) for r in rows if r[k] is not None and np.isfinite(float(r[k]))]
+        summary[k] = float(np.mean(values)) if values else None
+        if not values:
+            empty.append(k)
+    summary["null_reason"] = (
+        ("no mesh was tokenized" if not rows else f"{', '.join(empty)}: no mesh has a value")
+        if empty
+        else None
+    )
     return summary
+
+
+def _fmt(value, spec: str, width: int) -> str:
+    return f"{'-':>{width}}" if value is None else format(value, f">{width}{spec}")
 
 
 def _table_line(row: dict) -> str:
     name = pathlib.Path(row["path"]).name if "path" in row else f"MEAN of {row['meshes']}"
+    exact = row["roundtrip"]
+    exact = (
+        "-" if exact is None else "yes" if exact is True else "no" if exact is False else format(exact, ".0%")
+    )
+    dropped = (
+        None
+        if row["faces_dropped_degenerate"] is None
+        else row["faces_dropped_degenerate"] + row["faces_dropped_duplicate"]
+    )
     return (
-        f"{name[:32]:<32} {row['faces']:>8.0f} {row['vertices']:>8.0f} {row['tokens']:>9.0f} "
-        f"{row['comp_rate']:>6.3f} {row['strips']:>7.0f} {row['islands']:>6.0f} "
-        f"{row['frac_c1']:>5.1%} {row['frac_c2']:>5.1%} {row['frac_c3']:>5.1%} {row['encode_ms']:>8.1f} "
-        f"{'yes' if row['roundtrip'] is True else 'no' if row['roundtrip'] is False else format(row['roundtrip'], '.0%'):>5}"
+        f"{name[:32]:<32} {_fmt(row['faces'], '.0f', 8)} {_fmt(row['vertices'], '.0f', 8)} "
+        f"{_fmt(row['tokens'], '.0f', 9)} {_fmt(row['comp_rate'], '.3f', 6)} {_fmt(row['strips'], '.0f', 7)} "
+        f"{_fmt(row['islands'], '.0f', 6)} {_fmt(row['frac_c1'], '.1%', 5)} {_fmt(row['frac_c2'], '.1%', 5)} "
+        f"{_fmt(row['frac_c3'], '.1%', 5)} {_fmt(row['encode_ms'], '.1f', 8)} {exact:>5} "
+        f"{_fmt(row['faces_skipped'], '.0f', 5)} {_fmt(dropped, '.0f', 5)}"
     )
 
 
 _HEADER = (
     f"{'mesh':<32} {'faces':>8} {'verts':>8} {'tokens':>9} {'comp':>6} {'strips':>7} {'isl':>6} "
-    f"{'c1':>5} {'c2':>5} {'c3':>5} {'enc_ms':>8} {'exact':>5}"
+    f"{'c1':>5} {'c2':>5} {'c3':>5} {'enc_ms':>8} {'exact':>5} {'skip':>5} {'drop':>5}"
 )
 
 
@@ -121,13 +182,42 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _warnings(row: dict) -> list[str]:
+    """What the row says that a reader of the table might miss, one line each."""
+    lines = []
+    if row["faces_skipped"]:
+        lines.append(
+            f"warning: {row['path']}: skipped {row['faces_skipped']} malformed face record(s) "
+            f"(first: {row['_first_skip']})"
+        )
+    if row["uv_source"] == "none":
+        lines.append(
+            f"warning: {row['path']}: --uv, but the mesh has no UVs (no vt indices): tokenized without islands"
+        )
+    dropped = row["faces_dropped_degenerate"] + row["faces_dropped_duplicate"]
+    if dropped:
+        lines.append(
+            f"warning: {row['path']}: clean-up dropped {dropped} face(s) ({row['faces_dropped_degenerate']} "
+            f"degenerate, {row['faces_dropped_duplicate']} duplicate)"
+        )
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     files = find_mesh_files(args.paths)
     rows, failed = [], 0
     if not args.json:
         print(_HEADER)
-    for path in tqdm(files, desc="tokenize", unit="mesh", disable=len(files) < 2, file=sys.stderr):
+    # Bar frames only on a terminal: a redirected log gets rows and warnings, no "\r" frames.
+    bar = tqdm(
+        files,
+        desc="tokenize",
+        unit="mesh",
+        disable=len(files) < 2 or not sys.stderr.isatty(),
+        file=sys.stderr,
+    )
+    for path in bar:
         try:
             row = tokenize_file(path, args.mode, args.uv)
         except (MeshLoadError, ValueError) as err:
@@ -135,14 +225,17 @@ def main(argv: list[str] | None = None) -> int:
             reason = str(err) if isinstance(err, MeshLoadError) else f"{path}: {err}"
             tqdm.write(f"skipped {reason}", file=sys.stderr)
             continue
+        for line in _warnings(row):
+            tqdm.write(line, file=sys.stderr)
+        row.pop("_first_skip")
         rows.append(row)
         if args.json:
-            tqdm.write(json.dumps(row), file=sys.stdout)
+            tqdm.write(json_line(row), file=sys.stdout)
         else:
             tqdm.write(_table_line(row), file=sys.stdout)
     summary = summarize(rows, failed, args.mode, args.uv)
     if args.json:
-        print(json.dumps(summary))
+        print(json_line(summary))
     elif rows:
         print(_table_line(summary))
     print(f"{len(rows)} tokenized, {failed} failed", file=sys.stderr)

@@ -143,6 +143,18 @@ class CheckpointMismatchError(ValueError):
     """A checkpoint's params do not fit this model; the message names the first differing parameter."""
 
 
+class CheckpointUnreadableError(ValueError):
+    """A complete-looking checkpoint whose metadata or arrays cannot be read (damaged files); the
+    message names the step directory and what could not be read."""
+
+
+def short_error(err: BaseException, limit: int = 200) -> str:
+    """``Type: first line`` of an Orbax / TensorStore error, without its multi-line spec dump."""
+    text = str(err).split("See full TensorStore details")[0].strip().splitlines()
+    first = text[0].strip().rstrip(".") if text else ""
+    return f"{type(err).__name__}: {first}"[:limit]
+
+
 def resolve_path(path: str) -> str:
     """A local path made absolute against the current directory (Orbax wants absolute paths); URLs as is."""
     return path if "://" in path else os.path.abspath(path)
@@ -211,23 +223,38 @@ def load_params(path: str, abstract_params: Any) -> Any:
     ``path``: a workdir (its checkpoint dir is found as :func:`workdir_checkpoint_dir` says), a
     checkpoint dir or one step dir; relative paths resolve against the current directory.
     ``abstract_params``: tree of ShapeDtypeStruct with ``.sharding``. Shapes are compared with the
-    checkpoint's metadata before anything is read; a difference raises :class:`CheckpointMismatchError`.
+    checkpoint's metadata before anything is read; a difference raises :class:`CheckpointMismatchError`,
+    damaged metadata or array files :class:`CheckpointUnreadableError`.
     The step read is ``params_state_dir(path).parent``.
     """
     state_dir = params_state_dir(path)
-    stored = ocp.StandardCheckpointer().metadata(state_dir).item_metadata
+    try:
+        stored = ocp.StandardCheckpointer().metadata(state_dir).item_metadata
+    except Exception as err:  # noqa: BLE001 - Orbax raises many types for damaged metadata
+        raise CheckpointUnreadableError(
+            f"{state_dir.parent}: damaged checkpoint, its metadata cannot be read ({short_error(err)})"
+        ) from None
+    if stored is None:
+        raise CheckpointUnreadableError(
+            f"{state_dir.parent}: damaged checkpoint, its metadata (state/_METADATA) is missing or unreadable"
+        )
     if "params" not in stored:
         raise CheckpointMismatchError(f"{state_dir} holds no params")
     problem = _first_param_mismatch(stored["params"], abstract_params)
     if problem:
         raise CheckpointMismatchError(f"{state_dir.parent}: {problem}")
     target = {"params": abstract_params}
-    restored = ocp.PyTreeCheckpointer().restore(
-        state_dir,
-        args=ocp.args.PyTreeRestore(
-            item=target,
-            restore_args=ocp.checkpoint_utils.construct_restore_args(target),
-            partial_restore=True,
-        ),
-    )
+    try:
+        restored = ocp.PyTreeCheckpointer().restore(
+            state_dir,
+            args=ocp.args.PyTreeRestore(
+                item=target,
+                restore_args=ocp.checkpoint_utils.construct_restore_args(target),
+                partial_restore=True,
+            ),
+        )
+    except Exception as err:  # noqa: BLE001 - TensorStore raises many types for damaged array files
+        raise CheckpointUnreadableError(
+            f"{state_dir.parent}: damaged checkpoint, its params cannot be read ({short_error(err)})"
+        ) from None
     return restored["params"]

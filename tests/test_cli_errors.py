@@ -1,0 +1,202 @@
+"""Issue 17, "nothing lost, nothing silent": every bad input is one error line (exit 2) or a counted,
+reported skip; JSON output is strict; redirected logs get no progress-bar frames."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sato_jax.data import preprocess
+from sato_jax.sampling.condition import load_condition_points
+from sato_jax.tokenizer import cli as tokenizer_cli
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TRI = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+
+
+def _strict(line: str):
+    """json.loads that refuses NaN / Infinity (Python's json accepts them by default)."""
+
+    def refuse(name):
+        raise AssertionError(f"non-JSON constant {name} in {line!r}")
+
+    return json.loads(line, parse_constant=refuse)
+
+
+def _run(args, **kwargs):
+    env = {**os.environ, "PYTHONPATH": REPO, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, *args], cwd=REPO, env=env, timeout=300, **kwargs)
+
+
+def _write_ply(path, xyz, normals=None, binary=True):
+    props = ["x", "y", "z"] + (["nx", "ny", "nz"] if normals is not None else [])
+    data = xyz if normals is None else np.concatenate([xyz, normals], axis=1)
+    fmt = "binary_little_endian" if binary else "ascii"
+    header = f"ply\nformat {fmt} 1.0\nelement vertex {len(xyz)}\n"
+    header += "".join(f"property float {p}\n" for p in props) + "end_header\n"
+    body = (
+        data.astype("<f4").tobytes()
+        if binary
+        else "".join(" ".join(f"{v:.7g}" for v in row) + "\n" for row in data).encode()
+    )
+    path.write_bytes(header.encode() + body)
+    return path
+
+
+def _sphere(n=2000, seed=0):
+    p = np.random.default_rng(seed).normal(size=(n, 3))
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+# ----------------------------------------------------------------------------- generate --input PLY
+def test_binary_and_ascii_ply_clouds_with_normals_give_the_same_condition_points(tmp_path):
+    xyz = _sphere(500)
+    binary = load_condition_points(_write_ply(tmp_path / "b.ply", xyz, xyz), 300, seed=1)
+    ascii_ = load_condition_points(_write_ply(tmp_path / "a.ply", xyz, xyz, binary=False), 300, seed=1)
+    assert binary.shape == (300, 6)
+    np.testing.assert_allclose(binary, ascii_, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(binary[:, 3:], axis=1), 1, atol=1e-5)
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_a_ply_cloud_without_normals_gets_estimated_outward_normals_and_one_warning(tmp_path, binary):
+    xyz = _sphere(3000)
+    said = []
+    got = load_condition_points(_write_ply(tmp_path / "c.ply", xyz, binary=binary), 3000, warn=said.append)
+    assert len(said) == 1 and "no normals" in said[0] and "estimated" in said[0] and "c.ply" in said[0]
+    unit = got[:, :3] / np.linalg.norm(got[:, :3], axis=1, keepdims=True)
+    assert (np.einsum("ij,ij->i", unit, got[:, 3:]) > 0.9).mean() > 0.99  # outward, consistently
+
+
+# ----------------------------------------------------------------------------- generate: damaged checkpoint
+def test_a_damaged_checkpoint_is_one_error_line_naming_the_step_directory(tmp_path):
+    sys.path.insert(0, os.path.join(REPO, "tests"))
+    from test_generate import save_workdir
+
+    save_workdir(str(tmp_path / "run"))
+    state = tmp_path / "run" / "checkpoints" / "7" / "state"
+    for root, _, files in os.walk(state):
+        for name in files:
+            if os.sep + "d" in root:  # array data: halve every chunk file
+                path = os.path.join(root, name)
+                data = open(path, "rb").read()
+                open(path, "wb").write(data[: len(data) // 2])
+    np.save(tmp_path / "pts.npy", np.concatenate([_sphere(300), _sphere(300)], axis=1))
+    argv = [
+        "-m",
+        "sato_jax.generate",
+        "--checkpoint",
+        str(tmp_path / "run"),
+        "--input",
+        str(tmp_path / "pts.npy"),
+    ]
+    res = _run(argv + ["--out", str(tmp_path / "o.obj")], capture_output=True, text=True)
+    lines = res.stderr.splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"error: {state.parent}: damaged checkpoint"), lines[0]
+    assert res.stdout == ""
+
+
+# ----------------------------------------------------------------------------- evaluate / preprocess: nothing done
+def test_evaluate_exits_2_saying_why_when_no_pair_was_evaluated(tmp_path, capsys):
+    from sato_jax import evaluate
+
+    (tmp_path / "gt.obj").write_text(TRI + "f 1 2 3 4\n")
+    (tmp_path / "pred.obj").write_text(TRI)  # no face
+    rc = evaluate.main(["--pred", str(tmp_path / "pred.obj"), "--gt", str(tmp_path / "gt.obj"), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 2
+    assert "error: 0 of 1 pairs evaluated; first failure:" in captured.err and "pred.obj" in captured.err
+    summary = _strict(captured.out.splitlines()[-1])
+    assert summary["evaluated"] == 0 and summary["cd"] is None
+
+
+def test_evaluate_json_records_hold_null_and_a_reason_instead_of_nan():
+    from sato_jax.evaluate import strict_record
+
+    got = strict_record({"pred": "p", "cd": float("nan"), "hd": float("inf"), "f1": 0.5, "error": None})
+    assert got["cd"] is None and got["hd"] is None and got["f1"] == 0.5
+    assert got["null_reason"] == "cd, hd: not finite"
+    json.dumps(got, allow_nan=False)
+
+
+def test_preprocess_on_a_folder_without_meshes_is_one_error_line_exit_2(tmp_path, capsys):
+    (tmp_path / "in").mkdir()
+    assert preprocess.main(["--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --input") and "no mesh files" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_preprocess_counts_malformed_faces_it_skipped(tmp_path, capsys):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "m.obj").write_text(TRI + "f 1 2 3\nf 1 2\nf 1 3 4\n")
+    assert preprocess.main(["--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")]) == 0
+    captured = capsys.readouterr()
+    assert "1 malformed face records skipped" in captured.err
+    assert _strict(captured.out.splitlines()[-1])["faces_skipped"] == 1
+    shard = json.loads((tmp_path / "out" / "shard-00000-of-00001.report.json").read_text())
+    assert shard["skipped_faces_files"] == [
+        {"path": "m.obj", "faces": 1, "first": "line 6: face needs at least 3 corners, got 2"}
+    ]
+
+
+# ----------------------------------------------------------------------------- tokenizer CLI rows
+def test_tokenizer_json_never_holds_nan_and_says_why_a_value_is_null(tmp_path, capsys):
+    (tmp_path / "deg.obj").write_text("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")  # nothing left after clean-up
+    assert tokenizer_cli.main([str(tmp_path / "deg.obj"), "--json"]) == 0
+    row, summary = map(_strict, capsys.readouterr().out.splitlines())
+    assert row["comp_rate"] is None and row["null_reason"] == "comp_rate: no face left after clean-up"
+    assert row["faces_dropped_degenerate"] == 1 and summary["comp_rate"] is None and summary["null_reason"]
+    assert tokenizer_cli.main([str(tmp_path / "missing.obj"), "--json"]) == 1  # no row: all means null
+    summary = _strict(capsys.readouterr().out.splitlines()[-1])
+    assert summary["tokens"] is None and summary["null_reason"] == "no mesh was tokenized"
+
+
+def test_tokenizer_uv_on_a_mesh_without_uvs_warns_and_the_row_says_uv_source_none(tmp_path, capsys):
+    (tmp_path / "m.obj").write_text(TRI + "f 1 2 3 4\n")
+    assert tokenizer_cli.main([str(tmp_path / "m.obj"), "--json", "--uv"]) == 0
+    captured = capsys.readouterr()
+    row = _strict(captured.out.splitlines()[0])
+    assert row["uv"] is False and row["uv_source"] == "none"
+    assert "warning:" in captured.err and "--uv, but the mesh has no UVs" in captured.err
+
+
+def test_tokenizer_rows_report_skipped_and_dropped_faces(tmp_path, capsys):
+    (tmp_path / "m.obj").write_text(
+        TRI + "f 1 2 3\nf 1 2\nf 1 2 3\nf 1 3 4\n"
+    )  # one malformed, one duplicate
+    assert tokenizer_cli.main([str(tmp_path / "m.obj"), "--json"]) == 0
+    captured = capsys.readouterr()
+    row = _strict(captured.out.splitlines()[0])
+    assert row["faces_skipped"] == 1 and row["faces_dropped_duplicate"] == 1 and row["faces"] == 2
+    assert "skipped 1 malformed face record(s) (first: line 6:" in captured.err
+    assert "clean-up dropped 1 face(s) (0 degenerate, 1 duplicate)" in captured.err
+    assert tokenizer_cli.main([str(tmp_path / "m.obj")]) == 0  # the table has the counts too
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split()[-2:] == ["skip", "drop"] and table[1].split()[-2:] == ["1", "1"]
+
+
+# ----------------------------------------------------------------------------- progress bars
+def test_redirected_stderr_gets_no_progress_bar_frames(tmp_path):
+    meshes = tmp_path / "in"
+    meshes.mkdir()
+    for i in range(3):
+        (meshes / f"m{i}.obj").write_text(TRI + "f 1 2 3 4\n")
+    commands = [
+        ["-m", "sato_jax.tokenizer", str(meshes)],
+        ["-m", "sato_jax.data.preprocess", "--input", str(meshes), "--output", str(tmp_path / "out")],
+        ["-m", "sato_jax.evaluate", "--pred", str(meshes), "--gt", str(meshes), "--points", "500"],
+    ]
+    for argv in commands:
+        log = tmp_path / "stderr.log"
+        with open(log, "w") as f:
+            res = _run(argv, stdout=subprocess.DEVNULL, stderr=f)
+        text = log.read_text()
+        assert res.returncode == 0, text
+        assert "\r" not in text and "it/s" not in text and "mesh/s" not in text, (argv, text)
