@@ -1,4 +1,9 @@
-"""Shared fixtures: the real test meshes of ../shared/meshes (skipped when absent)."""
+"""Shared fixtures: the real test meshes of ../shared/meshes (or $SATO_SHARED_MESHES).
+
+Outside CI their tests skip, saying how to get the meshes, when the folder is absent or holds no
+OBJ. With CI=true (as CI services set it) a missing folder fails the run at session start: a CI
+run must not pass by skipping every real-mesh test.
+"""
 
 import os
 import pathlib
@@ -7,6 +12,11 @@ import pytest
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_MESHES = pathlib.Path(os.environ.get("SATO_SHARED_MESHES", REPO_ROOT.parent / "shared" / "meshes"))
+IN_CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+MISSING_MESHES = (
+    f"real test meshes not found at {SHARED_MESHES} (no *.obj there): put the project's shared meshes "
+    "folder at ../shared/meshes or set SATO_SHARED_MESHES=/path/to/meshes"
+)
 
 
 def shared_mesh_paths() -> list[pathlib.Path]:
@@ -14,6 +24,17 @@ def shared_mesh_paths() -> list[pathlib.Path]:
     if not SHARED_MESHES.is_dir():
         return []
     return sorted(SHARED_MESHES.glob("*.obj"))
+
+
+def shared_mesh_params() -> list:
+    """`shared_mesh_paths()` for a parametrize; when there are none, one skipped case that says why
+    (pytest's own "empty parameter set" skip does not say how to get the meshes)."""
+    return shared_mesh_paths() or [pytest.param(None, marks=pytest.mark.skip(reason=MISSING_MESHES))]
+
+
+def pytest_sessionstart(session):
+    if IN_CI and not shared_mesh_paths():
+        raise pytest.UsageError(f"CI=true and {MISSING_MESHES}")
 
 
 def write_two_island_obj(path, k=0.0):
@@ -28,8 +49,10 @@ def write_two_island_obj(path, k=0.0):
 
 @pytest.fixture
 def shared_meshes_dir() -> pathlib.Path:
-    if not SHARED_MESHES.is_dir():
-        pytest.skip(f"real test meshes not found at {SHARED_MESHES} (set SATO_SHARED_MESHES)")
+    if not shared_mesh_paths():
+        if IN_CI:
+            pytest.fail(f"CI=true and {MISSING_MESHES}")
+        pytest.skip(MISSING_MESHES)
     return SHARED_MESHES
 
 

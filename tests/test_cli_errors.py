@@ -200,3 +200,39 @@ def test_redirected_stderr_gets_no_progress_bar_frames(tmp_path):
         text = log.read_text()
         assert res.returncode == 0, text
         assert "\r" not in text and "it/s" not in text and "mesh/s" not in text, (argv, text)
+
+
+# ----------------------------------------------------------------------------- CI strictness
+def _pytest_without_meshes(tmp_path, ci: bool):
+    (tmp_path / "no_meshes").mkdir(exist_ok=True)
+    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    env.update(SATO_SHARED_MESHES=str(tmp_path / "no_meshes"), PYTHONPATH=REPO)
+    if ci:
+        env["CI"] = "true"
+    cmd = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-q",
+        "-rs",
+        "-p",
+        "no:cacheprovider",
+        "tests/test_mesh_io.py",
+        "-k",
+        "shared",
+    ]
+    return subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_under_ci_a_missing_shared_meshes_folder_fails_the_run_with_a_message(tmp_path):
+    res = _pytest_without_meshes(tmp_path, ci=True)
+    assert res.returncode != 0
+    assert "CI=true and real test meshes not found at" in res.stdout + res.stderr
+    assert "SATO_SHARED_MESHES" in res.stdout + res.stderr
+
+
+def test_outside_ci_real_mesh_tests_skip_saying_how_to_get_the_meshes(tmp_path):
+    res = _pytest_without_meshes(tmp_path, ci=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "skipped" in res.stdout and "passed" not in res.stdout
+    assert "set SATO_SHARED_MESHES=/path/to/meshes" in res.stdout

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import shared_mesh_paths
+from conftest import MISSING_MESHES, shared_mesh_paths
 
 from sato_jax.data.config import FilterConfig
 from sato_jax.data.filters import (
@@ -113,7 +113,7 @@ def test_every_reason_is_declared():
     )
 
 
-@pytest.mark.skipif(not shared_mesh_paths(), reason="real test meshes (../shared/meshes) not present")
+@pytest.mark.skipif(not shared_mesh_paths(), reason=MISSING_MESHES)
 def test_real_meshes_get_the_expected_verdicts(shared_meshes_dir):
     from sato_jax.mesh import load_mesh
 

@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 import trimesh
-from conftest import shared_mesh_paths
+from conftest import shared_mesh_params
 from tokenizer_meshes import QUAD_OBJ
 
 from sato_jax.mesh import Mesh, MeshLoadError, load_mesh, uv_islands
@@ -119,7 +119,7 @@ MANIFEST_ISLANDS = {
 }
 
 
-@pytest.mark.parametrize("path", shared_mesh_paths(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", shared_mesh_params(), ids=lambda p: getattr(p, "name", "none"))
 def test_shared_meshes_load_with_manifest_face_and_island_counts(path):
     mesh = load_mesh(path)
     text = path.read_text(errors="replace")

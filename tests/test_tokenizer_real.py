@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import pytest
-from conftest import SHARED_MESHES, shared_mesh_paths
+from conftest import MISSING_MESHES, SHARED_MESHES, shared_mesh_params, shared_mesh_paths
 from tokenizer_reference import ref_encode
 
 from sato_jax.mesh import load_mesh
 from sato_jax.tokenizer import encode, roundtrip_exact
 
-_SKIP = pytest.mark.skipif(not shared_mesh_paths(), reason=f"real test meshes not found at {SHARED_MESHES}")
+_SKIP = pytest.mark.skipif(not shared_mesh_paths(), reason=MISSING_MESHES)
 
 
 @_SKIP
-@pytest.mark.parametrize("path", shared_mesh_paths(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", shared_mesh_params(), ids=lambda p: getattr(p, "name", "none"))
 def test_roundtrip_is_exact_on_every_shared_mesh_in_both_modes_with_and_without_islands(path):
     mesh = load_mesh(path)
     for mode in ("tri", "quad"):
