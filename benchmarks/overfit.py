@@ -134,6 +134,12 @@ def training_meshes(cfg, limit: int | None):
     return out
 
 
+def _mean_or_none(values) -> float | None:
+    """Mean of the finite values (6 decimals), None when there is none: strict JSON has no NaN."""
+    finite = [v for v in values if v is not None and np.isfinite(v)]
+    return round(float(np.mean(finite)), 6) if finite else None
+
+
 def last_train_record(workdir: str) -> tuple[int | None, float | None]:
     """(step, loss) of the last logged training step in WORKDIR/metrics.jsonl, (None, None) without one."""
     from sato_jax.eval.pictures import read_metrics_jsonl
@@ -252,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
                 row.update(cd=None, f1=0.0, nc=None, hd=None, error=str(err))
             row["tokens_per_s_batch"] = round(batch_rate, 1)
             row["pred_path"], row["gt_path"] = str(pred_path), str(pair["gt_path"])
-            print(json.dumps(row), flush=True)
+            print(json.dumps(row, allow_nan=False), flush=True)
             rows.append(row)
 
     tri = [r for r in rows if r["mode"] == "tri"]
@@ -266,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         "tri_min_exact_face_match": min(r["exact_face_match"] for r in tri),
         "tri_mean_exact_face_match": round(float(np.mean([r["exact_face_match"] for r in tri])), 4),
         "tri_min_f1": min(r["f1"] for r in tri),
-        "tri_mean_cd": round(float(np.mean([r["cd"] or np.nan for r in tri])), 6),
+        "tri_mean_cd": _mean_or_none([r["cd"] for r in tri]),  # over the pairs that have a CD
         "quad_min_exact_face_match": min(r["exact_face_match"] for r in quad),
         "quad_min_quad_fraction": min(r["quad_fraction"] for r in quad),
         "exact_sequences": sum(r["exact_sequence"] for r in tri),
@@ -287,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_count": os.cpu_count(),
         "load_avg_1m": round(os.getloadavg()[0], 2),
     }
-    print(json.dumps(summary), flush=True)
+    print(json.dumps(summary, allow_nan=False), flush=True)
     return 0
 
 

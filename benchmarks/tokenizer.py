@@ -86,7 +86,8 @@ def bench_mesh(name: str, vertices, faces, mode: str, face_island, repeats: int)
         "faces_in": int(len(faces)),
         "faces": n_faces,
         "tokens": stats["tokens"],
-        "comp_rate": round(stats["comp_rate"], 4),
+        "comp_rate": round(stats["comp_rate"], 4) if n_faces else None,  # strict JSON: no NaN
+        "null_reason": None if n_faces else "comp_rate: no face left after clean-up",
         "strips": stats["strips"],
         "islands": stats["islands"],
         "frac_c1": round(stats["frac_c1"], 4),
@@ -122,7 +123,8 @@ def _summary(rows: list[dict]) -> dict:
     out = {"bench": "tokenizer", "summary": True, "meshes": len({r["mesh"] for r in real})}
     if tri_real:
         for k in ("comp_rate", "frac_c1", "frac_c2", "frac_c3"):
-            out[f"mean_{k}_tri_real"] = round(float(np.mean([r[k] for r in tri_real])), 4)
+            values = [r[k] for r in tri_real if r[k] is not None]
+            out[f"mean_{k}_tri_real"] = round(float(np.mean(values)), 4) if values else None
     for mode in ("tri", "quad"):
         sel = [r for r in big if r["mode"] == mode]
         if sel:
@@ -158,25 +160,28 @@ def main(argv: list[str] | None = None) -> int:
         v, f = torus(size)
         rows.append(bench_mesh(f"torus_{size}", v, f, "quad", None, args.repeats))
         for r in rows[-2:]:
-            print(json.dumps(r), flush=True)
+            print(json.dumps(r, allow_nan=False), flush=True)
     if args.sizes:
         v, f = edge_fan(20_000)
         for mode in ("tri", "quad"):
             rows.append(bench_mesh("edge_fan_20000", v, f, mode, None, args.repeats))
-            print(json.dumps(rows[-1]), flush=True)
+            print(json.dumps(rows[-1], allow_nan=False), flush=True)
     for path in _mesh_files(args.paths):
         try:
             mesh = load_mesh(path)
         except MeshLoadError as err:
-            print(json.dumps({"bench": "tokenizer", "mesh": path.name, "error": str(err)}), flush=True)
+            print(
+                json.dumps({"bench": "tokenizer", "mesh": path.name, "error": str(err)}, allow_nan=False),
+                flush=True,
+            )
             continue
         variants = [None] if args.no_uv or mesh.face_island is None else [None, mesh.face_island]
         for mode in ("tri", "quad"):
             for islands in variants:
                 row = bench_mesh(path.name, mesh.vertices, mesh.faces, mode, islands, args.repeats)
                 rows.append(row)
-                print(json.dumps(row), flush=True)
-    print(json.dumps(_summary(rows)), flush=True)
+                print(json.dumps(row, allow_nan=False), flush=True)
+    print(json.dumps(_summary(rows), allow_nan=False), flush=True)
     return 0
 
 

@@ -5,8 +5,10 @@ on a TPU pod slice or on a GPU cluster, unchanged (SPEC §5). Writes to the work
 ``config.yaml`` (resolved config), ``metrics.jsonl`` (one object per logged step: step, loss,
 tokens_per_s, ...; eval records: step, eval_loss), ``tensorboard/`` and ``checkpoints/``.
 
-Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments (or the
-workdir is locked by another run, or no checkpoint restores),
+Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments (or
+data that cannot feed training — a missing data.path, no mesh in it, an empty split, every mesh
+rejected — found before the workdir is created; or the workdir is locked by another run, or no
+checkpoint restores),
 3 training diverged (NaN/Inf; the last good checkpoint is kept).
 """
 
@@ -79,7 +81,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from sato_jax.config import ConfigError, load_config
-    from sato_jax.training.checkpointing import CheckpointMismatchError, CheckpointNotFoundError
+    from sato_jax.data.sources import DataError
+    from sato_jax.training.checkpointing import (
+        CheckpointMismatchError,
+        CheckpointNotFoundError,
+        CheckpointUnreadableError,
+    )
     from sato_jax.training.loop import TrainingDiverged, run_training
     from sato_jax.training.preemption import StopRequest
     from sato_jax.training.workdir_lock import WorkdirLockedError
@@ -100,7 +107,14 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 tensorboard=not args.no_tensorboard,
             )
-    except (ConfigError, CheckpointNotFoundError, CheckpointMismatchError, WorkdirLockedError) as err:
+    except (
+        ConfigError,
+        DataError,
+        CheckpointNotFoundError,
+        CheckpointMismatchError,
+        CheckpointUnreadableError,
+        WorkdirLockedError,
+    ) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except TrainingDiverged as err:

@@ -152,3 +152,45 @@ def test_locked_workdir_is_one_line_and_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "is in use by another training run" in err, err
     assert sorted(os.listdir(tmp_path)) == ["train.lock"]  # nothing else written
+
+
+def _data_case(tmp_path, kind):
+    if kind == "missing directory":
+        return [
+            "data.source=directory",
+            f"data.path={tmp_path / 'nowhere'}",
+        ], "no such mesh file or directory"
+    if kind == "missing shards":
+        return ["data.source=arrayrecord", f"data.path={tmp_path / 'nowhere'}"], "no such ArrayRecord"
+    if kind == "folder without meshes":
+        (tmp_path / "empty").mkdir()
+        return ["data.source=directory", f"data.path={tmp_path / 'empty'}"], "no mesh files"
+    if kind == "every mesh rejected":
+        (tmp_path / "bad").mkdir()
+        for i in range(3):
+            (tmp_path / "bad" / f"bad{i}.obj").write_text("v 0 0 0\nf 1 2\n")
+        return ["data.source=directory", f"data.path={tmp_path / 'bad'}", "data.eval_fraction=0"], "rejected"
+    assert kind == "empty eval split"
+    return ["data.eval_fraction=0", "train.eval_every=2"], "the eval split is empty"
+
+
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "missing directory",
+        "missing shards",
+        "folder without meshes",
+        "every mesh rejected",
+        "empty eval split",
+    ],
+)
+def test_data_that_cannot_feed_training_is_one_error_line_exit_2_and_no_workdir(tmp_path, capsys, kind):
+    overrides, message = _data_case(tmp_path, kind)
+    args = ["--config", "configs/tiny.yaml", "--workdir", str(tmp_path / "run"), "--no-tensorboard"]
+    for item in SMALL_RUN + overrides:
+        args += ["--set", item]
+    assert train.main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: data") and message in err[-1], err
+    assert not any("Traceback" in line for line in err)
+    assert not (tmp_path / "run").exists()  # no config.yaml, checkpoints/, tensorboard/ or train.lock

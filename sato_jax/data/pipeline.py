@@ -36,7 +36,7 @@ import numpy as np
 from sato_jax.data.config import DataConfig
 from sato_jax.data.filters import empty_counts, filter_mesh
 from sato_jax.data.points import sample_surface
-from sato_jax.data.sources import make_source
+from sato_jax.data.sources import AllRejectedError, DataError, make_source
 from sato_jax.mesh import Mesh, normalize_vertices
 from sato_jax.tokenizer import vocab
 
@@ -169,8 +169,9 @@ class ExampleFn:
         try:
             mesh = self.source.load(example_id)
         except Exception as err:  # MeshLoadError, or anything a broken file makes a loader raise
-            log.warning("data: skipping an unreadable mesh: %s", err)
-            return {"reject": "unreadable"}
+            # Said by the consuming iterator, in order (a prefetch thread still loading after the
+            # iterator closed would otherwise log after the run's last line).
+            return {"reject": "unreadable", "warning": f"data: skipping an unreadable mesh: {err}"}
         result = filter_mesh(mesh, cfg.filters, uv=cfg.uv)
         if not result.accepted:
             return {"reject": result.reason}
@@ -180,8 +181,8 @@ class ExampleFn:
                 result.mesh, seed_seq, mode=cfg.mode, uv=cfg.uv, window=cfg.window, num_points=cfg.num_points
             )
         except Exception as err:  # counted, never fatal: one odd mesh must not stop training
-            log.warning("data: processing %s failed: %r", self.source.name(example_id), err)
-            return {"reject": "process_error"}
+            name = self.source.name(example_id)
+            return {"reject": "process_error", "warning": f"data: processing {name} failed: {err!r}"}
         return example
 
 
@@ -226,13 +227,15 @@ class MeshBatchIterator(grain.DatasetIterator):
             if "padding" in item:
                 rows.append(self._padding)
             elif "reject" in item:
+                if "warning" in item:
+                    log.warning("%s", item["warning"])
                 self._counts[item["reject"]] = self._counts.get(item["reject"], 0) + 1
                 if self._pad_rejects:
                     rows.append(self._padding)
                     continue
                 self._consecutive += 1
                 if self._consecutive >= self._max_consecutive:
-                    raise RuntimeError(
+                    raise AllRejectedError(
                         f"data: {self._consecutive} examples in a row were rejected; is every mesh of the "
                         f"source filtered out? counts so far: { {k: v for k, v in self._counts.items() if v} }"
                     )
@@ -290,7 +293,7 @@ def example_id_dataset(
     if split == "train":
         shard = ids[process_index::process_count]
         if len(shard) == 0:
-            raise ValueError(
+            raise DataError(
                 f"data: {len(ids)} training items cannot feed {process_count} processes "
                 f"(process {process_index} would get none)"
             )
@@ -330,10 +333,17 @@ def make_dataset(
     data: DataConfig = cfg.data
     batch_size = resolve_batch_size(cfg, process_count)
     source = make_source(data)
-    ids = split_ids(len(source), data.eval_fraction)[split]
+    splits = split_ids(len(source), data.eval_fraction)
+    ids = splits[split]
     if len(ids) == 0:
-        raise ValueError(
+        raise DataError(
             f"data: the {split} split is empty ({len(source)} source items, eval_fraction={data.eval_fraction})"
+        )
+    eval_every = getattr(getattr(cfg, "train", None), "eval_every", 0)
+    if split == "train" and eval_every and len(splits["eval"]) == 0:  # found now, not at the first eval
+        raise DataError(
+            f"data: train.eval_every={eval_every} but the eval split is empty ({len(source)} source items, "
+            f"eval_fraction={data.eval_fraction}); raise data.eval_fraction or set train.eval_every=0"
         )
     ds = example_id_dataset(
         ids, split=split, seed=data.seed, process_index=process_index, process_count=process_count

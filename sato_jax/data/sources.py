@@ -3,6 +3,7 @@
 Every source has ``len(source)``, ``source.name(i)`` (a stable string for reports) and
 ``source.load(i) -> Mesh``, which raises :class:`MeshLoadError` for an unreadable item.
 Sources are small picklable objects (worker processes get a copy), and open files lazily.
+`make_source` raises :class:`DataError` (one line naming data.path) when the data cannot be found.
 """
 
 from __future__ import annotations
@@ -14,6 +15,15 @@ from sato_jax.data.config import DataConfig
 from sato_jax.data.procedural import procedural_mesh
 from sato_jax.data.records import list_shards, read_records, record_to_mesh
 from sato_jax.mesh import MESH_SUFFIXES, Mesh, load_mesh
+
+
+class DataError(ValueError):
+    """The configured data cannot feed training: a missing data.path, no mesh or shard in it, an
+    empty split, or a source whose every mesh is rejected. The message is one line naming it."""
+
+
+class AllRejectedError(DataError, RuntimeError):
+    """Every example in a row was rejected (filters or unreadable files): the source gives nothing."""
 
 
 class ProceduralSource:
@@ -95,12 +105,25 @@ class ArrayRecordSource:
 
 
 def make_source(cfg: DataConfig):
-    """The source named by ``cfg.source``."""
+    """The source named by ``cfg.source``; DataError when data.path has no data to give."""
     if cfg.source == "procedural":
         p = cfg.procedural
         return ProceduralSource(p.num_meshes, seed=p.seed, families=p.families, quad=p.quad)
     if cfg.source == "directory":
-        return DirectorySource(cfg.path)
+        if not os.path.exists(cfg.path):
+            raise DataError(f"data.path {cfg.path!r}: no such mesh file or directory")
+        try:
+            return DirectorySource(cfg.path)
+        except FileNotFoundError as err:
+            raise DataError(str(err)) from None
     if cfg.source == "arrayrecord":
-        return ArrayRecordSource(cfg.path)
+        try:
+            return ArrayRecordSource(cfg.path)
+        except FileNotFoundError as err:
+            raise DataError(str(err)) from None
+        except Exception as err:  # noqa: BLE001 - array_record raises several types for a bad shard
+            raise DataError(
+                f"data.path {cfg.path!r}: cannot read the ArrayRecord shards ({type(err).__name__}: "
+                f"{' '.join(str(err).split())[:200]})"
+            ) from None
     raise ValueError(f"data.source {cfg.source!r} is not one of procedural, directory, arrayrecord")

@@ -187,19 +187,53 @@ def run_training(
     _check_batch_layout(cfg, mesh)
 
     say = _say if print_logs else (lambda line: None)
-    if writer:
-        os.makedirs(workdir, exist_ok=True)
-    # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
-    with WorkdirLock(workdir, warn=say) if writer else contextlib.nullcontext():
-        return _train_in_workdir(
-            cfg, workdir, resume, stop, progress, tensorboard, say, model_factory, dataset_factory, mesh
-        )
+    # The data resolve before anything is written: a missing data.path, an empty split or a source
+    # whose every mesh is rejected (the first batch of a fresh run) raises DataError and leaves no
+    # workdir behind. A resumed run draws its first batch after restoring the iterator.
+    with jax.set_mesh(mesh):
+        train_iter = dataset_factory(cfg, "train")
+    try:
+        first_batch = None
+        if not resume or not os.path.isdir(workdir):
+            first_batch = _next_batch(train_iter, "train")
+        if writer:
+            os.makedirs(workdir, exist_ok=True)
+        # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
+        with WorkdirLock(workdir, warn=say) if writer else contextlib.nullcontext():
+            return _train_in_workdir(
+                cfg,
+                workdir,
+                resume,
+                stop,
+                progress,
+                tensorboard,
+                say,
+                model_factory,
+                dataset_factory,
+                mesh,
+                train_iter,
+                first_batch,
+            )
+    finally:
+        _close_iterator(train_iter)  # after the manager closed (its async saves read the iterator)
 
 
 def _train_in_workdir(
-    cfg, workdir, resume, stop, progress, tensorboard, say, model_factory, dataset_factory, mesh
+    cfg,
+    workdir,
+    resume,
+    stop,
+    progress,
+    tensorboard,
+    say,
+    model_factory,
+    dataset_factory,
+    mesh,
+    train_iter,
+    first_batch,
 ) -> TrainSummary:
-    """The body of :func:`run_training`, run while the workdir lock is held."""
+    """The body of :func:`run_training`, run while the workdir lock is held; ``first_batch``: the
+    train batch already drawn (on a fresh run), used as step 1's."""
     writer = jax.process_index() == 0
     checkpoint_dir = cfg.checkpoint.dir or os.path.join(workdir, "checkpoints")
     manager = checkpointing.make_checkpoint_manager(checkpoint_dir, cfg.checkpoint)
@@ -223,8 +257,6 @@ def _train_in_workdir(
     with contextlib.ExitStack() as stack:
         stack.enter_context(jax.set_mesh(mesh))
         stack.enter_context(parts.context())
-        train_iter = dataset_factory(cfg, "train")
-        stack.callback(_close_iterator, train_iter)  # after the manager (LIFO): async saves read it
         stack.callback(manager.close)
 
         init_state_fn = make_init_state(parts.init, optimizer, cfg.data.window, cfg.data.num_points)
@@ -235,6 +267,7 @@ def _train_in_workdir(
         if resume and latest is not None:
             del state  # free the fresh init before restoring into the same shardings
             state, start_step = _restore_newest_intact(manager, abstract_state, train_iter, say, prefix)
+            first_batch = None  # drawn before the restore: the restored iterator position replaces it
             say(f"{prefix}resumed from {manager.directory} at step {start_step}")
         elif resume:
             say(f"{prefix}--resume: no checkpoint in {manager.directory} yet, starting at step 0")
@@ -246,7 +279,11 @@ def _train_in_workdir(
             try:
                 source = str(checkpointing.params_state_dir(cfg.train.init_from).parent)
                 state["params"] = checkpointing.load_params(source, abstract_state["params"])
-            except (checkpointing.CheckpointNotFoundError, checkpointing.CheckpointMismatchError) as err:
+            except (
+                checkpointing.CheckpointNotFoundError,
+                checkpointing.CheckpointMismatchError,
+                checkpointing.CheckpointUnreadableError,
+            ) as err:
                 raise type(err)(f"train.init_from: {err}") from None
             say(f"{prefix}initialized params from {source} (train.init_from: {cfg.train.init_from})")
 
@@ -283,7 +320,10 @@ def _train_in_workdir(
         interval_start, interval_steps, interval_losses = time.perf_counter(), 0, []
         step = start_step
         while step < total:
-            batch = global_batch(_next_batch(train_iter, "train"), data_sharding)
+            if first_batch is not None:
+                batch, first_batch = global_batch(first_batch, data_sharding), None
+            else:
+                batch = global_batch(_next_batch(train_iter, "train"), data_sharding)
             if compiled is None:
                 t0 = time.perf_counter()
                 compiled = train_step.lower(state, batch).compile()
