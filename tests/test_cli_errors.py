@@ -236,3 +236,27 @@ def test_outside_ci_real_mesh_tests_skip_saying_how_to_get_the_meshes(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     assert "skipped" in res.stdout and "passed" not in res.stdout
     assert "set SATO_SHARED_MESHES=/path/to/meshes" in res.stdout
+
+
+@pytest.mark.slow  # trains nothing, but compiles the sampler
+def test_generate_with_redirected_stderr_writes_no_progress_bar_frames(tmp_path):
+    sys.path.insert(0, os.path.join(REPO, "tests"))
+    from test_generate import save_workdir
+
+    save_workdir(str(tmp_path / "run"))
+    np.save(tmp_path / "pts.npy", np.concatenate([_sphere(300), _sphere(300)], axis=1))
+    argv = [
+        "-m",
+        "sato_jax.generate",
+        "--checkpoint",
+        str(tmp_path / "run"),
+        "--input",
+        str(tmp_path / "pts.npy"),
+    ]
+    argv += ["--out", str(tmp_path / "o.obj"), "--max-tokens", "40", "--chunk-tokens", "8", "--fast-compile"]
+    log = tmp_path / "stderr.log"
+    with open(log, "w") as f:
+        res = _run(argv, stdout=subprocess.DEVNULL, stderr=f)
+    text = log.read_text()
+    assert res.returncode == 0, text
+    assert "\r" not in text and "tok/s" not in text, text
