@@ -266,7 +266,9 @@ def read_obj_uv(path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
             path, f"line {obj.missing_vt_line}: face needs >= 3 corners, each with a vt index"
         )
     if len(obj.faces) == 0:
-        skipped = f" (all {obj.skipped_faces} malformed; first: {obj.first_skip})" if obj.skipped_faces else ""
+        skipped = (
+            f" (all {obj.skipped_faces} malformed; first: {obj.first_skip})" if obj.skipped_faces else ""
+        )
         raise MeshLoadError(path, f"no faces with texture coordinates{skipped}")
     triangles, src = triangulate_faces(obj.faces)
     uv_triangles = triangulate_faces(obj.faces_vt)[0]
