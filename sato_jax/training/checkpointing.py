@@ -239,7 +239,7 @@ def load_params(path: str, abstract_params: Any) -> Any:
             f"{state_dir.parent}: damaged checkpoint, its metadata (state/_METADATA) is missing or unreadable"
         )
     if "params" not in stored:
-        raise CheckpointMismatchError(f"{state_dir} holds no params")
+        raise CheckpointMismatchError(f"{state_dir} holds no params (not a train state, or damaged metadata)")
     problem = _first_param_mismatch(stored["params"], abstract_params)
     if problem:
         raise CheckpointMismatchError(f"{state_dir.parent}: {problem}")
