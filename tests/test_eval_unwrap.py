@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sato_jax.eval.lscm import lscm_chart, shelf_pack
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion, write_uv_obj
 from sato_jax.mesh import Mesh
+from sato_jax.mesh.uv import lscm_chart, shelf_pack
 
 
 def _quad_grid(n: int = 5, bend: float = 0.0) -> Mesh:
@@ -138,7 +138,7 @@ def test_bad_backend_and_empty_mesh_raise_clear_errors():
 def test_lscm_chart_handles_degenerate_only_vertices_and_disconnected_pieces():
     # Vertices 4, 5 touch only a zero-area triangle and 6..8 form a separate piece: libigl's
     # solver is singular on such systems, so each piece must be solved on its own.
-    from sato_jax.eval.lscm import lscm_chart
+    from sato_jax.mesh.uv import lscm_chart
 
     vertices = np.array(
         [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 2, 0], [2, 2, 0], [5, 5, 5], [6, 5, 5], [5, 6, 5.0]]

@@ -21,9 +21,9 @@ import pathlib
 
 import numpy as np
 
-from sato_jax.eval.distortion import UVDistortion, signed_uv_areas, triangle_areas_3d, uv_distortion
-from sato_jax.eval.lscm import lscm_chart, shelf_pack
-from sato_jax.mesh import Mesh, face_components, triangulate_faces
+from sato_jax.eval.distortion import UVDistortion, uv_distortion
+from sato_jax.mesh import Mesh, triangulate_faces
+from sato_jax.mesh.uv import parameterize
 
 BACKENDS = ("lscm", "xatlas", "bpy")
 # Large enough that xatlas's chart-growing cost never stops a chart inside an island.
@@ -108,39 +108,28 @@ def _layout(
 
 
 def unwrap_lscm(mesh: Mesh) -> UVUnwrap:
-    """One LSCM chart per edge-connected piece of each island, shelf-packed (module docstring).
+    """One LSCM chart per edge-connected piece of each island, shelf-packed (module docstring):
+    `sato_jax.mesh.uv.parameterize`, the same layout the mesh writers store.
 
     Each piece's winding is made consistent first (trimesh), since a conformal map follows the
     triangles' orientation; generated meshes only guarantee winding within a strip (SPEC §2.5).
     """
-    import trimesh
-
     vertices, faces, face_island = _validated(mesh)
     triangles, triangle_face = triangulate_faces(faces)
     if face_island is None:
         face_island = np.zeros(len(faces), dtype=np.int64)
-    triangle_island = face_island[triangle_face]
-    island_index = np.unique(triangle_island, return_inverse=True)[1]
-    # Pieces never span islands: label by (island, piece of the island-split graph).
-    split = triangles + (island_index[:, None] * len(vertices))
-    piece = face_components(split, "edge")
-    chart_uvs, chart_tris = [], []
-    for piece_id in np.unique(piece):
-        tri_idx = np.flatnonzero(piece == piece_id)
-        used, local = np.unique(triangles[tri_idx], return_inverse=True)
-        local = local.reshape(-1, 3)
-        chart = trimesh.Trimesh(vertices[used], local.copy(), process=False)
-        trimesh.repair.fix_winding(chart)
-        uv = lscm_chart(vertices[used], np.asarray(chart.faces))
-        # To 3-D scale (LSCM is only defined up to similarity) so packed charts share a density.
-        uv_area = np.abs(signed_uv_areas(uv[local])).sum()
-        area = triangle_areas_3d(vertices[used][local]).sum()
-        uv *= np.sqrt(area / uv_area) if uv_area > 0 else 1.0
-        chart_uvs.append(uv)
-        chart_tris.append((tri_idx, local))
-    packed = shelf_pack(chart_uvs)
-    charts = [(tri_idx, local, uv) for (tri_idx, local), uv in zip(chart_tris, packed)]
-    return _layout("lscm", triangles, triangle_face, triangle_island, charts, len(packed))
+    layout = parameterize(vertices, faces, face_island)
+    triangle_uv = triangulate_faces(layout.faces_uv)[0]
+    return UVUnwrap(
+        triangles=triangles,
+        triangle_face=triangle_face,
+        triangle_uv=triangle_uv,
+        uvs=layout.uvs,
+        triangle_island=face_island[triangle_face],
+        num_islands=len(np.unique(face_island)),
+        num_charts=layout.num_charts,
+        backend="lscm",
+    )
 
 
 def unwrap_xatlas(mesh: Mesh, max_cost: float = KEEP_ISLANDS_WHOLE_MAX_COST) -> UVUnwrap:

@@ -13,9 +13,16 @@ import pathlib
 
 import numpy as np
 
-from sato_jax.mesh.obj import read_obj
+from sato_jax.mesh.obj import island_ids_from_groups, read_obj
 from sato_jax.mesh.topology import uv_islands
+from sato_jax.mesh.triangulate import triangulate_faces
 from sato_jax.mesh.types import Mesh, MeshLoadError
+from sato_jax.mesh.uv import (
+    face_islands_from_vertex_ids,
+    islands_from_vertex_uvs,
+    parameterize,
+    weld_positions,
+)
 
 TRIMESH_SUFFIXES = (".glb", ".gltf", ".ply", ".stl", ".off")
 MESH_SUFFIXES = (".obj",) + TRIMESH_SUFFIXES  # what load_mesh reads
@@ -23,31 +30,73 @@ OUTPUT_SUFFIXES = (".obj", ".glb", ".ply")  # what write_mesh writes
 _Y_UP_SUFFIXES = (".glb", ".gltf")
 
 
-def load_mesh(path) -> Mesh:
+ISLAND_MODES = ("auto", "ids", "uv")  # load_mesh's `islands`: which island source it may use
+ISLAND_ATTRIBUTE = "_ISLAND"  # GLB per-vertex island id (glTF custom attributes start with "_")
+PLY_ISLAND_PROPERTY = "island"  # PLY per-vertex island id
+
+
+def load_mesh(path, *, uvs: bool = False, islands: str = "auto") -> Mesh:
     """Read a mesh file → `Mesh` (vertices (N, 3) float64, faces (F, 4) int64 -1 padded,
-    face_island (F,) int64 or None). Raises MeshLoadError (file + reason) for a missing/unreadable
-    file, an unknown suffix, malformed face lines, out-of-range indices, NaN/inf coordinates or a
-    mesh with no face."""
+    face_island (F,) int64 or None, island_source "ids" / "uv" / None).
+
+    Islands: explicit ids written with the file first (OBJ ``g island_K`` groups on every face; a
+    GLB ``_ISLAND`` / PLY ``island`` per-vertex attribute), else UV connectivity (OBJ: edges whose
+    corners share position and vt index; GLB/glTF/PLY, whose vertices are split at seams: positions
+    welded for the geometry, edges joined where both corners also share the UV value).
+    islands="ids" / "uv" uses only that source. uvs=True also fills `Mesh.uvs` / `faces_uv`
+    (triangulated for non-OBJ formats). Raises MeshLoadError (file + reason) for a
+    missing/unreadable file, an unknown suffix, malformed face lines, out-of-range indices, NaN/inf
+    coordinates or a mesh with no face.
+    """
     path = pathlib.Path(path)
     suffix = path.suffix.lower()
+    if islands not in ISLAND_MODES:
+        raise ValueError(f"islands must be one of {ISLAND_MODES}, got {islands!r}")
     if not path.is_file():
         raise MeshLoadError(path, "no such file")
+    uv_coords = faces_uv = None
     if suffix == ".obj":
-        obj = read_obj(path)
+        obj = read_obj(path, uvs=uvs)
         vertices, faces = obj.vertices, obj.faces
-        face_island = uv_islands(faces, obj.faces_vt) if obj.any_vt else None
+        face_island = island_ids_from_groups(obj) if islands != "uv" else None
+        source = "ids" if face_island is not None else None
+        if face_island is None and islands != "ids" and obj.any_vt:
+            face_island, source = uv_islands(faces, obj.faces_vt), "uv"
+        if uvs and obj.any_vt and obj.missing_vt_line is None:
+            uv_coords, faces_uv = obj.uvs, obj.faces_vt
     elif suffix in TRIMESH_SUFFIXES:
-        vertices, faces, face_island = _read_with_trimesh(path, y_up=suffix in _Y_UP_SUFFIXES)
+        vertices, faces, face_island, source, uv_coords, faces_uv = _read_with_trimesh(
+            path, y_up=suffix in _Y_UP_SUFFIXES, islands=islands
+        )
+        if not uvs:
+            uv_coords = faces_uv = None
     else:
         raise MeshLoadError(path, f"unsupported file type {suffix!r} (supported: {', '.join(MESH_SUFFIXES)})")
     if len(faces) == 0:
         raise MeshLoadError(path, "mesh has no faces")
     if not np.isfinite(vertices).all():
         raise MeshLoadError(path, "vertex coordinates contain NaN or inf")
-    return Mesh(vertices=vertices, faces=faces, face_island=face_island)
+    return Mesh(
+        vertices=vertices,
+        faces=faces,
+        face_island=face_island,
+        uvs=uv_coords,
+        faces_uv=faces_uv,
+        island_source=source,
+    )
 
 
-def _read_with_trimesh(path: pathlib.Path, y_up: bool):
+def _vertex_island_attribute(mesh, suffix: str):
+    """The writers' per-vertex island ids from a trimesh mesh, or None."""
+    if suffix == ".ply":
+        raw = (getattr(mesh, "metadata", None) or {}).get("_ply_raw", {}).get("vertex", {}).get("data")
+        names = getattr(getattr(raw, "dtype", None), "names", None) or ()
+        return np.asarray(raw[PLY_ISLAND_PROPERTY], np.float64) if PLY_ISLAND_PROPERTY in names else None
+    attribute = getattr(mesh, "vertex_attributes", {}).get(ISLAND_ATTRIBUTE)
+    return None if attribute is None else np.asarray(attribute, np.float64).reshape(-1)
+
+
+def _read_with_trimesh(path: pathlib.Path, y_up: bool, islands: str = "auto"):
     import trimesh  # heavy import: only for non-OBJ files
 
     try:
@@ -60,15 +109,48 @@ def _read_with_trimesh(path: pathlib.Path, y_up: bool):
         vertices = np.stack([vertices[:, 0], -vertices[:, 2], vertices[:, 1]], axis=1)
     if len(tris) and (tris.min() < 0 or tris.max() >= len(vertices)):
         raise MeshLoadError(path, "face index out of range")
+    uv = getattr(getattr(mesh, "visual", None), "uv", None)
+    uv = None if uv is None else np.asarray(uv, np.float64).reshape(-1, 2)
+    if uv is not None and (len(uv) != len(vertices) or not np.isfinite(uv).all()):
+        uv = None  # texture coordinates that do not match the vertices are not usable
+    vertex_island = _vertex_island_attribute(mesh, path.suffix.lower())
+    face_island = source = faces_uv = None
+    if vertex_island is not None and len(vertex_island) == len(vertices) and islands != "uv":
+        face_island = face_islands_from_vertex_ids(tris, vertex_island)
+        source = "ids" if face_island is not None else None
+    if uv is not None or face_island is not None:
+        # Vertices are split at UV seams (and island borders): weld positions for the geometry.
+        welded, vertex_id = weld_positions(vertices)
+        if face_island is None and uv is not None and islands != "ids":
+            face_island, source = islands_from_vertex_uvs(tris, vertex_id, uv), "uv"
+        if uv is not None:
+            faces_uv = np.concatenate([tris, np.full((len(tris), 1), -1, np.int64)], axis=1)
+        vertices, tris = welded, vertex_id[tris]
     faces = np.concatenate([tris, np.full((len(tris), 1), -1, np.int64)], axis=1)
-    return vertices, faces, None
+    return vertices, faces, face_island, source, uv, faces_uv
 
 
-def write_obj(path, mesh: Mesh, header: str = "") -> None:
-    """OBJ with ``v`` lines and faces grouped by island (``g island_K``, K ascending); quads stay quads."""
+def mesh_uv_layout(mesh: Mesh) -> tuple[np.ndarray, np.ndarray] | None:
+    """(uvs (M, 2), faces_uv (F, 4)) to write for `mesh`: its own UVs when it carries them, else
+    its islands parameterized and packed (`sato_jax.mesh.uv.parameterize`), else None (no islands)."""
+    if mesh.uvs is not None and mesh.faces_uv is not None and mesh.faces_uv.shape == mesh.faces.shape:
+        return np.asarray(mesh.uvs, np.float64), np.asarray(mesh.faces_uv, np.int64)
+    if mesh.face_island is None or mesh.num_faces == 0:
+        return None
+    layout = parameterize(mesh.vertices, mesh.faces, mesh.face_island)
+    return layout.uvs, layout.faces_uv
+
+
+def write_obj(path, mesh: Mesh, header: str = "", uvs: bool = True) -> None:
+    """OBJ with ``v`` lines and faces grouped by island (``g island_K``, K ascending, the reader's
+    explicit island ids); quads stay quads. With uvs (and islands or UVs to write) also ``vt``
+    lines and ``f v/vt`` corners (see `mesh_uv_layout`)."""
     islands = mesh.face_island if mesh.face_island is not None else np.zeros(mesh.num_faces, np.int64)
+    layout = mesh_uv_layout(mesh) if uvs else None
     lines = [f"# {line}" for line in header.splitlines()]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices, np.float64)]
+    if layout is not None:
+        lines += [f"vt {u:.6f} {v:.6f}" for u, v in layout[0]]
     order = np.argsort(islands, kind="stable")
     current = None
     for f in order:
@@ -76,14 +158,39 @@ def write_obj(path, mesh: Mesh, header: str = "") -> None:
             current = islands[f]
             lines.append(f"g island_{int(current)}")
         corners = mesh.faces[f]
-        corners = corners[corners >= 0] + 1
-        lines.append("f " + " ".join(str(int(c)) for c in corners))
+        keep = corners >= 0
+        if layout is None:
+            lines.append("f " + " ".join(str(int(c)) for c in corners[keep] + 1))
+        else:
+            tex = layout[1][f][keep] + 1
+            lines.append("f " + " ".join(f"{int(c)}/{int(t)}" for c, t in zip(corners[keep] + 1, tex)))
     pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 
-def write_mesh(path, mesh: Mesh, header: str = "") -> pathlib.Path:
+def _split_for_vertex_uvs(mesh: Mesh, layout):
+    """Vertices split so every (position, UV index, island) corner triple is one vertex, as GLB and
+    PLY need (one UV per vertex) → (positions (K, 3), uv (K, 2) or None, island (K,) float or None,
+    triangles (T, 3)). Without UVs and islands the mesh's own vertices and fan triangles."""
+    triangles = mesh.triangles()
+    if layout is None and mesh.face_island is None:
+        return np.asarray(mesh.vertices, np.float64), None, None, triangles
+    faces = np.asarray(mesh.faces, np.int64)
+    tri_face = triangulate_faces(faces)[1]
+    tex = triangulate_faces(layout[1])[0] if layout is not None else np.zeros_like(triangles)
+    island = mesh.face_island if mesh.face_island is not None else np.zeros(mesh.num_faces, np.int64)
+    key = np.stack([triangles.reshape(-1), tex.reshape(-1), np.repeat(island[tri_face], 3)], axis=1)
+    unique, new_index = np.unique(key, axis=0, return_inverse=True)
+    positions = np.asarray(mesh.vertices, np.float64)[unique[:, 0]]
+    uv = None if layout is None else np.asarray(layout[0], np.float64)[unique[:, 1]]
+    vertex_island = None if mesh.face_island is None else unique[:, 2].astype(np.float32)
+    return positions, uv, vertex_island, new_index.reshape(-1, 3)
+
+
+def write_mesh(path, mesh: Mesh, header: str = "", uvs: bool = True) -> pathlib.Path:
     """Write by suffix: .obj (see :func:`write_obj`), .glb (triangulated, Y-up as glTF requires; the
-    reader's Z-up conversion inverts it), .ply (triangulated). Returns the path."""
+    reader's Z-up conversion inverts it), .ply (triangulated). With islands, GLB gets TEXCOORD_0 and
+    a per-vertex ``_ISLAND`` attribute, PLY per-vertex ``s, t`` and ``island`` (vertices split at
+    seams); uvs=False leaves the texture coordinates out. Returns the path."""
     path = pathlib.Path(path)
     suffix = path.suffix.lower()
     if suffix not in OUTPUT_SUFFIXES:
@@ -92,13 +199,18 @@ def write_mesh(path, mesh: Mesh, header: str = "") -> pathlib.Path:
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".obj":
-        write_obj(path, mesh, header)
+        write_obj(path, mesh, header, uvs=uvs)
         return path
     import trimesh
 
-    vertices = np.asarray(mesh.vertices, np.float64)
+    vertices, uv, vertex_island, triangles = _split_for_vertex_uvs(
+        mesh, mesh_uv_layout(mesh) if uvs else None
+    )
     if suffix == ".glb":  # internal Z-up → glTF Y-up: (x, y, z) → (x, z, −y)
         vertices = np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
-    tm = trimesh.Trimesh(vertices=vertices, faces=mesh.triangles(), process=False)
+    visual = None if uv is None else trimesh.visual.TextureVisuals(uv=uv)
+    tm = trimesh.Trimesh(vertices=vertices, faces=triangles, process=False, visual=visual)
+    if vertex_island is not None:
+        tm.vertex_attributes[ISLAND_ATTRIBUTE if suffix == ".glb" else PLY_ISLAND_PROPERTY] = vertex_island
     tm.export(str(path))
     return path

@@ -32,6 +32,7 @@ class ObjData:
     uvs:             (M, 2) float64 `vt` coordinates (u, v), or None unless read with uvs=True.
     any_vt:          whether any face corner has a vt index.
     missing_vt_line: line number of the first face with a corner without vt index, or None.
+    group_names:     name of each group id in face_group (None for faces before any `g`/`o` line).
     """
 
     vertices: np.ndarray
@@ -41,6 +42,7 @@ class ObjData:
     uvs: np.ndarray | None
     any_vt: bool
     missing_vt_line: int | None
+    group_names: tuple[str | None, ...] = ()
 
 
 def _resolve(index: int, count: int, what: str, path, lineno: int) -> int:
@@ -142,6 +144,7 @@ def read_obj(path, *, uvs: bool = False) -> ObjData:
         uvs=uv,
         any_vt=any_vt,
         missing_vt_line=missing_vt_line,
+        group_names=tuple(group_ids),
     )
 
 
@@ -210,3 +213,23 @@ def obj_group_islands(path, num_faces: int | None = None) -> np.ndarray:
     if num_faces is not None and len(groups) != num_faces:
         raise MeshLoadError(path, f"found {len(groups)} faces for groups but the mesh has {num_faces}")
     return groups
+
+
+ISLAND_GROUP_PREFIX = "island_"
+
+
+def island_ids_from_groups(obj: ObjData) -> np.ndarray | None:
+    """(F,) int64 island ids when every face lies in a group named ``island_<K>`` (what
+    `sato_jax.mesh.io.write_obj` writes), K taken as the id; None otherwise (artist groups such as
+    body/eyes are not islands)."""
+    ids = []
+    for name in obj.group_names:
+        if name is None or not name.startswith(ISLAND_GROUP_PREFIX):
+            return None
+        tail = name[len(ISLAND_GROUP_PREFIX) :]
+        if not tail.isdigit():
+            return None
+        ids.append(int(tail))
+    if len(obj.face_group) == 0 or not ids:
+        return None
+    return np.asarray(ids, np.int64)[obj.face_group]

@@ -25,11 +25,19 @@ class Mesh:
     vertices:    (N, 3) float64 positions (z up).
     faces:       (F, 4) int64 vertex indices; triangles have -1 in the last column.
     face_island: (F,) int64 UV-island id per face, or None when the source has no UVs.
+    uvs:         (M, 2) float64 texture coordinates, or None (filled by `load_mesh(..., uvs=True)`).
+    faces_uv:    (F, 4) int64 index into `uvs` per face corner, -1 padded, or None.
+    island_source: where face_island came from: "ids" (explicit island ids written with the
+                 file: OBJ `g island_K` groups, a GLB/PLY per-vertex island attribute), "uv" (UV
+                 connectivity), or None (not read from a file / no islands).
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     face_island: np.ndarray | None = None
+    uvs: np.ndarray | None = None
+    faces_uv: np.ndarray | None = None
+    island_source: str | None = None
 
     @property
     def num_faces(self) -> int:
