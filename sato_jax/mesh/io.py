@@ -142,8 +142,8 @@ def mesh_uv_layout(mesh: Mesh) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def write_obj(path, mesh: Mesh, header: str = "", uvs: bool = True) -> None:
-    """OBJ with ``v`` lines and faces grouped by island (``g island_K``, K ascending, the reader's
-    explicit island ids); quads stay quads. With uvs (and islands or UVs to write) also ``vt``
+    """OBJ with ``v`` lines and the faces in their own order, a ``g island_K`` line wherever the
+    island changes (the reader's explicit island ids); quads stay quads. With uvs (and islands or UVs to write) also ``vt``
     lines and ``f v/vt`` corners (see `mesh_uv_layout`)."""
     islands = mesh.face_island if mesh.face_island is not None else np.zeros(mesh.num_faces, np.int64)
     layout = mesh_uv_layout(mesh) if uvs else None
@@ -151,9 +151,8 @@ def write_obj(path, mesh: Mesh, header: str = "", uvs: bool = True) -> None:
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices, np.float64)]
     if layout is not None:
         lines += [f"vt {u:.6f} {v:.6f}" for u, v in layout[0]]
-    order = np.argsort(islands, kind="stable")
     current = None
-    for f in order:
+    for f in range(mesh.num_faces):
         if islands[f] != current:
             current = islands[f]
             lines.append(f"g island_{int(current)}")
