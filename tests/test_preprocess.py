@@ -130,3 +130,62 @@ def test_histogram_bins_every_value_once():
     h = histogram([0, 99, 100, 500, 15999, 16000, 10**6])
     assert sum(h.values()) == 7
     assert h["[0, 100)"] == 2 and h["[100, 250)"] == 1 and h["[8000, 16000)"] == 1 and h[">=64000"] == 1
+
+
+# ----------------------------------------------------------------------------- GLB files in UV mode
+UV_RELAXED = [*RELAXED, "data.uv=true", "data.filters.min_islands=2"]
+
+
+def _glb_folder(root):
+    """Procedural meshes as GLB: three written by write_mesh (UVs + per-vertex island ids), two
+    with the island attribute stripped (islands only from UV connectivity, as in an artist's GLB).
+    Returns {file stem: island count}."""
+    import trimesh
+
+    from sato_jax.mesh import write_mesh
+
+    root.mkdir()
+    want = {}
+    for i, fam in enumerate(["torus", "gear", "tube", "lathe", "stairs"]):
+        mesh = generate(fam, i, quad=False)
+        path = write_mesh(root / f"g{i}.glb", mesh)
+        if i >= 3:
+            tm = trimesh.load(path, force="mesh", process=False)
+            tm.vertex_attributes.clear()
+            tm.export(path)
+        want[f"g{i}"] = len(np.unique(mesh.face_island))
+    return want
+
+
+def test_preprocess_keeps_glb_islands_in_uv_mode(tmp_path, capsys):
+    want = _glb_folder(tmp_path / "glb")
+    out = tmp_path / "out"
+    args = ["--input", str(tmp_path / "glb"), "--output", str(out), "--no-progress"]
+    assert main([*args, *[a for kv in UV_RELAXED for a in ("--set", kv)]]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["counts"].get("no_uv_islands", 0) == 0
+    assert report["records"] == report["counts"]["accepted"] == 5
+    source = ArrayRecordSource(str(out))
+    assert all(source.load(k).face_island is not None for k in range(len(source)))
+    counts = sorted(len(np.unique(source.load(k).face_island)) for k in range(len(source)))
+    assert counts == sorted(want.values())
+
+
+def test_directory_pipeline_reads_glb_islands_in_uv_mode(tmp_path):
+    _glb_folder(tmp_path / "glb")
+    cfg = load_config(
+        None,
+        overrides=[
+            "data.source=directory",
+            f"data.path={tmp_path / 'glb'}",
+            "data.eval_fraction=0",
+            "data.window=64",
+            "data.num_points=64",
+            "data.batch_size=2",
+            *UV_RELAXED,
+        ],
+    )
+    with make_dataset(cfg, process_index=0, process_count=1) as it:
+        batch = next(it)
+        assert batch["inputs"].shape == (2, 64)
+        assert it.counts["accepted"] >= 2 and it.counts.get("no_uv_islands", 0) == 0
