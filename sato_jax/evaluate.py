@@ -5,7 +5,9 @@
 PRED and GT are two mesh files, or two directories whose meshes are paired by file stem
 (gt/chair.obj with pred/chair.obj). Geometry: NC, CD, HD, F1@0.003 from 100K seeded samples per
 mesh after SPEC §2.1 normalization. `--uv` adds the prediction's UV distortion (its islands
-unwrapped one chart each) and the same for the ground truth's islands (`gt_` keys). Bad, empty or
+unwrapped one chart each) and the same for the ground truth's islands (`gt_` keys); each side's
+island source is chosen on its own (`--pred-islands`, `--gt-islands`, `--islands` for both) and
+reported. `--clean` runs the PyMeshLab clean-up first. Bad, empty or
 missing predictions are reported and counted as failures; they never stop the run.
 """
 
@@ -56,12 +58,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="unwrapper: lscm (one conformal chart per island), xatlas (may cut islands further), "
         "bpy (Blender angle-based, when installed), auto (bpy if importable, else lscm)",
     )
+    island_help = (
+        "auto (the file's island ids: OBJ g island_K / GLB _ISLAND / PLY island, else its UV "
+        "connectivity, else one island with a warning), ids, uv (faces joined by edges sharing "
+        "texture coordinates; vt is the old name), groups (the OBJ's g/o lines) or one"
+    )
     parser.add_argument(
-        "--islands",
-        default="vt",
-        choices=ISLAND_SOURCES,
-        help="where island ids come from: vt (faces joined by edges sharing texture coordinates) "
-        "or groups (the OBJ's g/o lines)",
+        "--islands", default=None, choices=ISLAND_SOURCES, help=f"island source of both sides: {island_help}"
+    )
+    parser.add_argument(
+        "--pred-islands", default=None, choices=ISLAND_SOURCES, help="island source of the predictions"
+    )
+    parser.add_argument(
+        "--gt-islands", default=None, choices=ISLAND_SOURCES, help="island source of the ground truth"
+    )
+    parser.add_argument(
+        "--clean",
+        action="store_true",
+        help="PyMeshLab clean-up of both meshes before the metrics (duplicate vertices/faces, "
+        "zero-area faces, non-manifold edges, unreferenced vertices; see docs/evaluation.md)",
     )
     parser.add_argument(
         "--uv-out", type=pathlib.Path, help="write each prediction's unwrap as DIR/<name>_uv.obj"
@@ -94,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         uv=args.uv,
         uv_backend=args.uv_backend,
         uv_out=args.uv_out,
-        islands=args.islands,
+        pred_islands=args.pred_islands or args.islands or "auto",
+        gt_islands=args.gt_islands or args.islands or "auto",
+        clean=args.clean,
     )
     records, sheet_rows = [], []
     for pred_path, gt_path in tqdm(

@@ -2,8 +2,9 @@
 
 Samples the condition point cloud from a mesh (or reads points + normals from a PLY cloud / NPY
 [P, 6]), generates token sequences with the cached, grammar-masked sampler, decodes them in the
-chosen mode (``tri`` or ``quad``) with orientation repair and writes OBJ (quads kept, one
-``g island_K`` group per UV island), or GLB / PLY by the output's extension. Prints faces, tokens
+chosen mode (``tri`` or ``quad``) with orientation repair and writes OBJ (quads kept, ``g island_K``
+groups, ``vt`` + ``f v/vt`` from each island unwrapped by LSCM and packed into [0, 1]^2), or GLB /
+PLY (triangulated; TEXCOORD_0 / s,t and a per-vertex island id) by the output's extension. Prints faces, tokens
 and tokens/s per run. Any missing or incompatible checkpoint or input is one clear error line.
 """
 
@@ -96,6 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="compile the sampling loop with XLA backend optimization level 0: starts faster, steps slower "
         "(short runs, tests)",
     )
+    p.add_argument(
+        "--no-texcoords",
+        action="store_true",
+        help="write the island ids only, without per-island UV coordinates (vt / TEXCOORD_0)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -170,10 +176,18 @@ def main(argv: list[str] | None = None) -> int:
         header = (
             f"sato_jax generate: {args.input} mode={mode} seed={args.seed} sample={i} tokens={len(tokens)}"
         )
-        write_mesh(path, mesh, header)
+        write_mesh(path, mesh, header, uvs=not args.no_texcoords)
+        if path.suffix.lower() == ".obj" or not quads:
+            shape = f"{mesh.num_faces} faces ({mesh.num_faces - quads} tri, {quads} quad)"
+        else:  # GLB / PLY hold triangles only: say so rather than claim quads
+            shape = (
+                f"{mesh.num_faces + quads} faces ({mesh.num_faces + quads} tri, 0 quad; "
+                f"{path.suffix.lower()[1:].upper()} is triangulated: {quads} decoded quads split)"
+            )
+        texcoords = "no UVs" if args.no_texcoords or not mesh.num_faces else "UVs"
         print(
-            f"{path}: {mesh.num_faces} faces ({mesh.num_faces - quads} tri, {quads} quad), "
-            f"{mesh.num_vertices} vertices, {islands} islands, {len(tokens)} tokens"
+            f"{path}: {shape}, "
+            f"{mesh.num_vertices} vertices, {islands} islands ({texcoords}), {len(tokens)} tokens"
             f"{'' if result.ended[i] else ' (no EOS: hit --max-tokens)'}, "
             f"{decoded.tokens_discarded} discarded"
         )

@@ -175,3 +175,67 @@ def test_help_describes_every_flag():
         "--sheet-max",
     ):
         assert flag in out
+
+
+def _generated_box(path: pathlib.Path) -> pathlib.Path:
+    """The box as `generate` writes it: 2 islands (top+bottom, which share no edge, and the 4 walls)
+    as g island_K groups with packed vt, through write_mesh."""
+    from sato_jax.mesh import Mesh, write_mesh
+
+    island = np.array([0, 0, 1, 1, 1, 1])
+    return write_mesh(path, Mesh(np.array(BOX_V, float), np.array(BOX_Q, np.int64), island))
+
+
+def test_island_source_is_chosen_per_side_and_reported(tmp_path, capsys):
+    pred = _generated_box(tmp_path / "pred.obj")
+    gt = write_box(tmp_path / "gt.obj")
+    args = ["--pred", str(pred), "--gt", str(gt), "--points", "2000", "--uv"]
+    record, summary = run_json(capsys, *args)
+    # auto: the prediction's written ids (top+bottom is one island in 2 pieces), the gt's vt seams.
+    assert (record["pred_island_source"], record["gt_island_source"]) == ("ids", "uv")
+    assert (record["uv_islands"], record["uv_charts"], record["gt_uv_islands"]) == (2, 3, 6)
+    assert record["warnings"] == [] and summary["warnings"] == []
+    record = run_json(capsys, *args, "--pred-islands", "uv", "--gt-islands", "one")[0]
+    assert (record["pred_island_source"], record["gt_island_source"]) == ("uv", "one")
+    assert (record["uv_islands"], record["gt_uv_islands"]) == (3, 1)  # UV connectivity: 3 pieces
+    record = run_json(capsys, *args, "--islands", "one", "--pred-islands", "ids")[0]
+    assert (record["uv_islands"], record["gt_uv_islands"]) == (2, 1)
+
+
+def test_a_mesh_without_islands_is_one_island_with_a_warning_never_silently(tmp_path, capsys):
+    plain = tmp_path / "plain.obj"
+    plain.write_text(
+        "\n".join(
+            [f"v {x} {y} {z}" for x, y, z in BOX_V]
+            + [f"f {a + 1} {b + 1} {c + 1} {d + 1}" for a, b, c, d in BOX_Q]
+        )
+        + "\n"
+    )
+    gt = write_box(tmp_path / "gt.obj")
+    assert main(["--pred", str(plain), "--gt", str(gt), "--points", "2000", "--uv", "--json"]) == 0
+    captured = capsys.readouterr()
+    record, summary = [json.loads(line) for line in captured.out.splitlines()]
+    assert record["pred_island_source"] == "one" and record["uv_islands"] == 1
+    assert "one island" in record["warnings"][0] and str(plain) in record["warnings"][0]
+    assert summary["warnings"] == record["warnings"] and "warning:" in captured.err
+    # Asking for explicit ids on a file without them is a failed pair naming the file.
+    record = run_json(
+        capsys, "--pred", str(plain), "--gt", str(gt), "--points", "2000", "--uv", "--pred-islands", "ids"
+    )[0]
+    assert record["error"].startswith(str(plain)) and "no island ids" in record["error"]
+
+
+def test_clean_removes_duplicate_and_zero_area_faces_before_the_metrics(tmp_path, capsys):
+    gt = write_box(tmp_path / "gt.obj")
+    dirty = tmp_path / "dirty.obj"
+    text = gt.read_text() + "f 1/1 2/2 3/3 4/4\nv 0 0 0\nf 1 9 2\n"  # a repeated side, a zero-area face
+    dirty.write_text(text)
+    args = ["--pred", str(dirty), "--gt", str(gt), "--points", "2000", "--uv"]
+    record, summary = run_json(capsys, *args, "--clean")
+    cleaned = record["pred_clean"]
+    assert cleaned["faces"][0] == 15 and cleaned["faces"][1] == 12  # 7 quads + 1 tri → 12 triangles left
+    assert cleaned["vertices"] == [9, 8]
+    assert record["gt_clean"]["faces"] == [12, 12] and record["error"] is None
+    assert summary["clean_filters"][0] == "meshing_remove_duplicate_vertices"
+    assert record["uv_islands"] == 6 and record["cd"] is not None
+    assert "pred_clean" not in run_json(capsys, *args)[0]

@@ -183,3 +183,21 @@ def test_help_explains_every_flag(capsys):
         "--fast-compile",
     ):
         assert flag in text
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".obj"])
+def test_cli_quad_mode_output_carries_uvs_and_never_claims_quads_a_glb_lacks(
+    workdir, input_mesh, tmp_path, capsys, suffix
+):
+    out = tmp_path / f"quad{suffix}"
+    argv = ["--checkpoint", str(workdir[0]), "--input", str(input_mesh), "--out", str(out), "--mode", "quad"]
+    assert generate_cli.main(argv + ["--max-tokens", "60", "--no-progress", "--fast-compile"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(f"{out}:"))
+    faces, tri, quad = map(int, re.search(r": (\d+) faces \((\d+) tri, (\d+) quad", line).groups())
+    back = load_mesh(out, uvs=True)
+    assert back.num_faces == faces == tri + quad
+    assert int(back.is_quad().sum()) == quad
+    if suffix == ".glb":
+        assert quad == 0
+    assert "(UVs)" in line and back.uvs is not None and back.island_source == "ids"
+    assert back.uvs.min() >= -1e-6 and back.uvs.max() <= 1 + 1e-6

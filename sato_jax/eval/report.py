@@ -2,7 +2,9 @@
 
 A record has the keys `pred, gt, nc, cd, hd, f1`, with `--uv` also `l2_stretch, area_distortion,
 angle_distortion, sym_dirichlet, uv_islands, uv_charts` of the prediction and the same metrics of
-the ground truth's own islands prefixed `gt_`, and `error` (None, or why the pair failed; then the
+the ground truth's own islands prefixed `gt_`, `pred_island_source` / `gt_island_source` (where each
+side's islands came from: ids, uv, groups or one) and `warnings`; with `--clean` `pred_clean` /
+`gt_clean` (what the PyMeshLab clean-up removed); and `error` (None, or why the pair failed; then the
 metrics that could not be computed are None). A bad or missing prediction is a failed record,
 never an exception.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import sys
 
 import numpy as np
 
@@ -23,6 +26,8 @@ from sato_jax.mesh.obj import obj_group_islands
 GEOMETRY_KEYS = ("nc", "cd", "hd", "f1")
 UV_KEYS = METRIC_NAMES + ("uv_islands", "uv_charts")
 GT_UV_KEYS = tuple(f"gt_{k}" for k in UV_KEYS)
+ISLAND_SOURCE_KEYS = ("pred_island_source", "gt_island_source")
+CLEAN_KEYS = ("pred_clean", "gt_clean")
 # Failures a bad input may raise; anything else is a bug and propagates.
 EXPECTED_ERRORS = (MeshLoadError, ValueError, RuntimeError, np.linalg.LinAlgError)
 
@@ -36,22 +41,42 @@ class EvalOptions:
     uv: bool = False
     uv_backend: str = "lscm"
     uv_out: pathlib.Path | None = None
-    islands: str = "vt"  # where island ids come from: "vt" (load_mesh) or "groups" (OBJ g/o lines)
+    pred_islands: str = "auto"  # where each side's island ids come from: one of ISLAND_SOURCES
+    gt_islands: str = "auto"
+    clean: bool = False  # PyMeshLab clean-up of both meshes before the metrics (eval/clean.py)
 
 
-ISLAND_SOURCES = ("vt", "groups")
+# auto: the file's explicit island ids (OBJ g island_K, GLB _ISLAND, PLY island), else its UV
+# connectivity, else one island with a warning; ids / uv: only that source (an error when absent;
+# vt is the old name of uv); groups: the OBJ's g/o lines, whatever their names; one: one island.
+ISLAND_SOURCES = ("auto", "ids", "uv", "vt", "groups", "one")
 
 
-def load_with_islands(path: pathlib.Path, islands: str) -> Mesh:
-    """load_mesh, with face_island taken from the OBJ's g/o groups when islands == "groups"."""
-    mesh = load_mesh(path)
-    if islands == "vt":
-        return mesh
-    if islands != "groups":
+def load_with_islands(path: pathlib.Path, islands: str) -> tuple[Mesh, str, str | None]:
+    """load_mesh with face_island from the named source (`ISLAND_SOURCES`) → (mesh, the source
+    used: "ids", "uv", "groups" or "one", a warning or None). Never falls back silently: "auto" on
+    a file with neither island ids nor UVs gives one island and a warning; "ids", "uv" and
+    "groups" raise MeshLoadError naming the file when it lacks that source."""
+    if islands not in ISLAND_SOURCES:
         raise ValueError(f"unknown island source {islands!r}; choose from {ISLAND_SOURCES}")
-    if path.suffix.lower() != ".obj":
-        raise MeshLoadError(path, "island ids from groups need an OBJ file")
-    return dataclasses.replace(mesh, face_island=obj_group_islands(path, mesh.num_faces))
+    mode = {"ids": "ids", "uv": "uv", "vt": "uv"}.get(islands, "auto")
+    mesh = load_mesh(path, islands=mode)
+    one = np.zeros(mesh.num_faces, np.int64)
+    if islands == "one":
+        return dataclasses.replace(mesh, face_island=one), "one", None
+    if islands == "groups":
+        if path.suffix.lower() != ".obj":
+            raise MeshLoadError(path, "island ids from groups need an OBJ file")
+        return dataclasses.replace(mesh, face_island=obj_group_islands(path, mesh.num_faces)), "groups", None
+    if mesh.face_island is not None:
+        return mesh, mesh.island_source or mode, None
+    if islands == "auto":
+        warning = f"{path}: no island ids and no texture coordinates; unwrapping it as one island"
+        return dataclasses.replace(mesh, face_island=one), "one", warning
+    what = (
+        "island ids (OBJ g island_K groups, GLB _ISLAND / PLY island attribute)" if mode == "ids" else "UVs"
+    )
+    raise MeshLoadError(path, f"--islands {islands}: the file has no {what}")
 
 
 def _uv_record(mesh: Mesh, options: EvalOptions, out_path: pathlib.Path | None) -> dict:
@@ -65,8 +90,26 @@ def _uv_record(mesh: Mesh, options: EvalOptions, out_path: pathlib.Path | None) 
 
 
 def empty_record(pred: pathlib.Path | None, gt: pathlib.Path, options: EvalOptions) -> dict:
-    keys = GEOMETRY_KEYS + ((UV_KEYS + GT_UV_KEYS) if options.uv else ())
-    return {"pred": None if pred is None else str(pred), "gt": str(gt), **dict.fromkeys(keys), "error": None}
+    keys = GEOMETRY_KEYS + ((UV_KEYS + GT_UV_KEYS + ISLAND_SOURCE_KEYS) if options.uv else ())
+    keys += CLEAN_KEYS if options.clean else ()
+    record = {"pred": None if pred is None else str(pred), "gt": str(gt), **dict.fromkeys(keys)}
+    if options.uv:
+        record["warnings"] = []
+    return {**record, "error": None}
+
+
+def _load_side(path: pathlib.Path, islands: str, options: EvalOptions, record: dict, side: str) -> Mesh:
+    mesh, source, warning = load_with_islands(path, islands)
+    if options.uv:
+        record[f"{side}_island_source"] = source
+        if warning:
+            record["warnings"].append(warning)
+            print(f"warning: {warning}", file=sys.stderr)
+    if options.clean:
+        from sato_jax.eval.clean import clean_mesh  # pymeshlab only when asked
+
+        mesh, record[f"{side}_clean"] = clean_mesh(mesh)
+    return mesh
 
 
 def evaluate_pair(
@@ -77,11 +120,11 @@ def evaluate_pair(
     pred = gt = None
     stage = "gt"
     try:
-        gt = load_with_islands(gt_path, options.islands)
+        gt = _load_side(gt_path, options.gt_islands, options, record, "gt")
         if pred_path is None:
             raise ValueError(f"no prediction named {gt_path.stem}.* in the pred directory")
         stage = "pred"
-        pred = load_with_islands(pred_path, options.islands)
+        pred = _load_side(pred_path, options.pred_islands, options, record, "pred")
         stage = "metrics"
         got = mesh_metrics(
             pred, gt, options.num_points, options.seed, options.threshold, options.same_samples
@@ -126,6 +169,12 @@ def summarize(records: list[dict], unmatched_pred: list[pathlib.Path], options: 
     }
     if options.uv:
         summary["uv_backend"] = options.uv_backend
+        summary["pred_islands"], summary["gt_islands"] = options.pred_islands, options.gt_islands
+        summary["warnings"] = [w for r in records for w in r.get("warnings", [])]
+    if options.clean:
+        from sato_jax.eval.clean import FILTERS
+
+        summary["clean_filters"] = list(FILTERS)
     return summary
 
 
