@@ -3,8 +3,10 @@
     python -m sato_jax.render MESH [MESH ...] --out PNG     meshes side by side, several views
     python -m sato_jax.render --metrics WORKDIR [--out PNG]  loss curve of WORKDIR/metrics.jsonl
 
-Meshes are drawn with their wireframe, quads as quads, faces coloured by UV island (grey when the
-file has none) and shaded two-sided. One column per mesh (e.g. pred then gt), one row per view.
+Meshes are drawn with their wireframe, quads as quads, faces coloured by UV island (written island
+ids or UV connectivity; grey when the file has neither) and shaded two-sided. One column per mesh
+(e.g. pred then gt), one row per view; `--uv` gives one row per mesh with a checkerboard-textured
+view and the 2-D UV layout beside its 3-D views.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import sys
 
 from tqdm import tqdm
 
-from sato_jax.eval.pictures import DEFAULT_VIEWS, VIEWS, loss_curve, mesh_grid, save_png
+from sato_jax.eval.pictures import DEFAULT_VIEWS, PANELS, loss_curve, mesh_grid, save_png
 from sato_jax.mesh import MeshLoadError, load_mesh
 
 
@@ -32,7 +34,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--views",
         default=",".join(DEFAULT_VIEWS),
-        help=f"comma-separated views, one row each, from: {', '.join(VIEWS)}",
+        help=f"comma-separated views, one row each, from: {', '.join(PANELS)} (checker: textured "
+        "through the UVs; uv: the 2-D layout)",
+    )
+    parser.add_argument(
+        "--uv",
+        action="store_true",
+        help="one row per mesh: its views, then a checkerboard-textured view and the 2-D UV layout "
+        "(the file's own UVs, else its islands unwrapped as generate writes them)",
     )
     parser.add_argument("--panel", type=int, default=400, help="size of one square panel in pixels")
     parser.add_argument("--titles", nargs="*", help="one title per mesh (default: the file names)")
@@ -40,6 +49,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--metrics", type=pathlib.Path, metavar="WORKDIR", help="plot WORKDIR/metrics.jsonl instead"
     )
     return parser
+
+
+def _load(path: pathlib.Path):
+    """load_mesh with the file's UVs; a file whose vt lines cannot be read is drawn without them."""
+    try:
+        return load_mesh(path, uvs=True)
+    except MeshLoadError:
+        return load_mesh(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,9 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is None:
         parser.error("--out PNG is required when rendering meshes")
     views = [v.strip() for v in args.views.split(",") if v.strip()]
-    unknown = [v for v in views if v not in VIEWS]
+    unknown = [v for v in views if v not in PANELS]
     if unknown or not views:
-        parser.error(f"--views: unknown view(s) {unknown}; choose from {', '.join(VIEWS)}")
+        parser.error(f"--views: unknown view(s) {unknown}; choose from {', '.join(PANELS)}")
+    if args.uv:
+        views += [v for v in ("checker", "uv") if v not in views]
     if args.panel < 32:
         parser.error(f"--panel must be >= 32 pixels, got {args.panel}")
     titles = args.titles or [p.name for p in args.meshes]
@@ -72,11 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     meshes = []
     for path in tqdm(args.meshes, desc="load", unit="mesh", disable=None, file=sys.stderr):
         try:
-            meshes.append(load_mesh(path))
+            meshes.append(_load(path))
         except MeshLoadError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-    print(save_png(mesh_grid(meshes, titles, views, args.panel), args.out))
+    print(save_png(mesh_grid(meshes, titles, views, args.panel, row_per_mesh=args.uv), args.out))
     return 0
 
 

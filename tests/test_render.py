@@ -90,3 +90,54 @@ def test_empty_mesh_panel_is_drawn_without_error(tmp_path):
     empty = Mesh(np.zeros((0, 3)), np.zeros((0, 4), dtype=np.int64))
     out = save_png(mesh_grid([empty], ["empty"], ["iso"], panel_px=100), tmp_path / "e.png")
     assert _pixels(out).shape == (100, 100, 3)
+
+
+def _generated_box(path):
+    """The box as generate writes it (islands as ids, packed vt), by suffix."""
+    from sato_jax.mesh import write_mesh
+
+    return write_mesh(
+        path, Mesh(np.array(BOX_V, float), np.array(BOX_Q, np.int64), np.array([0, 0, 1, 1, 2, 2]))
+    )
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".glb", ".ply"])
+def test_generated_files_are_coloured_by_their_written_islands(tmp_path, suffix):
+    from sato_jax.render import _load
+
+    mesh = _load(_generated_box(tmp_path / f"gen{suffix}"))
+    assert mesh.face_island is not None and mesh.island_source == "ids"
+    colours = island_colors(mesh.face_island, mesh.num_faces)
+    assert len(np.unique(colours, axis=0)) == 3
+
+
+def test_uv_flag_puts_checker_and_uv_layout_beside_each_mesh(tmp_path):
+    gen, artist = _generated_box(tmp_path / "gen.glb"), write_box(tmp_path / "artist.obj")
+    out = tmp_path / "uv.png"
+    assert main([str(gen), str(artist), "--uv", "--views", "iso", "--panel", "100", "--out", str(out)]) == 0
+    pixels = _pixels(out)
+    assert pixels.shape == (200, 300, 3)  # one row per mesh: iso, checker, uv layout
+    drawn = np.any(pixels != 255, axis=2)
+    for r in range(2):
+        for c in range(3):
+            assert drawn[r * 100 + 10 : r * 100 + 90, c * 100 + 10 : c * 100 + 90].mean() > 0.02, (r, c)
+
+
+def test_checker_triangles_follow_the_uvs():
+    from sato_jax.eval.pictures import checker_triangles, mesh_uvs
+
+    # One unit quad with UVs spanning [0, 1]^2: a 2 x 2 checkerboard splits it in halves.
+    mesh = Mesh(
+        np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float),
+        np.array([[0, 1, 2, 3]]),
+        np.array([0]),
+        uvs=np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float),
+        faces_uv=np.array([[0, 1, 2, 3]]),
+    )
+    uvs, _ = mesh_uvs(mesh)
+    assert np.array_equal(uvs, mesh.uvs)  # the mesh's own UVs are used when present
+    corners, checker, face = checker_triangles(mesh, cells=2)
+    assert len(corners) == len(checker) == len(face) and (face == 0).all()
+    centre = corners.mean(axis=1)[:, :2]
+    want = (np.floor(centre * 2).sum(axis=1) % 2).astype(int)
+    assert np.array_equal(checker, want) and 0.3 < checker.mean() < 0.7

@@ -1,5 +1,7 @@
-"""Headless pictures (matplotlib Agg): meshes as shaded wireframes coloured by UV island, laid out
-as a grid (one column per mesh, one row per view), and training-loss curves from metrics.jsonl.
+"""Headless pictures (matplotlib Agg): meshes as shaded wireframes coloured by UV island (from any
+source `load_mesh` reads: written island ids, UV connectivity), checkerboard-textured views and 2-D
+UV layouts, laid out as a grid (one column per mesh and one row per view, or one row per mesh), and
+training-loss curves from metrics.jsonl.
 
 Quads are drawn as quads (each face is one polygon of its own corner count in a Poly3DCollection).
 """
@@ -7,6 +9,7 @@ Quads are drawn as quads (each face is one polygon of its own corner count in a 
 from __future__ import annotations
 
 import colorsys
+import dataclasses
 import json
 import pathlib
 from collections.abc import Sequence
@@ -19,7 +22,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
-from sato_jax.mesh import Mesh  # noqa: E402
+from sato_jax.mesh import Mesh, triangulate_faces  # noqa: E402
+from sato_jax.mesh.io import mesh_uv_layout  # noqa: E402
+from sato_jax.mesh.uv import parameterize  # noqa: E402
 
 # (elevation, azimuth) in degrees; z is up (SPEC §2.1), the front looks along +y.
 VIEWS = {
@@ -30,6 +35,8 @@ VIEWS = {
     "iso": (25.0, -60.0),
 }
 DEFAULT_VIEWS = ("front", "side", "iso")
+PANELS = (*VIEWS, "checker", "uv")  # what mesh_grid draws: the 3-D views, a checker view, the UV layout
+CHECKER_CELLS = 24  # checkerboard squares along u and v of the [0, 1]^2 atlas
 BACKGROUND = (1.0, 1.0, 1.0)
 DPI = 100
 
@@ -96,19 +103,133 @@ def draw_mesh(
     ax.add_collection3d(collection)
 
 
+def mesh_uvs(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(uvs (M, 2), faces_uv (F, 4)) to draw: the mesh's own UVs when it carries them (a file
+    read with ``load_mesh(..., uvs=True)``), else its islands (or the whole mesh as one island)
+    parameterized and packed the way `write_mesh` stores them."""
+    got = mesh_uv_layout(mesh)
+    if got is None:
+        layout = parameterize(mesh.vertices, mesh.faces, None)
+        got = layout.uvs, layout.faces_uv
+    return got
+
+
+def draw_uv_layout(ax, mesh: Mesh, title: str | None = None) -> None:
+    """The 2-D UV charts of `mesh` in [0, 1]^2 (see `mesh_uvs`), faces in island colours."""
+    from matplotlib.collections import PolyCollection
+
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.02, 1.02), ax.set_ylim(-0.02, 1.02)
+    ax.set_axis_off()  # the unit square is drawn instead
+    if title:
+        ax.set_title(title, fontsize=9)
+    if mesh.num_faces == 0:
+        ax.text(0.5, 0.5, "empty mesh", ha="center", color="red")
+        return
+    uvs, faces_uv = mesh_uvs(mesh)
+    polygons = [uvs[row[row >= 0]] for row in faces_uv]
+    width = float(np.clip(0.3 * np.sqrt(3000.0 / len(polygons)), 0.05, 0.3))
+    ax.add_collection(
+        PolyCollection(
+            polygons,
+            facecolors=island_colors(mesh.face_island, mesh.num_faces),
+            edgecolors=(0.1, 0.1, 0.12),
+            linewidths=width,
+        )
+    )
+    ax.add_patch(plt.Rectangle((0, 0), 1, 1, fill=False, edgecolor=(0.5, 0.5, 0.5), linewidth=0.8))
+
+
+def checker_triangles(
+    mesh: Mesh, cells: int = CHECKER_CELLS, max_triangles: int = 40_000
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mesh cut into small triangles, each coloured by a checkerboard of `cells` x `cells`
+    squares over its UVs → ((K, 3, 3) corners, (K,) int 0/1 checker value, (K,) source face). Each triangle is split
+    on an n x n barycentric grid (n as large as `max_triangles` allows, at most 6), so squares show
+    through faces larger than a square."""
+    uvs, faces_uv = mesh_uvs(mesh)
+    triangles, source = triangulate_faces(mesh.faces)
+    tri_uv = triangulate_faces(faces_uv)[0]
+    p, q = np.asarray(mesh.vertices, np.float64)[triangles], uvs[tri_uv]
+    n = int(np.clip(np.sqrt(max_triangles / max(len(triangles), 1)), 1, 6))
+    bary = []  # the n*n sub-triangles of the unit triangle, as barycentric corner weights
+    for i in range(n):
+        for j in range(n - i):
+            a, b, c = (i, j), (i + 1, j), (i, j + 1)
+            bary.append([a, b, c])
+            if i + j < n - 1:
+                bary.append([b, (i + 1, j + 1), c])
+    ij = np.array(bary, np.float64) / n  # (S, 3, 2)
+    weights = np.concatenate([1 - ij.sum(-1, keepdims=True), ij], axis=-1)  # (S, 3, 3)
+    corners = np.einsum("skc,tcd->tskd", weights, p).reshape(-1, 3, 3)
+    centre_uv = np.einsum("sc,tcd->tsd", weights.mean(1), q).reshape(-1, 2)
+    checker = (np.floor(centre_uv * cells).astype(np.int64).sum(axis=1) % 2).astype(np.int64)
+    return corners, checker, np.repeat(source, len(ij))
+
+
+def draw_checker(ax, mesh: Mesh, view: str = "iso", title: str | None = None) -> None:
+    """`mesh` from the named view with a checkerboard texture through its UVs (see
+    `checker_triangles`), tinted by island: even squares stay distorted as the UV map is."""
+    elev, azim = VIEWS[view]
+    _setup_3d(ax, elev, azim, title)
+    if mesh.num_faces == 0:
+        ax.text2D(0.5, 0.5, "empty mesh", transform=ax.transAxes, ha="center", color="red")
+        return
+    vertices = np.asarray(mesh.vertices, np.float64)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    scaled = dataclasses.replace(
+        mesh, vertices=(vertices - (lo + hi) / 2) / max(float(np.max(hi - lo)), 1e-300)
+    )
+    corners, checker, face = checker_triangles(scaled)
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
+    shade = 0.35 + 0.65 * np.abs(normal @ _view_direction(elev, azim))
+    tint = island_colors(mesh.face_island, mesh.num_faces)[face]
+    colors = np.where(checker[:, None] == 1, tint * 0.35, 0.25 + 0.75 * tint) * shade[:, None]
+    ax.add_collection3d(Poly3DCollection(list(corners), facecolors=colors, edgecolors="none"))
+
+
+def _setup_3d(ax, elev: float, azim: float, title: str | None) -> None:
+    ax.set_axis_off()
+    ax.view_init(elev=elev, azim=azim)
+    lim = 0.55
+    ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_zlim(-lim, lim)
+    ax.set_box_aspect((1, 1, 1), zoom=1.45)
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def _draw_panel(fig, rows: int, cols: int, index: int, mesh: Mesh, view: str, title: str) -> None:
+    if view == "uv":
+        draw_uv_layout(fig.add_subplot(rows, cols, index), mesh, title=f"{title} (UV layout)")
+    elif view == "checker":
+        draw_checker(fig.add_subplot(rows, cols, index, projection="3d"), mesh, title=f"{title} (checker)")
+    else:
+        draw_mesh(fig.add_subplot(rows, cols, index, projection="3d"), mesh, view, title=f"{title} ({view})")
+
+
 def mesh_grid(
-    meshes: Sequence[Mesh], titles: Sequence[str], views: Sequence[str] = DEFAULT_VIEWS, panel_px: int = 400
+    meshes: Sequence[Mesh],
+    titles: Sequence[str],
+    views: Sequence[str] = DEFAULT_VIEWS,
+    panel_px: int = 400,
+    row_per_mesh: bool = False,
 ) -> plt.Figure:
-    """Figure of len(views) rows x len(meshes) columns, each panel panel_px square (pixels at DPI)."""
+    """Figure of len(views) rows x len(meshes) columns (transposed with row_per_mesh: one row per
+    mesh, its views side by side), each panel panel_px square (pixels at DPI). Views are the names
+    of `VIEWS` plus "checker" (checkerboard through the UVs, iso view) and "uv" (the 2-D layout)."""
     if not meshes:
         raise ValueError("mesh_grid needs at least one mesh")
-    rows, cols = len(views), len(meshes)
+    unknown = [v for v in views if v not in PANELS]
+    if unknown:
+        raise ValueError(f"unknown view(s) {unknown}; choose from {list(PANELS)}")
+    rows, cols = (len(meshes), len(views)) if row_per_mesh else (len(views), len(meshes))
     fig = plt.figure(figsize=(cols * panel_px / DPI, rows * panel_px / DPI), dpi=DPI, facecolor=BACKGROUND)
     for r, view in enumerate(views):
         for c, (mesh, title) in enumerate(zip(meshes, titles)):
-            ax = fig.add_subplot(rows, cols, r * cols + c + 1, projection="3d")
-            draw_mesh(ax, mesh, view, title=f"{title} ({view})")
-    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.95, wspace=0, hspace=0.05)
+            index = c * cols + r + 1 if row_per_mesh else r * cols + c + 1
+            _draw_panel(fig, rows, cols, index, mesh, view, title)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.95, wspace=0.02, hspace=0.08)
     return fig
 
 
