@@ -61,7 +61,7 @@ def _lscm_connected(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return uv
 
 
-def lscm_chart(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+def lscm_chart(vertices: np.ndarray, triangles: np.ndarray, connected: bool = False) -> np.ndarray:
     """Conformally flatten one chart with libigl's LSCM.
 
     vertices: (N, 3) float; triangles: (T, 3) int, consistently wound. Degenerate triangles
@@ -69,7 +69,9 @@ def lscm_chart(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     it is singular), so each connected piece of the remaining triangles is solved on its
     own, pinned at two far-apart vertices at their 3-D distance (results at 3-D scale), and
     pieces are laid side by side along u. Vertices touching only degenerate triangles get
-    UV (0, 0). Returns (N, 2) float64 UVs.
+    UV (0, 0). Returns (N, 2) float64 UVs. connected=True promises that the triangles are
+    connected and reference every vertex: when no triangle is degenerate the piece search is
+    skipped (the common case in `parameterize`, whose charts are edge-connected).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64)
@@ -81,7 +83,10 @@ def lscm_chart(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     double_area = np.linalg.norm(
         np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
     )
-    triangles = triangles[double_area > 1e-14 * max(double_area.max(initial=0.0), 1e-300)]
+    keep = double_area > 1e-14 * max(double_area.max(initial=0.0), 1e-300)
+    if connected and keep.all():
+        return _lscm_connected(np.ascontiguousarray(vertices), np.ascontiguousarray(triangles))
+    triangles = triangles[keep]
     if len(triangles) == 0:
         return uv
     triangle_piece = face_components(triangles, "vertex")
@@ -183,7 +188,7 @@ def parameterize(vertices, faces, face_island=None) -> UVLayout:
             fixed = trimesh.Trimesh(vertices[used], local.copy(), process=False)
             trimesh.repair.fix_winding(fixed)
             local = np.asarray(fixed.faces)
-        uv = lscm_chart(vertices[used], local)
+        uv = lscm_chart(vertices[used], local, connected=True)
         # LSCM is defined up to similarity: scale to 3-D area so packed charts share a density.
         p, q = vertices[used][local], uv[local]
         area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
