@@ -48,6 +48,7 @@ def main(argv=None) -> int:
     p.add_argument("--backends", default="lscm,bpy", help="comma-separated: lscm, bpy, xatlas")
     p.add_argument("--clean", action="store_true", help="PyMeshLab clean-up before unwrapping")
     args = p.parse_args(argv)
+    have_bpy = bpy_available()  # before pymeshlab (--clean): bpy fails to load after it
     for name in args.meshes.split(","):
         path = SHARED / name
         if not path.is_file():
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
             base["clean_faces"] = report["faces"]
         base["islands"] = int(len(set(mesh.face_island.tolist())))
         for backend in args.backends.split(","):
-            if backend == "bpy" and not bpy_available():
+            if backend == "bpy" and not have_bpy:
                 emit(**base, backend=backend, skipped="bpy is not importable (pip install bpy)")
                 continue
             start = time.perf_counter()

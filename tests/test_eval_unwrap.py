@@ -150,3 +150,19 @@ def test_lscm_chart_handles_degenerate_only_vertices_and_disconnected_pieces():
     assert np.isclose(np.linalg.norm(uv[1] - uv[0]), 1.0)
     assert np.isclose(np.linalg.norm(uv[7] - uv[6]), 1.0)
     assert uv[6:, 0].min() > uv[:4, 0].max()  # pieces do not overlap
+
+
+@pytest.mark.skipif(
+    not bpy_available(),
+    reason="Blender's bpy is not importable (optional: pip install --no-deps -r requirements-blender.txt)",
+)
+def test_blender_angle_based_unwrap_keeps_islands_and_flattens_a_developable_patch():
+    mesh = _quad_grid(8, bend=2.0)
+    mesh.face_island = (np.arange(mesh.num_faces) >= mesh.num_faces // 2).astype(np.int64)
+    layout = unwrap(mesh, "bpy")
+    assert layout.backend == "bpy" and layout.num_islands == 2
+    got = unwrap_distortion(mesh, layout)
+    assert got.angle_distortion < 1.02 and got.area_distortion < 0.02 and got.flipped == 0
+    # The two islands share no UV vertex: the seam between them is cut.
+    uv_of = [set(layout.triangle_uv[layout.triangle_island == k].ravel()) for k in (0, 1)]
+    assert not uv_of[0] & uv_of[1]

@@ -12,6 +12,10 @@ per-face scalar, so UV metrics still see the islands):
 
 PyMeshLab works on triangles, so the cleaned mesh is triangulated (fan from each quad's first
 corner). `clean_mesh` reports what each step removed.
+
+Import order: pymeshlab 2025.7 bundles an Embree older than the one Blender's bpy 5.0 links, so
+``import bpy`` fails with "undefined symbol: rtcGetSceneTraversable" once pymeshlab is loaded;
+bpy first, then pymeshlab, works. `evaluate --clean` with the bpy/auto backend imports bpy first.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ import numpy as np
 
 from sato_jax.eval.distortion import METRIC_NAMES
 from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS, mesh_metrics
-from sato_jax.eval.unwrap import unwrap, unwrap_distortion, write_uv_obj
+from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion, write_uv_obj
 from sato_jax.mesh import Mesh, MeshLoadError, load_mesh
 from sato_jax.mesh.obj import obj_group_islands
 
@@ -107,6 +107,9 @@ def _load_side(path: pathlib.Path, islands: str, options: EvalOptions, record: d
             print(f"warning: {warning}", file=sys.stderr)
     if options.clean:
         from sato_jax.eval.clean import clean_mesh  # pymeshlab only when asked
+
+        if options.uv and options.uv_backend in ("bpy", "auto"):
+            bpy_available()  # bpy must load before pymeshlab (see eval/clean.py)
 
         mesh, record[f"{side}_clean"] = clean_mesh(mesh)
     return mesh

@@ -153,7 +153,7 @@ def write_obj(path, mesh: Mesh, header: str = "", uvs: bool = True) -> None:
         lines += [f"vt {u:.6f} {v:.6f}" for u, v in layout[0]]
     current = None
     for f in range(mesh.num_faces):
-        if islands[f] != current:
+        if islands[f] != current and mesh.face_island is not None:  # no groups without islands
             current = islands[f]
             lines.append(f"g island_{int(current)}")
         corners = mesh.faces[f]
