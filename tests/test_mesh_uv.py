@@ -223,3 +223,21 @@ def test_decoded_shared_mesh_round_trips_its_islands(path, ext, tmp_path):
     back = load_mesh(write_mesh(tmp_path / f"out.{ext}", mesh))
     want = mesh.face_island if ext == "obj" else np.repeat(mesh.face_island, np.where(mesh.is_quad(), 2, 1))
     assert back.island_source == "ids" and same_partition(back.face_island, want)
+
+
+def test_a_chart_whose_parts_meet_only_at_a_vertex_after_dropping_zero_area_faces_still_unwraps():
+    # A = (0, 1, 2) and B = (2, 3, 4) are edge-connected only through C = (1, 2, 3), which has
+    # zero area (1, 2, 3 collinear): once C is dropped they meet at vertex 2 alone. The pins (the
+    # x extremes 0 and 1) both lie in A, so B keeps its freedom and libigl's system is singular.
+    import igl
+
+    v = np.array([[0, 0, 0], [4, 0, 0], [2, 1, 0], [1, 1.5, 0], [2, 2.5, 0.3]], float)
+    faces = np.array([[0, 1, 2, -1], [1, 3, 2, -1], [2, 3, 4, -1]])
+    with pytest.raises(RuntimeError):
+        igl.lscm(v, np.array([[0, 1, 2], [2, 3, 4]]), np.array([0, 1]), np.array([[0.0, 0], [4, 0]]))
+    layout = parameterize(v, faces, np.zeros(3, np.int64))
+    assert layout.num_charts == 1 and np.isfinite(layout.uvs).all()
+    uv = layout.uvs[layout.faces_uv[:, :3]]
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    assert area[0] > 0 and area[2] > 0  # both real triangles keep a non-degenerate UV triangle

@@ -46,18 +46,54 @@ def _pins(vertices: np.ndarray) -> tuple[int, int]:
     return int(np.argmin(vertices[:, axis])), int(np.argmax(vertices[:, axis]))
 
 
-def _lscm_connected(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """igl.lscm on one connected, fully referenced, non-degenerate chart → (N, 2) UVs."""
+def planar_projection(vertices: np.ndarray) -> np.ndarray:
+    """(N, 3) → (N, 2): coordinates in the best-fit plane (the two main principal axes)."""
+    centred = np.asarray(vertices, np.float64) - np.mean(vertices, axis=0)
+    _, _, axes = np.linalg.svd(centred, full_matrices=False)
+    return centred @ axes[:2].T
+
+
+def _igl_lscm(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray | None:
+    """igl.lscm pinned at two far-apart vertices (at their 3-D distance) → (N, 2), or None when
+    libigl's solve fails or is not finite."""
     import igl
 
     pin_a, pin_b = _pins(vertices)
     if pin_a == pin_b:
         return np.zeros((len(vertices), 2))
     pinned_val = np.array([[0.0, 0.0], [np.linalg.norm(vertices[pin_b] - vertices[pin_a]), 0.0]])
-    uv, _ = igl.lscm(vertices, triangles, np.array([pin_a, pin_b], dtype=np.int64), pinned_val)
+    try:
+        uv, _ = igl.lscm(vertices, triangles, np.array([pin_a, pin_b], dtype=np.int64), pinned_val)
+    except RuntimeError:  # "igl::lscm failed": a singular system
+        return None
     uv = np.asarray(uv, dtype=np.float64)
-    if uv.shape != (len(vertices), 2) or not np.all(np.isfinite(uv)):
-        raise ValueError(f"LSCM system of a {len(triangles)}-triangle chart is singular")
+    return uv if uv.shape == (len(vertices), 2) and np.all(np.isfinite(uv)) else None
+
+
+def _lscm_connected(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """LSCM of one vertex-connected, fully referenced, non-degenerate chart → (N, 2) UVs.
+
+    The system is singular when parts of the chart meet only at a vertex (a bowtie: each part
+    keeps its own similarity freedom), e.g. after zero-area triangles were dropped. Then each
+    edge-connected part is solved on its own and laid beside the previous one along u (a shared
+    vertex keeps the UV of the last part); a part libigl still cannot solve is projected onto its
+    best-fit plane, so a layout always exists."""
+    uv = _igl_lscm(vertices, triangles)
+    if uv is not None:
+        return uv
+    part = face_components(triangles, "edge")
+    if part.max() == 0:
+        return planar_projection(vertices)
+    uv = np.zeros((len(vertices), 2))
+    u_offset = 0.0
+    for k in range(int(part.max()) + 1):
+        used, local = np.unique(triangles[part == k], return_inverse=True)
+        sub = np.ascontiguousarray(vertices[used])
+        got = _igl_lscm(sub, np.ascontiguousarray(local.reshape(-1, 3)))
+        got = planar_projection(sub) if got is None else got
+        got = got - got.min(axis=0) + np.array([u_offset, 0.0])
+        u_offset = float(got[:, 0].max()) * 1.05 + 1e-9
+        uv[used] = got
     return uv
 
 
