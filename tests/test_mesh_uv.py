@@ -16,7 +16,11 @@ from sato_jax.mesh.topology import uv_islands
 from sato_jax.mesh.triangulate import triangulate_faces
 from sato_jax.mesh.uv import island_pieces, parameterize, weld_positions
 
-UV_MESHES = [p for p in shared_mesh_paths() if p.stem not in ("pizza",) and read_obj(p).any_vt]
+UV_MESHES = [
+    pytest.param(p, marks=pytest.mark.slow) if p.stem == "pizza" else p  # 4,740 islands: ~1 min
+    for p in shared_mesh_paths()
+    if read_obj(p).any_vt
+]
 needs_meshes = pytest.mark.skipif(not UV_MESHES, reason=f"no shared meshes with UVs at {SHARED_MESHES}")
 
 
@@ -76,7 +80,7 @@ def obj_islands_by_uv_value(path) -> np.ndarray:
 
 
 @needs_meshes
-@pytest.mark.parametrize("path", UV_MESHES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", UV_MESHES, ids=lambda p: getattr(p, "stem", str(p)))
 def test_obj_exported_to_glb_keeps_the_obj_islands_face_for_face(path, tmp_path):
     obj_mesh = load_mesh(path)
     got = load_mesh(glb_like_trimesh(path, tmp_path / f"{path.stem}.glb"))
@@ -93,7 +97,7 @@ def test_obj_exported_to_glb_keeps_the_obj_islands_face_for_face(path, tmp_path)
 
 
 @needs_meshes
-@pytest.mark.parametrize("path", UV_MESHES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", UV_MESHES, ids=lambda p: getattr(p, "stem", str(p)))
 def test_obj_loaded_and_exported_by_trimesh_gives_the_same_islands(path, tmp_path):
     obj_mesh = load_mesh(path)
     glb = tmp_path / f"{path.stem}.glb"
@@ -211,7 +215,7 @@ def test_artist_obj_groups_are_not_taken_for_island_ids(tmp_path):
 
 
 @needs_meshes
-@pytest.mark.parametrize("path", UV_MESHES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", UV_MESHES, ids=lambda p: getattr(p, "stem", str(p)))
 @pytest.mark.parametrize("ext", ["obj", "glb"])
 def test_decoded_shared_mesh_round_trips_its_islands(path, ext, tmp_path):
     from sato_jax.tokenizer import decode, encode
