@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from sato_jax.eval.lscm import lscm_chart, shelf_pack
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion, write_uv_obj
 from sato_jax.mesh import Mesh
+from sato_jax.mesh.uv import lscm_chart, shelf_pack
 
 
 def _quad_grid(n: int = 5, bend: float = 0.0) -> Mesh:
@@ -138,7 +138,7 @@ def test_bad_backend_and_empty_mesh_raise_clear_errors():
 def test_lscm_chart_handles_degenerate_only_vertices_and_disconnected_pieces():
     # Vertices 4, 5 touch only a zero-area triangle and 6..8 form a separate piece: libigl's
     # solver is singular on such systems, so each piece must be solved on its own.
-    from sato_jax.eval.lscm import lscm_chart
+    from sato_jax.mesh.uv import lscm_chart
 
     vertices = np.array(
         [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 2, 0], [2, 2, 0], [5, 5, 5], [6, 5, 5], [5, 6, 5.0]]
@@ -150,3 +150,19 @@ def test_lscm_chart_handles_degenerate_only_vertices_and_disconnected_pieces():
     assert np.isclose(np.linalg.norm(uv[1] - uv[0]), 1.0)
     assert np.isclose(np.linalg.norm(uv[7] - uv[6]), 1.0)
     assert uv[6:, 0].min() > uv[:4, 0].max()  # pieces do not overlap
+
+
+@pytest.mark.skipif(
+    not bpy_available(),
+    reason="Blender's bpy is not importable (optional: pip install --no-deps -r requirements-blender.txt)",
+)
+def test_blender_angle_based_unwrap_keeps_islands_and_flattens_a_developable_patch():
+    mesh = _quad_grid(8, bend=2.0)
+    mesh.face_island = (np.arange(mesh.num_faces) >= mesh.num_faces // 2).astype(np.int64)
+    layout = unwrap(mesh, "bpy")
+    assert layout.backend == "bpy" and layout.num_islands == 2
+    got = unwrap_distortion(mesh, layout)
+    assert got.angle_distortion < 1.02 and got.area_distortion < 0.02 and got.flipped == 0
+    # The two islands share no UV vertex: the seam between them is cut.
+    uv_of = [set(layout.triangle_uv[layout.triangle_island == k].ravel()) for k in (0, 1)]
+    assert not uv_of[0] & uv_of[1]

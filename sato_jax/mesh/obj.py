@@ -35,6 +35,7 @@ class ObjData:
     missing_vt_line: line number of the first face with a corner without vt index, or None.
     skipped_faces:   how many `f` records were malformed and skipped (see `first_skip`).
     first_skip:      "line N: reason" of the first skipped face, or "" when none was skipped.
+    group_names:     name of each group id in face_group (None for faces before any `g`/`o` line).
     """
 
     vertices: np.ndarray
@@ -46,6 +47,7 @@ class ObjData:
     missing_vt_line: int | None
     skipped_faces: int = 0
     first_skip: str = ""
+    group_names: tuple[str | None, ...] = ()
 
 
 class _BadFace(ValueError):
@@ -217,6 +219,7 @@ def read_obj(path, *, uvs: bool = False) -> ObjData:
         missing_vt_line=missing_vt_line,
         skipped_faces=skipped,
         first_skip=f"line {skip_line}: {skip_reason}" if skip_reason else "",
+        group_names=tuple(group_ids),
     )
 
 
@@ -288,3 +291,23 @@ def obj_group_islands(path, num_faces: int | None = None) -> np.ndarray:
     if num_faces is not None and len(groups) != num_faces:
         raise MeshLoadError(path, f"found {len(groups)} faces for groups but the mesh has {num_faces}")
     return groups
+
+
+ISLAND_GROUP_PREFIX = "island_"
+
+
+def island_ids_from_groups(obj: ObjData) -> np.ndarray | None:
+    """(F,) int64 island ids when every face lies in a group named ``island_<K>`` (what
+    `sato_jax.mesh.io.write_obj` writes), K taken as the id; None otherwise (artist groups such as
+    body/eyes are not islands)."""
+    ids = []
+    for name in obj.group_names:
+        if name is None or not name.startswith(ISLAND_GROUP_PREFIX):
+            return None
+        tail = name[len(ISLAND_GROUP_PREFIX) :]
+        if not tail.isdigit():
+            return None
+        ids.append(int(tail))
+    if len(obj.face_group) == 0 or not ids:
+        return None
+    return np.asarray(ids, np.int64)[obj.face_group]
