@@ -218,10 +218,22 @@ def test_a_mesh_without_islands_is_one_island_with_a_warning_never_silently(tmp_
     assert record["pred_island_source"] == "one" and record["uv_islands"] == 1
     assert "one island" in record["warnings"][0] and str(plain) in record["warnings"][0]
     assert summary["warnings"] == record["warnings"] and "warning:" in captured.err
-    # Asking for explicit ids on a file without them is a failed pair naming the file.
-    record = run_json(
-        capsys, "--pred", str(plain), "--gt", str(gt), "--points", "2000", "--uv", "--pred-islands", "ids"
-    )[0]
+    # Asking for explicit ids on a file without them is a failed pair naming the file (the only
+    # pair: nothing evaluated, exit 2).
+    argv = [
+        "--pred",
+        str(plain),
+        "--gt",
+        str(gt),
+        "--points",
+        "2000",
+        "--uv",
+        "--pred-islands",
+        "ids",
+        "--json",
+    ]
+    assert main(argv) == 2
+    record = json.loads(capsys.readouterr().out.splitlines()[0])
     assert record["error"].startswith(str(plain)) and "no island ids" in record["error"]
 
 
