@@ -77,6 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    import jax
+
+    # One line from every process (stdout: stderr stays for errors), e.g. "process 1 of 2".
+    print(f"process {jax.process_index()} of {jax.process_count()}", flush=True)
 
     from sato_jax.config import ConfigError, load_config
     from sato_jax.training.checkpointing import CheckpointMismatchError, CheckpointNotFoundError

@@ -62,7 +62,7 @@ def _write_obj(path, mesh):
 # ----------------------------------------------------------------------------- contract & determinism
 def test_batches_have_the_contract_shapes_and_dtypes():
     batch = next(make_dataset(_cfg(), process_index=0, process_count=1))
-    assert set(batch) == {"inputs", "targets", "loss_mask", "points"}
+    assert set(batch) == {"inputs", "targets", "loss_mask", "points", "example_id"}
     assert batch["inputs"].shape == batch["targets"].shape == batch["loss_mask"].shape == (3, 64)
     assert batch["inputs"].dtype == batch["targets"].dtype == np.int32
     assert batch["loss_mask"].dtype == bool

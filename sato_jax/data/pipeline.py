@@ -43,7 +43,7 @@ from sato_jax.tokenizer import vocab
 
 log = logging.getLogger(__name__)
 
-BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
+BATCH_KEYS = ("inputs", "targets", "loss_mask", "points", "example_id")  # example_id: source index, -1 = padding
 _SPLIT_SALT = {"train": 0, "eval": 1}
 _SPLIT_SEED = 0x5A70  # the train/eval split ignores data.seed, so reshuffling keeps the eval set
 
@@ -138,6 +138,7 @@ def padding_example(window: int, num_points: int) -> dict[str, np.ndarray]:
         "targets": pad.copy(),
         "loss_mask": np.zeros(window, bool),
         "points": np.zeros((num_points, 6), np.float32),
+        "example_id": np.int32(-1),
     }
 
 
@@ -183,7 +184,7 @@ class ExampleFn:
         except Exception as err:  # counted, never fatal: one odd mesh must not stop training
             log.warning("data: processing %s failed: %r", self.source.name(example_id), err)
             return {"reject": "process_error"}
-        return example
+        return {**example, "example_id": np.int32(example_id)}
 
 
 class MeshBatchIterator(grain.DatasetIterator):
@@ -191,7 +192,8 @@ class MeshBatchIterator(grain.DatasetIterator):
 
     ``counts``: examples accepted / rejected by reason since the start (checkpointed with the
     state). Call ``close()`` (or use it as a context manager) to stop worker processes.
-    Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6]}.
+    Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6],
+    example_id int32 [B] (each row's source index; -1 for a padding row)}.
     """
 
     def __init__(

@@ -27,6 +27,7 @@ class TrainConfig:
     eval_every: int = 0  # 0 = never
     eval_batches: int = 2
     init_from: str | None = None  # params only (stage II from I, stage III from I/II)
+    record_example_ids: bool = False  # debug: WORKDIR/example_ids/process_<i>.jsonl, each step's source ids
 
     def validate(self):
         if self.steps < 0 or self.batch_size < 1 or self.grad_accum < 1:

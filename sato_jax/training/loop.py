@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -22,6 +23,7 @@ from jax.experimental import multihost_utils
 from sato_jax.config import Config, ConfigError, dump_config
 from sato_jax.training import checkpointing
 from sato_jax.training.device_mesh import build_device_mesh, data_parallel_size
+from sato_jax.training.example_ids import ExampleIdLog
 from sato_jax.training.metrics_log import MetricsLog, make_progress_bar
 from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
 from sato_jax.training.preemption import StopRequest
@@ -107,11 +109,13 @@ def _close_iterator(iterator) -> None:
         close()
 
 
-def _next_batch(iterator, split: str) -> dict:
+def _next_batch(iterator, split: str, record: Callable | None = None) -> dict:
     try:
         batch = next(iterator)
     except StopIteration:
         raise RuntimeError(f"the {split} data iterator ran out of batches") from None
+    if record is not None:
+        record(batch)  # sees the whole batch (example_id included) before the model's keys are picked
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
         raise KeyError(f"{split} batch lacks {missing}; it has {sorted(batch)}")
@@ -226,6 +230,9 @@ def _train_in_workdir(
         train_iter = dataset_factory(cfg, "train")
         stack.callback(_close_iterator, train_iter)  # after the manager (LIFO): async saves read it
         stack.callback(manager.close)
+        ids_log = ExampleIdLog(workdir, jax.process_index()) if cfg.train.record_example_ids else None
+        if ids_log is not None:
+            stack.callback(ids_log.close)
 
         init_state_fn = make_init_state(parts.init, optimizer, cfg.data.window, cfg.data.num_points)
         state, shardings, abstract_state = init_sharded_state(
@@ -283,7 +290,8 @@ def _train_in_workdir(
         interval_start, interval_steps, interval_losses = time.perf_counter(), 0, []
         step = start_step
         while step < total:
-            batch = global_batch(_next_batch(train_iter, "train"), data_sharding)
+            record = functools.partial(ids_log.write, step + 1) if ids_log is not None else None
+            batch = global_batch(_next_batch(train_iter, "train", record), data_sharding)
             if compiled is None:
                 t0 = time.perf_counter()
                 compiled = train_step.lower(state, batch).compile()
