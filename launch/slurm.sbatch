@@ -4,7 +4,8 @@
 #   sbatch launch/slurm.sbatch configs/stage1_tri.yaml [--set key=value ...]
 #   sbatch --nodes=32 launch/slurm.sbatch configs/stage2_uv.yaml --set train.grad_accum=1   # 256 GPUs
 #
-# Variables: VENV (a virtualenv with requirements.txt + jax[cuda12] installed; default .venv),
+# Variables: VENV (a virtualenv with requirements.txt + jax[cuda12] installed; default .venv, used if it
+#   exists, else the python of the submitting environment),
 #   WORKDIR (default runs/<config name>; must be on a filesystem all nodes share, as are
 #   its checkpoints), PORT (coordinator port on the first node, default 12355).
 # SLURM sends SIGTERM 5 minutes before the time limit (--signal): the trainer saves a checkpoint
@@ -26,9 +27,16 @@ fi
 CONFIG=$1
 shift
 cd "${SLURM_SUBMIT_DIR:-$(dirname "$0")/..}"
+# A virtualenv if there is one; else the environment the job was submitted with (sbatch --export=ALL).
+if [[ -n "${VENV:-}" && ! -f "$VENV/bin/activate" ]]; then
+  echo "VENV=$VENV has no bin/activate" >&2
+  exit 2
+fi
 VENV=${VENV:-.venv}
-# shellcheck disable=SC1091
-source "$VENV/bin/activate"
+if [[ -f "$VENV/bin/activate" ]]; then
+  # shellcheck disable=SC1091
+  source "$VENV/bin/activate"
+fi
 WORKDIR_ARG=()
 if [[ -n "${WORKDIR:-}" ]]; then WORKDIR_ARG=(--workdir "$WORKDIR"); fi
 

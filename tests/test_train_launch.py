@@ -122,3 +122,23 @@ def test_sbatch_header_asks_for_eight_gpus_per_node_and_a_sigterm_before_the_lim
     header = open(os.path.join(ROOT, "launch", "slurm.sbatch")).read()
     assert "#SBATCH --gpus-per-node=8" in header and "#SBATCH --ntasks-per-node=8" in header
     assert "#SBATCH --signal=TERM@" in header
+
+
+def test_slurm_sbatch_uses_the_submitting_environment_when_there_is_no_venv(tmp_path):
+    # Submitted from a directory without .venv (sbatch --export=ALL passes the current python on PATH).
+    bin_dir, env = _env(
+        tmp_path, SLURM_JOB_NODELIST="node1", SLURM_NTASKS="2", SLURM_JOB_NUM_NODES="1",
+        SLURM_SUBMIT_DIR=str(tmp_path),
+    )  # fmt: skip
+    env.pop("VENV", None)
+    _fake(bin_dir, "scontrol", "echo node1\n")
+    _fake(bin_dir, "srun", 'echo "srun $*" >> "$CALLS"\n')
+    cmd = ["bash", os.path.join(ROOT, "launch", "slurm.sbatch"), "configs/tiny.yaml"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert any(c.startswith("srun ") for c in _calls(tmp_path))
+    # An explicit VENV that does not exist is an error, not silently ignored.
+    proc = subprocess.run(
+        cmd, cwd=ROOT, env={**env, "VENV": str(tmp_path / "none")}, capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and "has no bin/activate" in proc.stderr
