@@ -124,6 +124,38 @@ def test_sbatch_header_asks_for_eight_gpus_per_node_and_a_sigterm_before_the_lim
     assert "#SBATCH --signal=TERM@" in header
 
 
+def test_tpu_pod_dry_run_prints_the_exact_commands_and_runs_none(tmp_path):
+    # gcloud on PATH fails loudly: a dry run must not call it (nor need cloud access).
+    bin_dir, env = _env(
+        tmp_path, TPU_NAME="sato-v5p", ZONE="us-east5-a", PROJECT="proj", CKPT_DIR="gs://b/run",
+        ACCELERATOR_TYPE="v5p-128", SPOT="1", TMPDIR="/tmp",
+    )  # fmt: skip
+    _fake(bin_dir, "gcloud", 'echo "gcloud $*" >> "$CALLS"; exit 1\n')
+    tpu = "gcloud compute tpus tpu-vm --project proj --zone us-east5-a"
+    expected = [
+        f"{tpu} describe sato-v5p",
+        "# if describe finds no TPU VM sato-v5p:",
+        f"{tpu} create sato-v5p --accelerator-type v5p-128 --version v2-alpha-tpuv5 --spot",
+        "git ls-files -z | tar --null -czf /tmp/sato_jax.XXXXXX.tgz -T -",
+        f"{tpu} scp /tmp/sato_jax.XXXXXX.tgz sato-v5p:sato_jax.tgz --worker=all",
+        f"{tpu} ssh sato-v5p --worker=all --command 'mkdir -p sato_jax && tar -xzf sato_jax.tgz -C sato_jax "
+        "&& cd sato_jax && python3 -m pip install -q -U -r requirements.txt '\\''jax[tpu]'\\'''",
+        f"{tpu} ssh sato-v5p --worker=all --command 'cd sato_jax && python3 -m sato_jax.train --config "
+        "configs/stage1_tri.yaml --distributed on --resume --no-progress --set checkpoint.dir=gs://b/run "
+        "--set train.steps=5 --set name=a\\ b'",
+    ]
+    script = os.path.join(ROOT, "launch", "tpu_pod.sh")
+    args = ["configs/stage1_tri.yaml", "--set", "train.steps=5", "--set", "name=a b"]
+    for cmd, extra in (([script, "--dry-run", *args], {}), ([script, *args], {"DRY_RUN": "1"})):
+        proc = subprocess.run(cmd, cwd=ROOT, env={**env, **extra}, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.splitlines() == expected, proc.stdout
+    assert not (tmp_path / "calls").exists(), "a dry run called gcloud"
+    # Without a dry run the same fake gcloud is called (and its failure stops the script).
+    proc = subprocess.run([script, *args], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert proc.returncode != 0 and (tmp_path / "calls").exists()
+
+
 def test_slurm_sbatch_uses_the_submitting_environment_when_there_is_no_venv(tmp_path):
     # Submitted from a directory without .venv (sbatch --export=ALL passes the current python on PATH).
     bin_dir, env = _env(
