@@ -5,8 +5,10 @@ on a TPU pod slice or on a GPU cluster, unchanged (SPEC §5). Writes to the work
 ``config.yaml`` (resolved config), ``metrics.jsonl`` (one object per logged step: step, loss,
 tokens_per_s, ...; eval records: step, eval_loss), ``tensorboard/`` and ``checkpoints/``.
 
-Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments (or the
-workdir is locked by another run, or no checkpoint restores),
+Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments (or
+data that cannot feed training — a missing data.path, no mesh in it, an empty split, every mesh
+rejected — found before the workdir is created; or the workdir is locked by another run, or no
+checkpoint restores),
 3 training diverged (NaN/Inf; the last good checkpoint is kept).
 """
 
@@ -15,6 +17,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+from sato_jax.config import add_config_arguments
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,15 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         "tensorboard/ and checkpoints/. SIGTERM/SIGINT save a checkpoint and stop; rerun with --resume. "
         "Exit status: 0 done or stopped cleanly, 2 bad config/arguments, 3 training diverged (NaN/Inf).",
     )
-    parser.add_argument("--config", required=True, help="YAML config file (e.g. configs/tiny.yaml)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config key (dotted path, value parsed as YAML), e.g. --set train.steps=20; repeatable",
-    )
+    add_config_arguments(parser, config_help="YAML config file (e.g. configs/tiny.yaml)")
     parser.add_argument("--workdir", default=None, help="output directory (default: runs/<config name>)")
     parser.add_argument(
         "--resume",
@@ -83,7 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"process {jax.process_index()} of {jax.process_count()}", flush=True)
 
     from sato_jax.config import ConfigError, load_config
-    from sato_jax.training.checkpointing import CheckpointMismatchError, CheckpointNotFoundError
+    from sato_jax.data.sources import DataError
+    from sato_jax.training.checkpointing import (
+        CheckpointMismatchError,
+        CheckpointNotFoundError,
+        CheckpointUnreadableError,
+    )
     from sato_jax.training.loop import TrainingDiverged, run_training
     from sato_jax.training.preemption import StopRequest
     from sato_jax.training.workdir_lock import WorkdirLockedError
@@ -104,7 +105,14 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 tensorboard=not args.no_tensorboard,
             )
-    except (ConfigError, CheckpointNotFoundError, CheckpointMismatchError, WorkdirLockedError) as err:
+    except (
+        ConfigError,
+        DataError,
+        CheckpointNotFoundError,
+        CheckpointMismatchError,
+        CheckpointUnreadableError,
+        WorkdirLockedError,
+    ) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except TrainingDiverged as err:

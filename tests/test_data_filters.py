@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import shared_mesh_paths
+from conftest import MISSING_MESHES, shared_mesh_paths
 
 from sato_jax.data.config import FilterConfig
 from sato_jax.data.filters import (
@@ -12,8 +12,8 @@ from sato_jax.data.filters import (
     merge_duplicate_vertices,
     non_manifold_edge_count,
 )
-from sato_jax.data.mesh import Mesh
 from sato_jax.data.procedural import generate
+from sato_jax.mesh import Mesh
 
 RELAXED = FilterConfig(
     min_faces=1, max_faces=10**6, max_vertex_face_ratio=10.0, min_islands=1, max_islands=10**6
@@ -113,9 +113,9 @@ def test_every_reason_is_declared():
     )
 
 
-@pytest.mark.skipif(not shared_mesh_paths(), reason="real test meshes (../shared/meshes) not present")
+@pytest.mark.skipif(not shared_mesh_paths(), reason=MISSING_MESHES)
 def test_real_meshes_get_the_expected_verdicts(shared_meshes_dir):
-    from sato_jax.data import load_mesh
+    from sato_jax.mesh import load_mesh
 
     paper = FilterConfig()
     lantern = load_mesh(shared_meshes_dir / "kenney_lanternDouble.obj")  # 36 non-manifold edges

@@ -7,11 +7,10 @@ import re
 import numpy as np
 import pytest
 import trimesh
-from conftest import shared_mesh_paths
+from conftest import shared_mesh_params
 from tokenizer_meshes import QUAD_OBJ
 
-from sato_jax.data import Mesh, MeshLoadError, load_mesh
-from sato_jax.data.mesh_io import uv_islands
+from sato_jax.mesh import Mesh, MeshLoadError, load_mesh, uv_islands
 
 
 def _write(tmp_path, text, name="m.obj"):
@@ -120,7 +119,7 @@ MANIFEST_ISLANDS = {
 }
 
 
-@pytest.mark.parametrize("path", shared_mesh_paths(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", shared_mesh_params(), ids=lambda p: getattr(p, "name", "none"))
 def test_shared_meshes_load_with_manifest_face_and_island_counts(path):
     mesh = load_mesh(path)
     text = path.read_text(errors="replace")

@@ -28,7 +28,7 @@ from sato_jax.training.metrics_log import MetricsLog, make_progress_bar
 from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
 from sato_jax.training.preemption import StopRequest
 from sato_jax.training.sharding import batch_sharding, global_batch, init_sharded_state, replicated
-from sato_jax.training.train_step import make_eval_step, make_init_state, make_train_step
+from sato_jax.training.train_step import jit_train_step, make_eval_step, make_init_state
 from sato_jax.training.workdir_lock import WorkdirLock
 
 BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
@@ -85,7 +85,7 @@ class TrainSummary:
     last_checkpoint: int | None
 
 
-def _check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
+def check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
     global_bs, accum = cfg.train.batch_size, cfg.train.grad_accum
     dp = data_parallel_size(mesh)
     if global_bs % (dp * accum):
@@ -109,7 +109,7 @@ def _close_iterator(iterator) -> None:
         close()
 
 
-def _next_batch(iterator, split: str, record: Callable | None = None) -> dict:
+def _next_batch(iterator, split: str, record: Callable | None = None, keep_all: bool = False) -> dict:
     try:
         batch = next(iterator)
     except StopIteration:
@@ -119,7 +119,7 @@ def _next_batch(iterator, split: str, record: Callable | None = None) -> dict:
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
         raise KeyError(f"{split} batch lacks {missing}; it has {sorted(batch)}")
-    return {k: batch[k] for k in BATCH_KEYS}
+    return dict(batch) if keep_all else {k: batch[k] for k in BATCH_KEYS}
 
 
 def _restore_newest_intact(manager, abstract_state: dict, train_iter, say, prefix: str) -> tuple[dict, int]:
@@ -188,22 +188,56 @@ def run_training(
     writer = jax.process_index() == 0
     stop = stop if stop is not None else StopRequest()
     mesh = build_device_mesh(cfg.mesh, devices)
-    _check_batch_layout(cfg, mesh)
+    check_batch_layout(cfg, mesh)
 
     say = _say if print_logs else (lambda line: None)
-    if writer:
-        os.makedirs(workdir, exist_ok=True)
-    # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
-    with WorkdirLock(workdir, warn=say) if writer else contextlib.nullcontext():
-        return _train_in_workdir(
-            cfg, workdir, resume, stop, progress, tensorboard, say, model_factory, dataset_factory, mesh
-        )
+    # The data resolve before anything is written: a missing data.path, an empty split or a source
+    # whose every mesh is rejected (the first batch of a fresh run) raises DataError and leaves no
+    # workdir behind. A resumed run draws its first batch after restoring the iterator.
+    with jax.set_mesh(mesh):
+        train_iter = dataset_factory(cfg, "train")
+    try:
+        first_batch = None
+        if not resume or not os.path.isdir(workdir):
+            first_batch = _next_batch(train_iter, "train", keep_all=True)
+        if writer:
+            os.makedirs(workdir, exist_ok=True)
+        # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
+        with WorkdirLock(workdir, warn=say) if writer else contextlib.nullcontext():
+            return _train_in_workdir(
+                cfg,
+                workdir,
+                resume,
+                stop,
+                progress,
+                tensorboard,
+                say,
+                model_factory,
+                dataset_factory,
+                mesh,
+                train_iter,
+                first_batch,
+            )
+    finally:
+        _close_iterator(train_iter)  # after the manager closed (its async saves read the iterator)
 
 
 def _train_in_workdir(
-    cfg, workdir, resume, stop, progress, tensorboard, say, model_factory, dataset_factory, mesh
+    cfg,
+    workdir,
+    resume,
+    stop,
+    progress,
+    tensorboard,
+    say,
+    model_factory,
+    dataset_factory,
+    mesh,
+    train_iter,
+    first_batch,
 ) -> TrainSummary:
-    """The body of :func:`run_training`, run while the workdir lock is held."""
+    """The body of :func:`run_training`, run while the workdir lock is held; ``first_batch``: the
+    train batch already drawn (on a fresh run), used as step 1's."""
     writer = jax.process_index() == 0
     checkpoint_dir = cfg.checkpoint.dir or os.path.join(workdir, "checkpoints")
     manager = checkpointing.make_checkpoint_manager(checkpoint_dir, cfg.checkpoint)
@@ -227,8 +261,6 @@ def _train_in_workdir(
     with contextlib.ExitStack() as stack:
         stack.enter_context(jax.set_mesh(mesh))
         stack.enter_context(parts.context())
-        train_iter = dataset_factory(cfg, "train")
-        stack.callback(_close_iterator, train_iter)  # after the manager (LIFO): async saves read it
         stack.callback(manager.close)
         ids_log = ExampleIdLog(workdir, jax.process_index()) if cfg.train.record_example_ids else None
         if ids_log is not None:
@@ -242,6 +274,7 @@ def _train_in_workdir(
         if resume and latest is not None:
             del state  # free the fresh init before restoring into the same shardings
             state, start_step = _restore_newest_intact(manager, abstract_state, train_iter, say, prefix)
+            first_batch = None  # drawn before the restore: the restored iterator position replaces it
             say(f"{prefix}resumed from {manager.directory} at step {start_step}")
         elif resume:
             say(f"{prefix}--resume: no checkpoint in {manager.directory} yet, starting at step 0")
@@ -253,16 +286,15 @@ def _train_in_workdir(
             try:
                 source = str(checkpointing.params_state_dir(cfg.train.init_from).parent)
                 state["params"] = checkpointing.load_params(source, abstract_state["params"])
-            except (checkpointing.CheckpointNotFoundError, checkpointing.CheckpointMismatchError) as err:
+            except (
+                checkpointing.CheckpointNotFoundError,
+                checkpointing.CheckpointMismatchError,
+                checkpointing.CheckpointUnreadableError,
+            ) as err:
                 raise type(err)(f"train.init_from: {err}") from None
             say(f"{prefix}initialized params from {source} (train.init_from: {cfg.train.init_from})")
 
-        train_step = jax.jit(
-            make_train_step(parts.apply, optimizer, schedule, cfg.train.grad_accum, mesh),
-            in_shardings=(shardings, data_sharding),
-            out_shardings=(shardings, rep),
-            donate_argnums=(0,),
-        )
+        train_step = jit_train_step(parts.apply, optimizer, schedule, cfg.train.grad_accum, mesh, shardings)
         eval_step = jax.jit(
             make_eval_step(parts.apply), in_shardings=(shardings["params"], data_sharding), out_shardings=rep
         )
@@ -291,7 +323,11 @@ def _train_in_workdir(
         step = start_step
         while step < total:
             record = functools.partial(ids_log.write, step + 1) if ids_log is not None else None
-            batch = global_batch(_next_batch(train_iter, "train", record), data_sharding)
+            if first_batch is not None:  # drawn whole (example_id included) before the workdir existed
+                source, first_batch = iter([first_batch]), None
+            else:
+                source = train_iter
+            batch = global_batch(_next_batch(source, "train", record), data_sharding)
             if compiled is None:
                 t0 = time.perf_counter()
                 compiled = train_step.lower(state, batch).compile()
