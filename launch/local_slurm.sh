@@ -67,13 +67,16 @@ unavailable() {
 
 # ----------------------------------------------------------------------------- Slurm binaries
 install_slurm() {
-  if [[ $(id -u) -ne 0 ]]; then unavailable "sbatch/slurmctld/slurmd not found and not root (cannot apt-get install)"; fi
+  if [[ $(id -u) -ne 0 ]]; then
+    unavailable "sbatch/slurmctld/slurmd not found and not root (cannot apt-get install)"
+  fi
   command -v apt-get >/dev/null || unavailable "sbatch/slurmctld/slurmd not found and no apt-get"
   say "installing slurm-wlm and munge with apt-get"
   # Package scripts must not start the system's slurm/munge services (they would use /etc/slurm).
   local policy=/usr/sbin/policy-rc.d made_policy=0
   if [[ ! -e $policy ]]; then
     printf '#!/bin/sh\nexit 101\n' >"$policy" && chmod +x "$policy" && made_policy=1
+    trap 'rm -f /usr/sbin/policy-rc.d' EXIT # also if apt-get is interrupted
   fi
   local ok=1
   DEBIAN_FRONTEND=noninteractive timeout 300 apt-get update -q >"$LOG_DIR/apt.log" 2>&1 || ok=0
@@ -82,7 +85,10 @@ install_slurm() {
       -o Dpkg::Options::=--force-confdef -o Dpkg::Options::=--force-confold \
       slurm-wlm munge >>"$LOG_DIR/apt.log" 2>&1 || ok=0
   fi
-  ((made_policy)) && rm -f "$policy"
+  if ((made_policy)); then
+    rm -f "$policy"
+    trap - EXIT
+  fi
   if ((!ok)); then
     tail -n 20 "$LOG_DIR/apt.log" >&2
     unavailable "apt-get install slurm-wlm munge failed (log: $LOG_DIR/apt.log)"
