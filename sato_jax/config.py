@@ -19,6 +19,7 @@ import yaml
 from sato_jax.config_schema import ConfigError, from_dict, to_dict
 from sato_jax.data.config import DataConfig
 from sato_jax.model.config import ModelConfig
+from sato_jax.sampling.config import SamplingConfig
 from sato_jax.training.config import CheckpointConfig, MeshConfig, TrainConfig
 
 __all__ = ["Config", "ConfigError", "load_config", "config_from_dict", "to_dict", "dump_config"]
@@ -32,6 +33,7 @@ class Config:
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
     mesh: MeshConfig = dataclasses.field(default_factory=MeshConfig)
+    sampling: SamplingConfig = dataclasses.field(default_factory=SamplingConfig)
 
 
 def _deep_merge(base: dict, update: dict) -> dict:

@@ -49,12 +49,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--temperature",
         type=float,
-        default=0.5,
-        help="softmax temperature; 0 = greedy (default 0.5, the paper's)",
+        default=None,
+        help="softmax temperature; 0 = greedy (default: the config's sampling.temperature, 0.5 = the paper's)",
     )
-    p.add_argument("--top-k", type=int, default=0, help="keep the k most likely tokens (default 0 = off)")
     p.add_argument(
-        "--top-p", type=float, default=1.0, help="nucleus sampling mass in (0, 1] (default 1 = off)"
+        "--top-k",
+        type=int,
+        default=None,
+        help="keep the k most likely tokens (default: the config's sampling.top_k, 0 = off)",
+    )
+    p.add_argument(
+        "--top-p",
+        type=float,
+        default=None,
+        help="nucleus sampling mass in (0, 1] (default: the config's sampling.top_p, 1 = off)",
     )
     p.add_argument(
         "--seed", type=int, default=0, help="random seed of the condition points and the sampler (default 0)"
@@ -63,8 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-tokens",
         type=int,
         default=None,
-        help="tokens to generate after BOS, EOS included (default: the model's window); every "
-        "sequence ends with EOS within it",
+        help="token budget after BOS, EOS included (default: the config's sampling.max_tokens, or if 0 "
+        "the longest sequence a mesh the data filters accept can have: 1 + 9 x data.filters.max_faces "
+        "faces counted as triangles, the tokenizer's worst case of 9 tokens per triangle); sampling stops "
+        "at EOS, the grammar forces EOS only at the budget and rows that hit it are reported",
     )
     p.add_argument(
         "--uv",
@@ -80,9 +90,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--window",
-        type=int,
         default=None,
-        help="sliding attention window in each depth's tokens (default: model.window; 0 = no window)",
+        metavar="W|W0,W1,...",
+        help="sliding attention windows. Default: what each depth saw in training, ceil(model.window / "
+        "(k1...kd)) tokens at depth d. W: the same rule for a W-token outer window; 0: no window (the "
+        "cache then grows with the output); W0,W1,...: one window per depth in that depth's tokens",
+    )
+    p.add_argument(
+        "--grammar",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="mask every token the token grammar rejects (default: the config's sampling.grammar, on); "
+        "--no-grammar: the paper's discard-only decoding: any real token may be sampled (BOS and PAD "
+        "excepted) and is fed back, and the detokenizer discards the invalid ones",
     )
     p.add_argument(
         "--chunk-tokens",
@@ -107,6 +127,38 @@ def output_paths(out: str, count: int) -> list[pathlib.Path]:
     return [path.with_name(f"{path.stem}_{i}{path.suffix}") for i in range(count)]
 
 
+def parse_window(text: str | None, shortening) -> str | tuple | None:
+    """``--window`` → ``make_cache_spec``'s ``sliding_window`` ("model" when not given)."""
+    from sato_jax.sampling.cache import trained_windows
+
+    if text is None:
+        return "model"
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--window {text}: expected an integer or one integer per depth, comma-separated"
+        ) from None
+    if any(v < 0 for v in values):
+        raise ValueError(f"--window {text}: windows must be >= 0 (0 = no window)")
+    if len(values) == 1:
+        return trained_windows(shortening, values[0]) if values[0] else None
+    if len(values) != len(shortening) + 1:
+        raise ValueError(
+            f"--window {text}: the model has {len(shortening) + 1} depths, got {len(values)} windows"
+        )
+    return tuple(v or None for v in values)
+
+
+def budget_note(ended: bool, hit_budget: bool, max_tokens: int) -> str:
+    """The per-sample remark on a row whose end the token budget decided ('' otherwise)."""
+    if not hit_budget:
+        return ""
+    if not ended:
+        return f" (no EOS: hit the token budget of {max_tokens})"
+    return f" (hit the token budget of {max_tokens}: the grammar forced EOS)"
+
+
 def _fail(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return 2
@@ -121,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import ConditionInputError, load_condition_points
+    from sato_jax.sampling.config import resolve_max_tokens
     from sato_jax.sampling.sampler import Sampler
     from sato_jax.tokenizer import decode
 
@@ -131,8 +184,16 @@ def main(argv: list[str] | None = None) -> int:
     mode = args.mode or cfg.data.mode
     uv = cfg.data.uv if args.uv is None else args.uv
     num_points = args.num_points or cfg.data.num_points
-    max_tokens = args.max_tokens if args.max_tokens is not None else cfg.model.window
-    window = cfg.model.window if args.window is None else (args.window or None)
+    sampling = cfg.sampling
+    max_tokens = args.max_tokens if args.max_tokens is not None else resolve_max_tokens(sampling, cfg.data)
+    temperature = sampling.temperature if args.temperature is None else args.temperature
+    top_k = sampling.top_k if args.top_k is None else args.top_k
+    top_p = sampling.top_p if args.top_p is None else args.top_p
+    use_grammar = sampling.grammar if args.grammar is None else args.grammar
+    try:
+        window = parse_window(args.window, cfg.model.shortening)
+    except ValueError as err:
+        return _fail(str(err))
     try:
         points = load_condition_points(args.input, num_points, seed=args.seed)
     except ConditionInputError as err:
@@ -147,14 +208,15 @@ def main(argv: list[str] | None = None) -> int:
         result = Sampler(cfg.model).generate(
             params,
             batch,
-            temperature=args.temperature,
-            top_k=args.top_k,
-            top_p=args.top_p,
+            temperature=temperature,
+            top_k=top_k,
+            top_p=top_p,
             max_tokens=max_tokens,
             seed=args.seed,
             uv=uv,
             sliding_window=window,
             chunk_tokens=args.chunk_tokens,
+            use_grammar=use_grammar,
             progress=not args.no_progress,
             compiler_options={"xla_backend_optimization_level": 0} if args.fast_compile else None,
         )
@@ -174,13 +236,19 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{path}: {mesh.num_faces} faces ({mesh.num_faces - quads} tri, {quads} quad), "
             f"{mesh.num_vertices} vertices, {islands} islands, {len(tokens)} tokens"
-            f"{'' if result.ended[i] else ' (no EOS: hit --max-tokens)'}, "
+            f"{budget_note(result.ended[i], result.hit_budget[i], max_tokens)}, "
             f"{decoded.tokens_discarded} discarded"
         )
     print(
         f"generated {args.num_samples} sequence(s): {result.generated_tokens} tokens in {result.seconds:.2f} s "
         f"= {rate:.1f} tokens/s (batch {args.num_samples}; prefill + compile {result.compile_seconds:.1f} s)"
     )
+    hit = int(result.hit_budget.sum())
+    if hit:
+        print(
+            f"warning: {hit} of {args.num_samples} sequence(s) hit the token budget of {max_tokens} and may be "
+            "cut short; raise --max-tokens (or the config's sampling.max_tokens)"
+        )
     return 0
 
 

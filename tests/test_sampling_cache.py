@@ -12,7 +12,7 @@ import pytest
 
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
-from sato_jax.sampling.cache import cache_nbytes, make_cache_spec
+from sato_jax.sampling.cache import cache_nbytes, make_cache_spec, trained_windows
 from sato_jax.sampling.decoder import CachedDecoder
 from sato_jax.tokenizer import vocab
 
@@ -102,7 +102,7 @@ def test_depth3_ring_buffer_past_the_window_equals_full_forward_with_sliding_win
     # Depth 3 (stride 8) sees 6 tokens > window; the prompt (9) is longer than the window at
     # depths 0 and 1, so the prefill keeps only the newest entries of its ring.
     fns, params, tokens, points = setup_model(cfg, 2, length, seed=1)
-    spec = make_cache_spec(cfg, 2, length)  # default: the model's window at every depth
+    spec = make_cache_spec(cfg, 2, length, sliding_window=window)  # an int: that many at every depth
     assert spec.lengths == (window,) * 4
     got, cache = cached_logits(cfg, params, points, tokens, spec, prompt_len)
     windowed = full_logits(fns, params, tokens, points, window)[:, prompt_len - 1 :]
@@ -114,10 +114,11 @@ def test_depth3_ring_buffer_past_the_window_equals_full_forward_with_sliding_win
 
 def test_cache_size_is_independent_of_output_length_past_the_window():
     cfg = tiny_model([3, 3], window=64)
-    short = make_cache_spec(cfg, 2, 100)
-    long = make_cache_spec(cfg, 2, 40_000)
+    short = make_cache_spec(cfg, 2, 100, sliding_window=64)
+    long = make_cache_spec(cfg, 2, 40_000, sliding_window=64)
     assert short.lengths == (64, 34, 12)  # below the window: only the positions needed
     assert long.lengths == (64, 64, 64)
+    assert make_cache_spec(cfg, 2, 40_000).lengths == (64, 22, 8)  # default: the training windows
     assert make_cache_spec(cfg, 2, 40_000, sliding_window=None).lengths == (40_000, 13_334, 4_445)
     assert make_cache_spec(cfg, 1, 1000, sliding_window=[100, 20, 5]).lengths == (100, 20, 5)
     params = model_lib.param_shapes(cfg)
@@ -144,3 +145,50 @@ def test_bad_cache_requests_name_the_bad_value():
         dec = CachedDecoder(cfg)
         spec = make_cache_spec(cfg, 1, 4)
         dec.prefill({}, {}, jnp.zeros((1, 5), jnp.int32), spec)
+
+
+def test_default_windows_are_what_each_depth_saw_in_training():
+    # small.yaml's shape: W = 4096, k = (3, 3) → ceil(4096 / 3) = 1366, ceil(4096 / 9) = 456.
+    small = load_config("configs/small.yaml").model
+    spec = make_cache_spec(small, 1, 100_000)
+    assert spec.windows == spec.lengths == (4096, 1366, 456) == trained_windows((3, 3), 4096)
+    assert make_cache_spec(tiny_model([2, 3], window=13), 2, 50).windows == (13, 7, 3)
+    assert make_cache_spec(tiny_model([2, 3], window=13), 2, 50, sliding_window="model").windows == (13, 7, 3)
+    with pytest.raises(ValueError, match="sliding_window"):
+        make_cache_spec(small, 1, 10, sliding_window="train")
+
+
+def test_training_windows_lose_nothing_on_a_training_length_sequence():
+    # On W tokens (a training example, full causal) the per-depth windows ceil(W / P_d) give the very
+    # same logits: no real query of any depth ever attended further back. One token less at the
+    # innermost depth changes them, so these are the exact per-depth training contexts.
+    window = 13  # not a multiple of prod(k) = 6: the hourglass pads to 18 in training
+    cfg = tiny_model([2, 3], window=window)
+    fns, params, tokens, points = setup_model(cfg, 2, window, seed=2)
+    windows = trained_windows(cfg.shortening, window)
+    full = full_logits(fns, params, tokens, points)
+    assert max_real_diff(full_logits(fns, params, tokens, points, windows), full) < 1e-6
+    smaller = windows[:-1] + (windows[-1] - 1,)
+    assert max_real_diff(full_logits(fns, params, tokens, points, smaller), full) > 1e-4
+
+
+def test_cached_sampler_matches_the_per_depth_window_forward_past_three_windows():
+    # Default spec (the training windows (16, 8, 4)), 3.5 windows of tokens through the ring buffers
+    # from a prompt longer than the depth-2 window: every cached logit equals the full forward with
+    # the same per-depth windows, also at the positions past 3 × window.
+    window, prompt_len = 16, 7
+    length = 3 * window + window // 2
+    cfg = tiny_model([2, 2], window=window)
+    fns, params, tokens, points = setup_model(cfg, 2, length, seed=3)
+    spec = make_cache_spec(cfg, 2, length)
+    assert spec.windows == spec.lengths == (16, 8, 4)
+    got, cache = cached_logits(cfg, params, points, tokens, spec, prompt_len)
+    windowed = full_logits(fns, params, tokens, points, spec.windows)[:, prompt_len - 1 :]
+    past = 3 * window - (prompt_len - 1)  # index of outer position 3 × window
+    assert got.shape[1] == length - prompt_len + 1 and got[:, past:].shape[1] == window // 2
+    assert max_real_diff(got, windowed) < ATOL
+    assert max_real_diff(got[:, past:], windowed[:, past:]) < ATOL
+    unwindowed = full_logits(fns, params, tokens, points)[:, prompt_len - 1 :]
+    assert max_real_diff(windowed[:, past:], unwindowed[:, past:]) > 1e-3  # the windows matter there
+    assert [cache["kv"][i][0]["k"].shape[1] for i in range(5)] == [16, 8, 4, 8, 16]
+    assert int(cache["position"]) == length

@@ -7,6 +7,15 @@ depth's token units; a token at depth position ``p`` lives in slot ``p % C_d``:
 * with a sliding window ``W_d``: ``C_d = min(W_d, N_d)`` — the cache never grows with the output;
 * without one: ``C_d = N_d``, ``N_d = ceil(max_positions / P_d)`` the depth's tokens ever needed.
 
+Default windows (:func:`trained_windows`): what each depth saw in training. A training window of
+``W`` outer tokens (``model.window``, full causal) holds ``ceil(W / P_d)`` tokens at depth ``d`` that
+carry real data: inner token ``j`` pools outer positions up to ``j·P_d`` and feeds back into outer
+positions ``j·P_d …``, so ``j ≤ (W − 1) / P_d``. (The hourglass pads the W tokens with PAD to a
+multiple of ``prod(k)``, so depth d runs at ``ceil(W / prod(k))·prod(k) / P_d`` tokens; the extra
+inner tokens see only padding and feed only padded, loss-masked outer positions, so no trained
+query ever looked further back than ``ceil(W / P_d) − 1`` tokens of its depth.) The window of
+depth ``d`` is therefore ``W_d = ceil(W / P_d)``: RoPE distances never exceed the trained ones.
+
 The cache pytree (a dict; every array has the batch first):
 
 * ``position`` [] int32 — outer tokens processed so far (the next token's position);
@@ -65,6 +74,17 @@ class CacheSpec(NamedTuple):
         return min(level, 2 * s - level)
 
 
+def trained_windows(shortening: Sequence[int], window: int) -> tuple[int, ...]:
+    """Per-depth windows ``ceil(window / P_d)`` of a model trained on ``window``-token windows.
+
+    Depth ``d``'s window in its own tokens (``P_d = k_1···k_d``); see the module docstring for
+    why this is exactly the context each depth saw in training.
+    """
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    return tuple(-(-int(window) // math.prod(shortening[:d])) for d in range(len(shortening) + 1))
+
+
 def make_cache_spec(
     cfg: ModelConfig,
     batch: int,
@@ -73,9 +93,12 @@ def make_cache_spec(
 ) -> CacheSpec:
     """Layout for ``batch`` rows and up to ``max_positions`` outer tokens (prompt + generated).
 
-    ``sliding_window``: ``"model"`` (default) = ``cfg.window`` tokens at every depth (each depth
-    counts its own tokens, as :func:`sato_jax.model.hourglass.window_per_depth` does for an int);
-    an int, one entry per depth, or None (no window: the cache holds every position).
+    ``sliding_window``: ``"model"`` (default) = the per-depth training windows
+    ``trained_windows(cfg.shortening, cfg.window)``, i.e. ``ceil(cfg.window / P_d)`` tokens at depth
+    ``d``; an int (that many tokens at *every* depth, each depth counting its own tokens, as
+    :func:`sato_jax.model.hourglass.window_per_depth` does for an int), one entry per depth, or None
+    (no window: the cache holds every position). The full forward with ``sliding_window=spec.windows``
+    computes what this cache does.
     """
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
@@ -83,7 +106,13 @@ def make_cache_spec(
         raise ValueError(f"max_positions must be >= 1, got {max_positions}")
     shortening = tuple(int(k) for k in cfg.shortening)
     num_depths = len(shortening) + 1
-    window = cfg.window if sliding_window == "model" else sliding_window
+    if isinstance(sliding_window, str):
+        if sliding_window != "model":
+            raise ValueError(
+                f"sliding_window must be 'model', an int, a sequence or None, got {sliding_window!r}"
+            )
+        sliding_window = trained_windows(shortening, cfg.window)
+    window = sliding_window
     windows = window_per_depth(window, num_depths)
     lengths = []
     for d, w in enumerate(windows):

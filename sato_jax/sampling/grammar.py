@@ -94,15 +94,8 @@ def _tokens_to_eos_after_vertex(completed: jax.Array) -> jax.Array:
     return jnp.maximum(MIN_STRIP - completed, 0) + 1
 
 
-def allowed_tokens(state: GrammarState, remaining: jax.Array, vocab_size: int, *, uv: bool) -> jax.Array:
-    """[B, vocab_size] bool: the tokens each row may emit next.
-
-    remaining [B] int32: tokens the row may still emit, this one included (its budget).
-    A row with ``need(state) <= remaining`` always has at least one allowed token.
-    """
-    cls = jnp.asarray(token_classes(vocab_size))  # [V]
-    ids = jnp.arange(vocab_size, dtype=jnp.int32)
-    code = ids - jnp.asarray(_class_offsets())[cls]  # [V]
+def _allowed_classes(state: GrammarState, remaining: jax.Array, uv: bool) -> jax.Array:
+    """[B, NUM_CLASSES] bool: the token classes each row may emit next with ``remaining`` tokens."""
     phase, sl = state.phase, state.strip_len
     left = remaining - 1  # tokens left after this one
     boundary = phase == PHASE_BOUNDARY
@@ -110,7 +103,7 @@ def allowed_tokens(state: GrammarState, remaining: jax.Array, vocab_size: int, *
     cont = boundary & (sl > 0)
     after_vertex = _tokens_to_eos_after_vertex(sl + 1)  # once the vertex in progress completes
     new_strip = (start | (cont & (sl >= MIN_STRIP))) & (2 + _tokens_to_eos_after_vertex(1) <= left)
-    per_class = jnp.stack(
+    return jnp.stack(
         [
             cont & (2 + after_vertex <= left),  # C1geo
             new_strip & ~(start & uv),  # C1t (UV mode starts with an island)
@@ -123,7 +116,29 @@ def allowed_tokens(state: GrammarState, remaining: jax.Array, vocab_size: int, *
             jnp.zeros_like(cont),  # padded ids
         ],
         axis=1,
-    )  # [B, NUM_CLASSES]
+    )
+
+
+def budget_binds(state: GrammarState, remaining: jax.Array, *, uv: bool) -> jax.Array:
+    """[B] bool: the budget (``remaining`` tokens, this one included) removes a token class the
+    grammar would otherwise allow — the row is being wound up to end with EOS in time."""
+    unlimited = jnp.full_like(remaining, jnp.iinfo(jnp.int32).max // 2)
+    free = _allowed_classes(state, unlimited, uv)
+    return (free & ~_allowed_classes(state, remaining, uv)).any(axis=1)
+
+
+def allowed_tokens(state: GrammarState, remaining: jax.Array, vocab_size: int, *, uv: bool) -> jax.Array:
+    """[B, vocab_size] bool: the tokens each row may emit next.
+
+    remaining [B] int32: tokens the row may still emit, this one included (its budget).
+    A row with ``need(state) <= remaining`` always has at least one allowed token.
+    """
+    cls = jnp.asarray(token_classes(vocab_size))  # [V]
+    ids = jnp.arange(vocab_size, dtype=jnp.int32)
+    code = ids - jnp.asarray(_class_offsets())[cls]  # [V]
+    sl = state.strip_len
+    cont = (state.phase == PHASE_BOUNDARY) & (sl > 0)
+    per_class = _allowed_classes(state, remaining, uv)  # [B, NUM_CLASSES]
     ok = per_class[:, cls]  # [B, V]
     # Prefix sharing is canonical: a C1geo / boundary C2 must change the code it re-emits.
     ok &= ~((cls == C1GEO)[None] & (code[None] == state.c1[:, None]))

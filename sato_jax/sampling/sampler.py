@@ -27,10 +27,9 @@ import tqdm
 from sato_jax.model.config import ModelConfig
 from sato_jax.sampling import grammar as grammar_lib
 from sato_jax.sampling.cache import CacheSpec, make_cache_spec
+from sato_jax.sampling.config import DEFAULT_TEMPERATURE
 from sato_jax.sampling.decoder import CachedDecoder
 from sato_jax.tokenizer import vocab
-
-DEFAULT_TEMPERATURE = 0.5  # paper Sec. 5
 
 
 class SamplingParams(NamedTuple):
@@ -138,13 +137,15 @@ def sample_tokens(
 
 class LoopState(NamedTuple):
     """The sampler's carry: cache, logits [B, V] predicting the token at ``cache["position"]``,
-    grammar state, done [B] bool, generated [] int32 (tokens emitted per row since the prompt)."""
+    grammar state, done [B] bool, generated [] int32 (tokens emitted per row since the prompt),
+    budget_bound [B] bool (the budget restricted one of the row's tokens, :func:`grammar.budget_binds`)."""
 
     cache: dict
     logits: jax.Array
     grammar: grammar_lib.GrammarState
     done: jax.Array
     generated: jax.Array
+    budget_bound: jax.Array
 
 
 class Generation(NamedTuple):
@@ -152,7 +153,11 @@ class Generation(NamedTuple):
 
     tokens [B, L0 + n] int32: prompt, sampled tokens (EOS included), then PAD; lengths [B]: tokens
     up to and including EOS (or all); ended [B] bool: the row emitted EOS; steps: decode steps run;
-    seconds: wall time of the decode loop; compile_seconds: prefill + compilation; prompt_len: L0.
+    seconds: wall time of the decode loop; compile_seconds: prefill + compilation; prompt_len: L0;
+    chunk_times: (tokens, seconds) per jitted run; hit_budget [B] bool: the row's end was set by
+    its ``max_tokens`` — it has no EOS (discard-only decoding, or the loop ran out), or the grammar
+    had to wind it up (a token class removed so that EOS fits the budget, then the forced EOS): the
+    mesh is probably cut short. ``max_tokens`` [B]: the budgets.
     """
 
     tokens: np.ndarray
@@ -163,6 +168,8 @@ class Generation(NamedTuple):
     compile_seconds: float
     prompt_len: int
     chunk_times: tuple = ()  # (tokens, seconds) per jitted run, in order
+    hit_budget: np.ndarray | None = None
+    max_tokens: np.ndarray | None = None
 
     @property
     def generated_tokens(self) -> int:
@@ -198,14 +205,17 @@ class Sampler:
         cache = self.decoder.start(params, points, spec)
         logits, cache = self.decoder.prefill(params, cache, prompt, spec)
         done = jnp.zeros((spec.batch,), bool)
-        return LoopState(cache, logits, grammar, done, jnp.zeros((), jnp.int32))
+        return LoopState(cache, logits, grammar, done, jnp.zeros((), jnp.int32), done)
 
     def _step(
         self, params, state: LoopState, keys, sp: SamplingParams, spec, phase, uv, use_filters, use_grammar
     ):
         remaining = sp.max_tokens - state.generated
+        finished = state.done | (remaining <= 0)
+        bound = state.budget_bound
         if use_grammar:
             allowed = grammar_lib.allowed_tokens(state.grammar, remaining, self.cfg.vocab_size, uv=uv)
+            bound = bound | (~finished & grammar_lib.budget_binds(state.grammar, remaining, uv=uv))
         else:
             ids = jnp.arange(self.cfg.vocab_size)
             real = (ids < vocab.VOCAB_SIZE) & (ids != vocab.BOS) & (ids != vocab.PAD)
@@ -213,11 +223,11 @@ class Sampler:
         position = state.cache["position"]
         step_keys = jax.vmap(jax.random.fold_in, (0, None))(keys, position)
         token = sample_tokens(state.logits, allowed, step_keys, sp, use_filters)
-        finished = state.done | (remaining <= 0)
         token = jnp.where(finished, vocab.PAD, token)
         done = finished | (token == vocab.EOS)
         logits, cache = self.decoder.decode_step(params, state.cache, token, spec, phase)
-        new = LoopState(cache, logits, grammar_lib.advance(state.grammar, token), done, state.generated + 1)
+        grammar = grammar_lib.advance(state.grammar, token)
+        new = LoopState(cache, logits, grammar, done, state.generated + 1, bound)
         return new, token
 
     def _run_impl(
@@ -263,13 +273,16 @@ class Sampler:
         points [B, P, 6] float32 (xyz, normal; the token frame); prompt [B, L0] or [L0] ints starting
         with BOS (default: BOS only; the rest must satisfy the grammar); temperature / top_k / top_p /
         max_tokens: scalars or per-row [B]; max_tokens counts the tokens after the prompt, EOS
-        included (the grammar makes every row end with EOS within it); seed / first_row: the rows'
+        included (the grammar makes every row end with EOS within it, winding it up only in its
+        last few tokens; ``Generation.hit_budget`` flags such rows); seed / first_row: the rows'
         random streams (see the module docstring); uv: allow UV-island markers (C1uv) — the first
-        strip then opens an island; sliding_window: see :func:`make_cache_spec`; chunk_tokens:
-        tokens per jitted chunk (rounded up to a multiple of prod(k)); use_grammar=False samples any
-        real id except BOS/PAD; stop_when_done=False runs all ``max_tokens`` steps (benchmarks); compiler_options: XLA
-        options for the loop's compilation (e.g. ``{"xla_backend_optimization_level": 0}`` compiles
-        faster for short runs).
+        strip then opens an island; sliding_window: see :func:`make_cache_spec` (default: each
+        depth's training window); chunk_tokens: tokens per jitted chunk (rounded up to a multiple of
+        prod(k)); use_grammar=False is the paper's discard-only decoding: every real id except BOS
+        and PAD may be sampled, each sampled token is fed back, the row stops at EOS or its budget
+        (no EOS then) and the detokenizer discards the invalid tokens; stop_when_done=False runs
+        all ``max_tokens`` steps (benchmarks); compiler_options: XLA options for the loop's
+        compilation (e.g. ``{"xla_backend_optimization_level": 0}`` compiles faster for short runs).
         """
         points = jnp.asarray(points, jnp.float32)
         if points.ndim != 3 or points.shape[-1] != 6:
@@ -338,8 +351,18 @@ class Sampler:
         lengths = prompt_len + first_eos + 1
         valid = np.arange(out.shape[1])[None] < lengths[:, None]
         out = np.where(valid, out, vocab.PAD).astype(np.int32)
+        hit_budget = ~ended | np.asarray(state.budget_bound)
         return Generation(
-            out, lengths, ended, steps, seconds, compile_seconds, prompt_len, tuple(chunk_times)
+            out,
+            lengths,
+            ended,
+            steps,
+            seconds,
+            compile_seconds,
+            prompt_len,
+            tuple(chunk_times),
+            hit_budget,
+            np.asarray(sp.max_tokens),
         )
 
     def _compiled(self, params, state, keys, sp, options, **static):

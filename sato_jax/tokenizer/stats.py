@@ -50,6 +50,30 @@ def mesh_stats(tokens, num_faces: int) -> dict:
     return stats
 
 
+TOKENS_PER_VERTEX_MAX = 3  # (C1, C2, C3): a vertex sharing no prefix with the one before
+
+
+def max_tokens_per_face(mode: Mode, count_faces_as: str = "triangles") -> int:
+    """Worst-case tokens per face of any mesh's sequence (BOS and EOS aside), per counted face.
+
+    A strip of n vertices costs at most 3n tokens (every strip's first vertex is a full
+    ``C1t|C1uv, C2, C3``; a later one at most ``C1geo, C2, C3``; an island marker replaces C1t) and
+    gives n − 2 triangles (tri mode), or in quad mode a seed quad (4 vertices) or triangle (3) plus
+    one face per further 2 (quad) or 1 (final triangle) vertices. The worst case is every face its
+    own strip with no shared prefix: 9 tokens per triangle, 12 per quad. Per face counted as
+    ``data.filters.count_faces_as``: "triangles" (a quad counts 2) → 9 in both modes; "polygons"
+    → 12 in quad mode, 18 in tri mode (a stored quad is split into two triangles). The paper's
+    compression rate, tokens / (faces × 9), is therefore at most this / 9 (1.0 per triangle).
+    """
+    if mode not in ("tri", "quad"):
+        raise ValueError(f"mode must be 'tri' or 'quad', got {mode!r}")
+    if count_faces_as == "triangles":
+        return 3 * TOKENS_PER_VERTEX_MAX
+    if count_faces_as == "polygons":
+        return 4 * TOKENS_PER_VERTEX_MAX if mode == "quad" else 6 * TOKENS_PER_VERTEX_MAX
+    raise ValueError(f"count_faces_as must be 'triangles' or 'polygons', got {count_faces_as!r}")
+
+
 def canonical_faces(faces, keys) -> np.ndarray:
     """(F, 4) faces (-1 padded) over vertices with (N,) cell keys → (F, 5) int64 rows, equal exactly
     when two faces are the same cyclic sequence of cells in either orientation: the 4 sorted keys
