@@ -114,6 +114,54 @@ def test_greedy_tokens_are_the_full_forward_argmax_over_the_grammar_mask(model):
         state = grammar.advance(state, jnp.asarray(seq[:, t], jnp.int32))
 
 
+def test_hit_budget_flags_exactly_the_rows_the_budget_wound_up(model):
+    cfg, params, sampler = model
+    batch = 6
+    max_tokens = np.array([6, 9, 14, 20, 30, BUDGET])
+    out = sampler.generate(
+        params,
+        random_points(batch, 6),
+        temperature=1.0,
+        max_tokens=max_tokens,
+        seed=2,
+        chunk_tokens=12,
+        compiler_options=FAST,
+    )
+    assert out.ended.all() and out.hit_budget.dtype == bool
+    np.testing.assert_array_equal(out.max_tokens, max_tokens)
+    assert out.hit_budget[0]  # 6 tokens: the one-triangle mesh, every token forced
+    for row, length, budget, hit in zip(out.tokens, out.lengths, max_tokens, out.hit_budget):
+        state, expected = grammar.initial_state(1), False
+        for t in range(1, length):  # replay: did the budget remove a choice at any token?
+            remaining = jnp.asarray([budget - (t - 1)], jnp.int32)
+            expected |= bool(grammar.budget_binds(state, remaining, uv=False)[0])
+            state = grammar.advance(state, jnp.asarray(row[t : t + 1], jnp.int32))
+        assert hit == expected
+
+
+def test_no_grammar_is_discard_only_decoding_stopping_at_eos_or_the_budget(model):
+    cfg, params, sampler = model
+    out = sampler.generate(
+        params,
+        random_points(4, 7),
+        temperature=1.0,
+        max_tokens=BUDGET,
+        use_grammar=False,
+        seed=4,
+        chunk_tokens=12,
+        compiler_options=FAST,
+    )
+    np.testing.assert_array_equal(out.hit_budget, ~out.ended)  # no grammar: only a missing EOS
+    assert (out.lengths[~out.ended] == 1 + BUDGET).all()
+    discarded = 0
+    for row, length, ended in zip(out.tokens, out.lengths, out.ended):
+        body = row[1:length]
+        assert not np.isin(body, [vocab.BOS, vocab.PAD]).any() and (body < vocab.VOCAB_SIZE).all()
+        assert (body[:-1] != vocab.EOS).all() and (body[-1] == vocab.EOS) == ended
+        discarded += decode(row[:length], mode="tri").tokens_discarded
+    assert discarded > 0  # random parameters: the detokenizer has invalid tokens to discard
+
+
 def test_a_prompt_prefix_is_kept_and_continued(model):
     cfg, params, sampler = model
     mesh = procedural_mesh("rounded_box", 0)
