@@ -180,6 +180,41 @@ def test_help_explains_every_flag(capsys):
         "--max-tokens",
         "--uv",
         "--window",
+        "--grammar",
+        "--no-grammar",
         "--fast-compile",
     ):
         assert flag in text
+    flat = " ".join(text.split())
+    assert "ceil(model.window / (k1...kd))" in flat and "discard-only" in flat
+    assert "sampling.max_tokens" in flat and "data.filters.max_faces" in flat
+
+
+def test_window_flag_parses_to_per_depth_windows():
+    shortening = [3, 3]
+    assert generate_cli.parse_window(None, shortening) == "model"
+    assert generate_cli.parse_window("4096", shortening) == (4096, 1366, 456)
+    assert generate_cli.parse_window("0", shortening) is None
+    assert generate_cli.parse_window("100,20,0", shortening) == (100, 20, None)
+    for bad, match in (("1,2", "3 depths"), ("x", "integer"), ("-4", ">= 0")):
+        with pytest.raises(ValueError, match=match):
+            generate_cli.parse_window(bad, shortening)
+
+
+def test_budget_from_the_sampling_section_and_rows_that_hit_it_are_reported(input_mesh, tmp_path, capsys):
+    run = tmp_path / "run"
+    save_workdir(str(run), ["sampling.max_tokens=30", "sampling.temperature=1.0", "sampling.grammar=false"])
+    argv = ["--checkpoint", str(run), "--input", str(input_mesh), "--out", str(tmp_path / "g.obj")]
+    argv += ["--num-samples", "2", "--no-progress", "--fast-compile"]
+    assert generate_cli.main(argv) == 0  # no --max-tokens: the config's 30; --no-grammar from the config
+    printed = capsys.readouterr().out
+    rows = re.findall(r"g_\d\.obj: .*", printed)
+    assert len(rows) == 2
+    # A random model without the grammar (EOS drawn with p ~ 1/4864 per token): both rows run to 30.
+    assert all("31 tokens (no EOS: hit the token budget of 30)" in row for row in rows), rows
+    assert "warning: 2 of 2 sequence(s) hit the token budget of 30" in printed
+    assert generate_cli.main(argv + ["--grammar", "--max-tokens", "8"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("(hit the token budget of 8: the grammar forced EOS), 0 discarded") == 2, printed
+    assert generate_cli.main(argv + ["--window", "1,2,3"]) == 2
+    assert "--window 1,2,3: the model has 2 depths, got 3 windows" in capsys.readouterr().err
