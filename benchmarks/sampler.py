@@ -1,8 +1,9 @@
 """Sampler benchmarks: cached vs full-prefix recomputation, throughput, cache memory, bandwidth bound.
 
     python -m benchmarks.sampler [--configs tiny,small] [--lengths 1024,4096] [--batches 1,8] [--quick]
+        [--sections cached_vs_full,throughput,flat] [--runs 3]
 
-One JSON object per line on stdout:
+One strict-JSON object per line on stdout (no NaN / Infinity):
 
 * ``cached_vs_full`` (per config and length L): ``cached_tokens_per_s`` — the jitted sampler
   generating L tokens at batch 1 (grammar on, run to L); ``full_tokens_per_s`` — sampling by a full
@@ -15,7 +16,11 @@ One JSON object per line on stdout:
 * ``bandwidth_bound`` (config, batch 1): bytes a decode step must read (parameters of the levels
   that run, their caches, cross-attention K/V; averaged over the super-step), the measured copy
   bandwidth, the bound = bytes / bandwidth, the measured step time and their ratio.
-* ``sliding_window_flat``: ms per token per chunk for a run 8× longer than a small window.
+* ``sliding_window_flat`` (config, batch 1): the sampler with its default per-depth windows (what
+  each depth saw in training, ``ceil(model.window / P_d)``) run to ``3 × model.window`` tokens and
+  ``--flat-chunks`` chunks further; ms per token of each chunk wholly past ``3 × window``, per run
+  (one warm-up run of the same executable first, then ``--runs`` timed runs); ``max_over_min`` —
+  max / min over those chunks — as the median, min and max over the runs (target ≤ 1.3).
 
 Random (untrained) parameters: speed does not depend on the values. Model params are float32.
 """
@@ -23,6 +28,7 @@ Random (untrained) parameters: speed does not depend on the values. Model params
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -39,7 +45,7 @@ CONFIGS = {"tiny": "configs/tiny.yaml", "small": "configs/small.yaml"}
 
 
 def emit(**record) -> None:
-    print(json.dumps(record), flush=True)
+    print(json.dumps(record, allow_nan=False), flush=True)
 
 
 def random_params(cfg, seed=0):
@@ -96,6 +102,50 @@ def integrated_full_seconds(samples: dict[int, float], length: int) -> float:
     return float(np.interp(np.arange(1, length + 1), xs, ys).sum())
 
 
+def sliding_window_flat(name, cfg, params, points, window, args) -> None:
+    """Per-token time of the chunks past 3 × window, default per-depth windows (the record above)."""
+    cfg = dataclasses.replace(cfg, window=window)
+    sampler = Sampler(cfg)
+    spec = make_cache_spec(cfg, 1, 1 + 4 * window)
+    chunk = -(-min(256, max(window // 4, 16)) // spec.superstep) * spec.superstep
+    start = 3 * window
+    tokens = -(-start // chunk) * chunk + args.flat_chunks * chunk  # whole chunks past 3 × window
+
+    def run():
+        out = cached_run(sampler, params, points, tokens, chunk=chunk)
+        ends = np.cumsum([n for n, _ in out.chunk_times])  # tokens generated after each chunk
+        ms = [1e3 * s / n for n, s in out.chunk_times]
+        inside = [m for (n, _), end, m in zip(out.chunk_times, ends, ms) if n == chunk and end <= window]
+        return [m for (n, _), end, m in zip(out.chunk_times, ends, ms) if end - n >= start], inside, out
+
+    run()  # warm-up: the same executables, first-touch effects out of the timings
+    runs = [run() for _ in range(args.runs)]
+    per_run = [per_chunk for per_chunk, _, _ in runs]
+    ratios = [max(per_chunk) / min(per_chunk) for per_chunk in per_run]
+    inside = [m for _, chunks, _ in runs for m in chunks]
+    out = runs[0][2]
+    emit(
+        name="sliding_window_flat",
+        config=name,
+        batch=1,
+        window=window,
+        windows_per_depth=list(make_cache_spec(cfg, 1, 1 + tokens).windows),
+        tokens=tokens,
+        chunk_tokens=chunk,
+        measured_from_token=start,
+        chunks_measured=len(per_run[0]),
+        runs=args.runs,
+        ms_per_token_per_chunk=per_run,
+        ms_per_token_median=float(np.median(per_run)),
+        # context: while the output is still inside the first window (caches not yet full)
+        ms_per_token_inside_window_median=float(np.median(inside)) if inside else None,
+        max_over_min_median=float(np.median(ratios)),
+        max_over_min_min=min(ratios),
+        max_over_min_max=max(ratios),
+        compile_seconds=out.compile_seconds,
+    )
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.sampler", description=__doc__.split("\n")[0])
     p.add_argument("--configs", default="tiny,small", help="comma-separated: tiny, small (default both)")
@@ -107,7 +157,25 @@ def main(argv=None) -> int:
         "--throughput-tokens", type=int, default=512, help="tokens per throughput run (default 512)"
     )
     p.add_argument("--quick", action="store_true", help="short runs: lengths 256,512, 128 throughput tokens")
+    p.add_argument(
+        "--sections",
+        default="cached_vs_full,throughput,flat",
+        help="comma-separated subset of cached_vs_full (with cache_memory), throughput (with "
+        "bandwidth_bound), flat (sliding_window_flat); default all",
+    )
+    p.add_argument("--runs", type=int, default=3, help="timed runs of sliding_window_flat (default 3)")
+    p.add_argument("--flat-chunks", type=int, default=4, help="chunks measured past 3 x window (default 4)")
+    p.add_argument(
+        "--flat-window",
+        type=int,
+        default=0,
+        help="training window of the flat run (default 0 = the config's model.window; --quick: 128)",
+    )
     args = p.parse_args(argv)
+    sections = set(args.sections.split(","))
+    unknown = sections - {"cached_vs_full", "throughput", "flat"}
+    if unknown or args.runs < 1 or args.flat_chunks < 2:
+        p.error(f"bad --sections {sorted(unknown)} or --runs < 1 or --flat-chunks < 2")
     lengths = [256, 512] if args.quick else [int(x) for x in args.lengths.split(",")]
     batches = [int(x) for x in args.batches.split(",")]
     n_tokens = 128 if args.quick else args.throughput_tokens
@@ -122,7 +190,13 @@ def main(argv=None) -> int:
         num_points = max(cfg.encoder.num_latents, cfg.encoder.max_input_points, 1)
         param_bytes = nbytes(params)
 
-        # Memory: the cache past the window (fixed size) for batch 1.
+        if "flat" in sections:
+            flat_window = args.flat_window or (128 if args.quick else cfg.window)
+            sliding_window_flat(name, cfg, params, condition_points(cfg, 1, num_points), flat_window, args)
+        if not sections & {"cached_vs_full", "throughput"}:
+            continue
+
+        # Memory: the cache past the window (fixed size) for batch 1, default per-depth windows.
         spec = make_cache_spec(cfg, 1, 10 * cfg.window)
         point_spec = jax.ShapeDtypeStruct((1, num_points, 6), jnp.float32)
         shapes = jax.eval_shape(lambda p, x, s=spec, d=sampler.decoder: d.start(p, x, s), params, point_spec)
@@ -131,6 +205,7 @@ def main(argv=None) -> int:
             config=name,
             batch=1,
             window=cfg.window,
+            windows_per_depth=list(spec.windows),
             cache_slots_per_depth=list(spec.lengths),
             kv_cache_bytes=cache_nbytes(shapes, include_cond=False),
             cond_kv_bytes=cache_nbytes(shapes) - cache_nbytes(shapes, include_cond=False),
@@ -139,6 +214,8 @@ def main(argv=None) -> int:
 
         # Cached vs full-prefix recomputation, batch 1, same process.
         points = condition_points(cfg, 1, num_points)
+        if "cached_vs_full" not in sections:
+            lengths = []
         cond = jax.jit(fns.encode_points)(params, jnp.asarray(points))
         probe = sorted({max(length // d, 1) for length in lengths for d in (8, 4, 2, 1)})
         full_times = {t: full_forward_seconds(fns, params, cond, t) for t in probe}
@@ -161,7 +238,7 @@ def main(argv=None) -> int:
             )
 
         # Throughput and the bandwidth bound.
-        for batch in batches:
+        for batch in batches if "throughput" in sections else []:
             points_b = condition_points(cfg, batch, num_points)
             out = cached_run(sampler, params, points_b, n_tokens)
             step_s = out.seconds / out.steps
@@ -192,18 +269,6 @@ def main(argv=None) -> int:
                     ratio=step_s / bound,
                 )
 
-        # Flat per-token time past the window: a window of 128 tokens, 8 windows long.
-        window = 128
-        out = cached_run(sampler, params, points, 8 * window, chunk=window, window=window)
-        per_chunk = [1e3 * s / n for n, s in out.chunk_times[1:]]  # skip the alignment head
-        emit(
-            name="sliding_window_flat",
-            config=name,
-            window=window,
-            tokens=8 * window,
-            ms_per_token_per_chunk=per_chunk,
-            max_over_min=max(per_chunk) / min(per_chunk),
-        )
     return 0
 
 
