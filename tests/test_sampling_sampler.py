@@ -162,6 +162,36 @@ def test_no_grammar_is_discard_only_decoding_stopping_at_eos_or_the_budget(model
     assert discarded > 0  # random parameters: the detokenizer has invalid tokens to discard
 
 
+def test_greedy_generation_past_three_windows_is_the_per_depth_window_forward_argmax():
+    # window 16 → default windows (16, 6); 56 tokens after BOS run through both ring buffers 3.5 times.
+    cfg = load_config(None, TINY + ["model.window=16"]).model
+    rng = np.random.default_rng(8)
+    shapes = model_lib.param_shapes(cfg)
+    params = jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape) * 0.3, s.dtype), shapes)
+    points = random_points(1, 8)
+    budget = 56
+    out = Sampler(cfg).generate(
+        params,
+        points,
+        temperature=0.0,
+        max_tokens=budget,
+        use_grammar=False,
+        chunk_tokens=12,
+        compiler_options=FAST,
+    )
+    seq = out.tokens[:, : out.lengths[0]]
+    assert seq.shape[1] > 3 * 16  # random parameters: no early EOS at this seed
+    fns = model_lib.build(cfg)
+    run = jax.jit(lambda p, t, x: fns.apply(p, t, x, sliding_window=(16, 6)))
+    logits = run.lower(params, jnp.asarray(seq), jnp.asarray(points)).compile(FAST)(
+        params, jnp.asarray(seq), jnp.asarray(points)
+    )[0]
+    ids = np.arange(cfg.vocab_size)
+    allowed = (ids < vocab.VOCAB_SIZE) & (ids != vocab.BOS) & (ids != vocab.PAD)
+    expected = np.argmax(np.where(allowed, np.asarray(logits), -np.inf), axis=-1)[:-1]
+    np.testing.assert_array_equal(seq[0, 1:], expected)
+
+
 def test_a_prompt_prefix_is_kept_and_continued(model):
     cfg, params, sampler = model
     mesh = procedural_mesh("rounded_box", 0)
