@@ -128,3 +128,15 @@ def add_config_arguments(
         metavar="KEY=VALUE",
         help=f"override a config key (dotted path, value parsed as YAML), e.g. --set {example}; repeatable",
     )
+
+
+def load_config_for_cli(args: argparse.Namespace) -> Config | None:
+    """``load_config(args.config, args.overrides)``; on a ConfigError prints ``error: ...`` (one line,
+    stderr) and returns None, so a CLI can ``return 2``."""
+    import sys
+
+    try:
+        return load_config(args.config, args.overrides)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return None

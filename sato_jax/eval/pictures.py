@@ -80,13 +80,7 @@ def draw_mesh(
     elev, azim = VIEWS[view]
     faces = np.asarray(mesh.faces, dtype=np.int64)
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    ax.set_axis_off()
-    ax.view_init(elev=elev, azim=azim)
-    lim = 0.55
-    ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_zlim(-lim, lim)
-    ax.set_box_aspect((1, 1, 1), zoom=1.45)
-    if title:
-        ax.set_title(title, fontsize=9)
+    _setup_3d(ax, elev, azim, title)
     if len(faces) == 0 or len(vertices) == 0:
         ax.text2D(0.5, 0.5, "empty mesh", transform=ax.transAxes, ha="center", color="red")
         return

@@ -29,7 +29,7 @@ import re
 import sys
 import tempfile
 
-from sato_jax.config import ConfigError, add_config_arguments, load_config
+from sato_jax.config import ConfigError, add_config_arguments, load_config_for_cli
 
 _VALUE = re.compile(
     r"^\s*value: <\d+ (?P<name>[^ >]+) @\d+> \(size=(?P<size>\d+),offset=\d+\): (?P<shape>\S+)"
@@ -204,10 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--top", type=int, default=12, help="how many of the largest temporaries to list")
     parser.add_argument("--json", action="store_true", help="print ONE line: a JSON object")
     args = parser.parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.overrides)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
+    cfg = load_config_for_cli(args)
+    if cfg is None:
         return 2
     devices = args.devices
     if devices is None:

@@ -23,7 +23,7 @@ import sys
 
 import jax
 
-from sato_jax.config import ConfigError, add_config_arguments, load_config
+from sato_jax.config import ConfigError, add_config_arguments, load_config_for_cli
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.model import param_logical_axes, param_shapes
 from sato_jax.model.partitioning import MESH_AXES, logical_to_mesh_spec
@@ -163,10 +163,8 @@ def main(argv: list[str] | None = None) -> int:
         help="write the sharding table as JSON to FILE (e.g. to rewrite tests/golden/stage1_tri_sharding_8dev.json)",
     )
     args = parser.parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.overrides)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
+    cfg = load_config_for_cli(args)
+    if cfg is None:
         return 2
     if args.sharding or args.write_sharding:
         try:

@@ -37,22 +37,7 @@ ROW_KEYS = (
     "faces_dropped_duplicate",
     "null_reason",
 )
-_MEAN_KEYS = (
-    "faces",
-    "vertices",
-    "tokens",
-    "comp_rate",
-    "strips",
-    "islands",
-    "frac_c1",
-    "frac_c2",
-    "frac_c3",
-    "encode_ms",
-    "roundtrip",
-    "faces_skipped",
-    "faces_dropped_degenerate",
-    "faces_dropped_duplicate",
-)
+_MEAN_KEYS = tuple(k for k in ROW_KEYS if k not in ("path", "mode", "uv", "uv_source", "null_reason"))
 
 
 def json_line(obj: dict) -> str:

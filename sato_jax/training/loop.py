@@ -13,7 +13,7 @@ import functools
 import os
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -204,40 +204,30 @@ def run_training(
             os.makedirs(workdir, exist_ok=True)
         # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
         with WorkdirLock(workdir, warn=say) if writer else contextlib.nullcontext():
-            return _train_in_workdir(
-                cfg,
-                workdir,
-                resume,
-                stop,
-                progress,
-                tensorboard,
-                say,
-                model_factory,
-                dataset_factory,
-                mesh,
-                train_iter,
-                first_batch,
-            )
+            options = _RunOptions(resume, stop, progress, tensorboard, say, model_factory, dataset_factory)
+            return _train_in_workdir(cfg, workdir, mesh, train_iter, first_batch, options)
     finally:
         _close_iterator(train_iter)  # after the manager closed (its async saves read the iterator)
 
 
+class _RunOptions(NamedTuple):
+    """The caller's choices :func:`run_training` hands on to the locked part of the run."""
+
+    resume: bool
+    stop: StopRequest
+    progress: bool
+    tensorboard: bool
+    say: Callable[[str], None]
+    model_factory: Callable
+    dataset_factory: Callable
+
+
 def _train_in_workdir(
-    cfg,
-    workdir,
-    resume,
-    stop,
-    progress,
-    tensorboard,
-    say,
-    model_factory,
-    dataset_factory,
-    mesh,
-    train_iter,
-    first_batch,
+    cfg: Config, workdir: str, mesh, train_iter, first_batch, options: _RunOptions
 ) -> TrainSummary:
     """The body of :func:`run_training`, run while the workdir lock is held; ``first_batch``: the
     train batch already drawn (on a fresh run), used as step 1's."""
+    resume, stop, progress, tensorboard, say, model_factory, dataset_factory = options
     writer = jax.process_index() == 0
     checkpoint_dir = cfg.checkpoint.dir or os.path.join(workdir, "checkpoints")
     manager = checkpointing.make_checkpoint_manager(checkpoint_dir, cfg.checkpoint)
