@@ -11,7 +11,7 @@ model:
   window: 9216
   compute_dtype: bfloat16
   param_dtype: float32
-  remat: true
+  remat: full
   encoder:
     # Hunyuan3D ShapeVAE-style, trained from scratch: width 1024, 16 heads, GELU MLP x4.
     # 1 cross-attention block (FPS queries -> all points) + 20 self-attention blocks

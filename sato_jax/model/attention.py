@@ -17,7 +17,9 @@ cached path); further kernels belong here, behind :func:`attend`.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 from typing import Any
 
 import flax.linen as nn
@@ -31,6 +33,48 @@ from sato_jax.model.rope import rope
 Dtype = Any
 
 
+IMPLEMENTATIONS = ("auto", "dense", "blockwise", "cudnn", "splash")
+LEGACY_IMPLEMENTATIONS = {"xla": "dense"}  # names older configs / workdirs still carry
+
+
+@dataclasses.dataclass(frozen=True)
+class AttentionKernel:
+    """Which kernel the full (training / prefill) pass uses, and its block sizes (hashable).
+
+    ``impl``: "auto" | "dense" | "blockwise" | "cudnn" | "splash" (legacy "xla" = "dense");
+    ``block_q`` / ``block_kv``: the blockwise kernel's query / key block lengths.
+    """
+
+    impl: str = "auto"
+    block_q: int = 512
+    block_kv: int = 1024
+
+
+def as_kernel(implementation: AttentionKernel | str | None) -> AttentionKernel:
+    """None → dense (the layers' default outside the model config); a name → default blocks."""
+    if isinstance(implementation, AttentionKernel):
+        return implementation
+    return AttentionKernel("dense" if implementation is None else implementation)
+
+
+def resolve_impl(impl: str, dtype: Any, backend: str | None = None) -> str:
+    """The kernel "auto" / a legacy name stands for here: cuDNN on GPU for bf16/fp16 compute
+    (else blockwise), Pallas splash attention on TPU, blockwise elsewhere (CPU)."""
+    impl = LEGACY_IMPLEMENTATIONS.get(impl, impl)
+    if impl not in IMPLEMENTATIONS:
+        raise ValueError(f"unknown attention implementation {impl!r} (expected one of {IMPLEMENTATIONS})")
+    if impl != "auto":
+        return impl
+    backend = backend or jax.default_backend()
+    if backend in ("gpu", "cuda", "rocm"):
+        return (
+            "cudnn" if jnp.dtype(dtype) in (jnp.bfloat16, jnp.float16) and backend != "rocm" else "blockwise"
+        )
+    if backend == "tpu":
+        return "splash"
+    return "blockwise"
+
+
 def attend(
     q: jax.Array,
     k: jax.Array,
@@ -40,7 +84,7 @@ def attend(
     *,
     causal: bool = True,
     sliding_window: int | None = None,
-    implementation: str | None = None,
+    implementation: AttentionKernel | str | None = None,
 ) -> jax.Array:
     """Scaled dot-product attention.
 
@@ -50,13 +94,33 @@ def attend(
     and ``k_positions`` [B, S] (int32, −1 = empty slot) the mask is computed from positions:
     key visible iff 0 ≤ k_pos ≤ q_pos and q_pos − k_pos < sliding_window — the cached path.
     ``causal=False`` and no positions: full (cross / encoder) attention.
-    Position-free paths: ``implementation`` "xla" / None runs :func:`dense_attention`; "cudnn"
-    (GPU, bf16/fp16) runs ``jax.nn.dot_product_attention``'s fused kernel, which never
-    materialises the [T, S] scores.
+
+    ``implementation`` (an :class:`AttentionKernel` or its name; None = "dense"), position-free
+    paths: "dense" runs :func:`dense_attention` (materialised [T, S] scores); "blockwise"
+    :func:`blockwise_attention` (online softmax over key blocks, never more than
+    [block_q, block_kv] scores per head); "cudnn" (GPU, bf16/fp16) ``jax.nn.dot_product_attention``'s
+    fused kernel; "splash" the Pallas TPU splash kernel (interpret mode off TPU); "auto" picks
+    (:func:`resolve_impl`). The position-masked path runs the blockwise kernel for T > 1 new
+    tokens (the prefill) unless the kernel is "dense", and the materialised masked softmax for
+    one-token steps ([1, S] scores).
     """
+    kernel = as_kernel(implementation)
+    impl = resolve_impl(kernel.impl, q.dtype)
     if q_positions is None and k_positions is None:
-        if implementation in (None, "xla"):
+        if impl == "dense":
             return dense_attention(q, k, v, causal, sliding_window)
+        if impl == "blockwise":
+            return blockwise_attention(
+                q,
+                k,
+                v,
+                causal=causal,
+                sliding_window=sliding_window,
+                block_q=kernel.block_q,
+                block_kv=kernel.block_kv,
+            )
+        if impl == "splash":
+            return splash_attention(q, k, v, causal=causal, sliding_window=sliding_window)
         window = None if sliding_window is None else (int(sliding_window) - 1, 0)
         return jax.nn.dot_product_attention(
             q,
@@ -64,10 +128,21 @@ def attend(
             v,
             is_causal=causal,
             local_window_size=window if causal else None,
-            implementation=implementation,
+            implementation=impl,
         ).astype(q.dtype)
     if q_positions is None or k_positions is None:
         raise ValueError("attend: give both q_positions and k_positions, or neither")
+    if impl != "dense" and q.shape[1] > 1:
+        return blockwise_attention(
+            q,
+            k,
+            v,
+            q_positions,
+            k_positions,
+            sliding_window=sliding_window,
+            block_q=kernel.block_q,
+            block_kv=kernel.block_kv,
+        )
     mask = _visible(q_positions[:, None, :, None], k_positions[:, None, None, :], sliding_window)
     return jax.nn.dot_product_attention(q, k, v, mask=mask).astype(q.dtype)
 
@@ -145,6 +220,304 @@ def dense_attention(
     return swap(out).astype(q.dtype)
 
 
+# --- blockwise (flash-style) attention ---------------------------------------------------------
+#
+# Head-major q [B, H, Tp, Dh], k, v [B, H, Sp, Dh], lengths padded to multiples of the blocks.
+# Query block i runs an online softmax over its key blocks (a while loop: causal / banded
+# masks skip the key blocks no query of block i sees); only O and the per-row log-sum-exp are
+# saved, and the backward pass recomputes each [block_q, block_kv] score block.
+
+
+@dataclasses.dataclass(frozen=True)
+class _Blocking:
+    """Static description of one blockwise call (the custom_vjp's non-differentiable argument)."""
+
+    num_queries: int  # T before padding
+    num_keys: int  # S before padding
+    block_q: int
+    block_kv: int
+    causal: bool  # implicit positions 0..T−1 / 0..S−1 (no position arrays)
+    sliding_window: int | None
+    positional: bool  # masks from q / k position arrays (the cached prefill)
+
+    @property
+    def q_blocks(self) -> int:
+        return -(-self.num_queries // self.block_q)
+
+    @property
+    def kv_blocks(self) -> int:
+        return -(-self.num_keys // self.block_kv)
+
+    def kv_range(self, i):
+        """Key blocks [lo, hi) that query block i (traced) can see."""
+        if not self.causal or self.positional:
+            return 0, self.kv_blocks
+        last_query = jnp.minimum((i + 1) * self.block_q, self.num_queries) - 1
+        hi = jnp.minimum(last_query // self.block_kv + 1, self.kv_blocks)
+        if self.sliding_window is None:
+            return 0, hi
+        return jnp.maximum(i * self.block_q - self.sliding_window + 1, 0) // self.block_kv, hi
+
+    def mask(self, i, j, q_pos, k_pos):
+        """Visibility [B or 1, 1, block_q, block_kv] of key block j to query block i (None = all)."""
+        if self.positional:
+            qp = jax.lax.dynamic_slice_in_dim(q_pos, i * self.block_q, self.block_q, axis=1)
+            kp = jax.lax.dynamic_slice_in_dim(k_pos, j * self.block_kv, self.block_kv, axis=1)
+            return _visible(qp[:, None, :, None], kp[:, None, None, :], self.sliding_window)
+        kp = j * self.block_kv + jnp.arange(self.block_kv)
+        if self.causal:
+            qp = i * self.block_q + jnp.arange(self.block_q)
+            return _visible(qp[:, None], kp[None, :], self.sliding_window)[None, None]
+        if self.num_keys % self.block_kv:
+            return jnp.broadcast_to(kp < self.num_keys, (self.block_q, self.block_kv))[None, None]
+        return None
+
+
+def _block(x, index, size):
+    return jax.lax.dynamic_slice_in_dim(x, index * size, size, axis=2)
+
+
+def _scores(blocking, qi, kj, i, j, q_pos, k_pos):
+    """Scaled, masked float32 scores [B, H, block_q, block_kv] (masked entries −inf)."""
+    s = jnp.einsum("bhqd,bhkd->bhqk", qi, kj, preferred_element_type=jnp.float32)
+    s = s * (qi.shape[-1] ** -0.5)
+    mask = blocking.mask(i, j, q_pos, k_pos)
+    return s if mask is None else jnp.where(mask, s, -jnp.inf)
+
+
+def _blockwise_forward(blocking: _Blocking, q, k, v, q_pos, k_pos):
+    """→ out [B, H, Tp, Dh] (q's dtype), lse [B, H, Tp] float32 (+inf for rows that see no key)."""
+    bq, bkv = blocking.block_q, blocking.block_kv
+    batch, heads, _, head_dim = q.shape
+
+    def q_block(i):
+        qi = _block(q, i, bq)
+
+        def kv_step(j, carry):
+            o, m, denom = carry
+            s = _scores(blocking, qi, _block(k, j, bkv), i, j, q_pos, k_pos)
+            m_new = jnp.maximum(m, s.max(axis=-1))
+            m_safe = jnp.where(jnp.isfinite(m_new), m_new, 0.0)
+            p = jnp.exp(s - m_safe[..., None])
+            correction = jnp.exp(m - m_safe)
+            denom = denom * correction + p.sum(axis=-1)
+            pv = jnp.einsum(
+                "bhqk,bhkd->bhqd", p.astype(v.dtype), _block(v, j, bkv), preferred_element_type=jnp.float32
+            )
+            return o * correction[..., None] + pv, m_new, denom
+
+        def step(j, carry):
+            if not blocking.positional:
+                return kv_step(j, carry)
+            # Position masks (prefill): skip key blocks no query of this block sees.
+            visible = jnp.any(blocking.mask(i, j, q_pos, k_pos))
+            return jax.lax.cond(visible, kv_step, lambda j, c: c, j, carry)
+
+        init = (
+            jnp.zeros((batch, heads, bq, head_dim), jnp.float32),
+            jnp.full((batch, heads, bq), -jnp.inf, jnp.float32),
+            jnp.zeros((batch, heads, bq), jnp.float32),
+        )
+        lo, hi = blocking.kv_range(i)
+        o, m, denom = jax.lax.fori_loop(lo, hi, step, init)
+        seen = denom > 0
+        out = jnp.where(seen[..., None], o / jnp.where(seen, denom, 1.0)[..., None], 0.0)
+        lse = jnp.where(
+            seen, jnp.where(jnp.isfinite(m), m, 0.0) + jnp.log(jnp.where(seen, denom, 1.0)), jnp.inf
+        )
+        return out.astype(q.dtype), lse
+
+    out, lse = jax.lax.map(q_block, jnp.arange(blocking.q_blocks))  # [nq, B, H, bq, ...]
+    out = jnp.moveaxis(out, 0, 2).reshape(batch, heads, blocking.q_blocks * bq, head_dim)
+    lse = jnp.moveaxis(lse, 0, 2).reshape(batch, heads, blocking.q_blocks * bq)
+    return out, lse
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _blockwise_head_major(blocking, q, k, v, q_pos, k_pos):
+    return _blockwise_forward(blocking, q, k, v, q_pos, k_pos)[0]
+
+
+def _blockwise_fwd(blocking, q, k, v, q_pos, k_pos):
+    out, lse = _blockwise_forward(blocking, q, k, v, q_pos, k_pos)
+    return out, (q, k, v, q_pos, k_pos, out, lse)
+
+
+def _blockwise_bwd(blocking, residuals, d_out):
+    q, k, v, q_pos, k_pos, out, lse = residuals
+    bq, bkv = blocking.block_q, blocking.block_kv
+    scale = q.shape[-1] ** -0.5
+    # FlashAttention's identity: Σ_s dP·P = Σ_d dO·O per query row.
+    row_dot = jnp.sum(d_out.astype(jnp.float32) * out.astype(jnp.float32), axis=-1)
+
+    def q_block(i, carry):
+        d_q, d_k, d_v = carry
+        qi, d_oi = _block(q, i, bq), _block(d_out, i, bq)
+        lse_i = jax.lax.dynamic_slice_in_dim(lse, i * bq, bq, axis=2)[..., None]
+        delta_i = jax.lax.dynamic_slice_in_dim(row_dot, i * bq, bq, axis=2)[..., None]
+
+        def kv_step(j, inner):
+            d_qi, d_k, d_v = inner
+            kj, vj = _block(k, j, bkv), _block(v, j, bkv)
+            p = jnp.exp(_scores(blocking, qi, kj, i, j, q_pos, k_pos) - lse_i)  # masked → 0
+            d_vj = jnp.einsum(
+                "bhqk,bhqd->bhkd", p.astype(d_oi.dtype), d_oi, preferred_element_type=jnp.float32
+            )
+            d_p = jnp.einsum("bhqd,bhkd->bhqk", d_oi, vj, preferred_element_type=jnp.float32)
+            d_s = (p * (d_p - delta_i) * scale).astype(q.dtype)
+            d_qi = d_qi + jnp.einsum("bhqk,bhkd->bhqd", d_s, kj, preferred_element_type=jnp.float32)
+            d_kj = jnp.einsum("bhqk,bhqd->bhkd", d_s, qi, preferred_element_type=jnp.float32)
+            d_k = jax.lax.dynamic_update_slice_in_dim(d_k, _block(d_k, j, bkv) + d_kj, j * bkv, axis=2)
+            d_v = jax.lax.dynamic_update_slice_in_dim(d_v, _block(d_v, j, bkv) + d_vj, j * bkv, axis=2)
+            return d_qi, d_k, d_v
+
+        def step(j, inner):
+            if not blocking.positional:
+                return kv_step(j, inner)
+            visible = jnp.any(blocking.mask(i, j, q_pos, k_pos))
+            return jax.lax.cond(visible, kv_step, lambda j, c: c, j, inner)
+
+        lo, hi = blocking.kv_range(i)
+        d_qi = jnp.zeros(qi.shape, jnp.float32)
+        d_qi, d_k, d_v = jax.lax.fori_loop(lo, hi, step, (d_qi, d_k, d_v))
+        return jax.lax.dynamic_update_slice_in_dim(d_q, d_qi, i * bq, axis=2), d_k, d_v
+
+    zeros = (
+        jnp.zeros(q.shape, jnp.float32),
+        jnp.zeros(k.shape, jnp.float32),
+        jnp.zeros(v.shape, jnp.float32),
+    )
+    d_q, d_k, d_v = jax.lax.fori_loop(0, blocking.q_blocks, q_block, zeros)
+    return d_q.astype(q.dtype), d_k.astype(k.dtype), d_v.astype(v.dtype), None, None
+
+
+_blockwise_head_major.defvjp(_blockwise_fwd, _blockwise_bwd)
+
+
+def blockwise_attention(
+    q: jax.Array,
+    k: jax.Array,
+    v: jax.Array,
+    q_positions: jax.Array | None = None,
+    k_positions: jax.Array | None = None,
+    *,
+    causal: bool = True,
+    sliding_window: int | None = None,
+    block_q: int = 512,
+    block_kv: int = 1024,
+) -> jax.Array:
+    """Attention without the [T, S] scores: q [B, T, H, Dh], k, v [B, S, H, Dh] → [B, T, H, Dh].
+
+    Same masks as :func:`attend` (implicit causal / banded positions, or ``q_positions`` /
+    ``k_positions`` with −1 = empty slot, or none for cross-attention). Online softmax over key
+    blocks of ``block_kv`` inside a loop over query blocks of ``block_q`` (each clipped to the
+    length when shorter); lengths that are not a multiple are padded and the padding masked.
+    Causal / banded masks visit only the key blocks a query block sees; position masks skip
+    fully-masked blocks with a ``lax.cond``. The ``custom_vjp`` saves O and the row
+    log-sum-exp and recomputes the scores block by block (FlashAttention-2's backward).
+    Softmax and accumulators in float32; peak scratch O(B·H·block_q·block_kv).
+    """
+    batch, num_queries, heads, _ = q.shape
+    num_keys = k.shape[1]
+    positional = q_positions is not None
+    if positional != (k_positions is not None):
+        raise ValueError("blockwise_attention: give both q_positions and k_positions, or neither")
+    if causal and not positional and num_queries != num_keys:
+        raise ValueError(f"causal attention without positions needs T == S, got {num_queries} != {num_keys}")
+    bq, bkv = min(block_q, num_queries), min(block_kv, num_keys)
+    blocking = _Blocking(num_queries, num_keys, bq, bkv, causal, sliding_window, positional)
+    pad_q = blocking.q_blocks * bq - num_queries
+    pad_k = blocking.kv_blocks * bkv - num_keys
+
+    def head_major(x, pad):
+        return jnp.pad(jnp.swapaxes(x, 1, 2), ((0, 0), (0, 0), (0, pad), (0, 0)))
+
+    q_pos = k_pos = None
+    if positional:
+        q_pos = jnp.pad(
+            jnp.broadcast_to(q_positions, (batch, num_queries)).astype(jnp.int32),
+            ((0, 0), (0, pad_q)),
+            constant_values=-1,
+        )
+        k_pos = jnp.pad(
+            jnp.broadcast_to(k_positions, (batch, num_keys)).astype(jnp.int32),
+            ((0, 0), (0, pad_k)),
+            constant_values=-1,
+        )
+    out = _blockwise_head_major(
+        blocking, head_major(q, pad_q), head_major(k, pad_k), head_major(v, pad_k), q_pos, k_pos
+    )
+    return jnp.swapaxes(out[:, :, :num_queries], 1, 2).astype(q.dtype)
+
+
+# --- Pallas splash attention (TPU; interpret mode elsewhere) -------------------------------------
+
+
+def splash_attention(
+    q: jax.Array,
+    k: jax.Array,
+    v: jax.Array,
+    *,
+    causal: bool = True,
+    sliding_window: int | None = None,
+    interpret: bool | None = None,
+    block: int = 512,
+) -> jax.Array:
+    """``jax.experimental.pallas.ops.tpu.splash_attention``: q [B, T, H, Dh], k, v [B, S, H, Dh].
+
+    Causal (optionally banded: ``LocalMask`` with W−1 keys to the left) or full masks; lengths
+    are padded to a multiple of 128 and padded keys excluded by segment ids. ``interpret``
+    (default: not on a TPU) runs the kernel in the Pallas interpreter — for tests on CPU.
+    """
+    from jax.experimental.pallas.ops.tpu.splash_attention import splash_attention_kernel as sk
+    from jax.experimental.pallas.ops.tpu.splash_attention import splash_attention_mask as sm
+
+    if interpret is None:
+        interpret = jax.default_backend() != "tpu"
+    batch, num_queries, heads, head_dim = q.shape
+    num_keys = k.shape[1]
+    tq, tk = -(-num_queries // 128) * 128, -(-num_keys // 128) * 128
+    if causal and sliding_window is not None:
+        mask = sm.LocalMask((tq, tk), window_size=(int(sliding_window) - 1, 0), offset=0)
+    elif causal:
+        mask = sm.CausalMask((tq, tk))
+    else:
+        mask = sm.FullMask((tq, tk))
+    bq, bkv = math.gcd(block, tq), math.gcd(block, tk)
+    sizes = sk.BlockSizes(
+        block_q=bq,
+        block_kv=bkv,
+        block_kv_compute=bkv,
+        block_q_dkv=bq,
+        block_kv_dkv=bkv,
+        block_kv_dkv_compute=bkv,
+        block_q_dq=bq,
+        block_kv_dq=bkv,
+    )
+    kernel = sk.make_splash_mha(
+        sm.MultiHeadMask([mask] * heads),
+        block_sizes=sizes,
+        head_shards=1,
+        q_seq_shards=1,
+        interpret=interpret,
+    )
+
+    def head_major(x, length):
+        return jnp.pad(jnp.swapaxes(x, 1, 2), ((0, 0), (0, 0), (0, length - x.shape[1]), (0, 0)))
+
+    qh = head_major(q * jnp.asarray(head_dim**-0.5, q.dtype), tq)
+    kh, vh = head_major(k, tk), head_major(v, tk)
+    if tk != num_keys or tq != num_queries:
+        segments = sk.SegmentIds(
+            q=jnp.zeros((batch, tq), jnp.int32),
+            kv=jnp.broadcast_to((jnp.arange(tk) >= num_keys).astype(jnp.int32), (batch, tk)),
+        )
+        out = jax.vmap(kernel)(qh, kh, vh, segment_ids=segments)
+    else:
+        out = jax.vmap(kernel)(qh, kh, vh)
+    return jnp.swapaxes(out[:, :, :num_queries], 1, 2).astype(q.dtype)
+
+
 def _stacked_head_kernels(module: nn.Module, name: str, count: int, in_width: int, head_dim: int):
     """``count`` input projections to heads, stacked: [count, in_width, H, Dh] (q/k/v or cross k/v)."""
     return logical_param(
@@ -182,7 +555,7 @@ class SelfAttention(nn.Module):
     rope_theta: float = 10000.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
-    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+    attention_impl: AttentionKernel | str | None = None  # see attend(); None = "dense"
 
     def setup(self):
         head_dim = self.width // self.heads
@@ -231,6 +604,7 @@ class SelfAttention(nn.Module):
             positions,
             cache["positions"],
             sliding_window=sliding_window,
+            implementation=self.attention_impl,
         )
         return self.project_out(o), cache
 
@@ -246,7 +620,7 @@ class CrossAttention(nn.Module):
     heads: int
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
-    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+    attention_impl: AttentionKernel | str | None = None  # see attend(); None = "dense"
 
     def setup(self):
         head_dim = self.width // self.heads

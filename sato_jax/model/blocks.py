@@ -11,7 +11,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from sato_jax.model.attention import CrossAttention, SelfAttention
+from sato_jax.model.attention import AttentionKernel, CrossAttention, SelfAttention
+from sato_jax.model.config import remat_policy_name
 from sato_jax.model.norms import RMSNorm
 from sato_jax.model.partitioning import constrain
 from sato_jax.model.projection import fan_in_init, logical_param, project, project_each
@@ -43,6 +44,16 @@ def _swiglu_bwd(residuals, grad):
 
 
 swiglu.defvjp(_swiglu_fwd, _swiglu_bwd)
+
+
+def remat_block(cls: type[nn.Module], remat: str | bool, **kwargs) -> type[nn.Module]:
+    """``cls`` rematerialised per ``model.remat``: "none" → cls itself, "full" → ``nn.remat`` (save
+    only the inputs), any other name → ``nn.remat`` with ``jax.checkpoint_policies.<name>``."""
+    name = remat_policy_name(remat)
+    if name == "none":
+        return cls
+    policy = None if name == "full" else getattr(jax.checkpoint_policies, name)
+    return nn.remat(cls, policy=policy, **kwargs)
 
 
 class Mlp(nn.Module):
@@ -85,7 +96,7 @@ class DecoderBlock(nn.Module):
     rope_theta: float = 10000.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
-    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+    attention_impl: AttentionKernel | str | None = None  # see attention.attend
 
     def setup(self):
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
@@ -113,7 +124,7 @@ class DecoderBlock(nn.Module):
     ):
         """x [B, T, D] → [B, T, D]; cond: [B, M, Dc] tokens or this block's (k, v).
 
-        ``sliding_window`` is positional (static argnum 4 under ``cfg.remat``).
+        ``sliding_window`` is positional (static argnum 4 under remat).
 
         With ``cache`` returns (y, new_cache) — see :meth:`SelfAttention.__call__`.
         """
@@ -140,7 +151,7 @@ class EncoderBlock(nn.Module):
     mlp_ratio: float = 4.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
-    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+    attention_impl: AttentionKernel | str | None = None  # see attention.attend
 
     @nn.compact
     def __call__(self, x: jax.Array, context: jax.Array | None = None) -> jax.Array:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Literal
 
 from sato_jax.tokenizer import vocab
@@ -41,6 +42,28 @@ class EncoderConfig:
             )
 
 
+RematPolicy = Literal[
+    "none",
+    "full",
+    "dots_saveable",
+    "dots_with_no_batch_dims_saveable",
+    "everything_saveable",
+    "nothing_saveable",
+]
+REMAT_POLICIES = tuple(RematPolicy.__args__)
+LEGACY_REMAT = {True: "full", False: "none"}
+LEGACY_ATTENTION = {"xla": "dense"}
+
+
+def remat_policy_name(remat: str | bool) -> str:
+    """The policy name a (possibly legacy boolean) ``remat`` value stands for."""
+    if isinstance(remat, bool):
+        return LEGACY_REMAT[remat]
+    if remat not in REMAT_POLICIES:
+        raise ValueError(f"remat={remat!r} is not one of {list(REMAT_POLICIES)}")
+    return remat
+
+
 @dataclasses.dataclass
 class ModelConfig:
     """Hourglass decoder over SATO tokens, cross-attending to the encoder's tokens.
@@ -61,11 +84,17 @@ class ModelConfig:
     window: int = 9216  # training window; sampling slides an attention window of this size
     compute_dtype: Literal["float32", "bfloat16"] = "float32"
     param_dtype: Literal["float32", "bfloat16"] = "float32"
-    remat: bool = False
-    # Attention of the full (training) pass: "xla" = attention.dense_attention (materialises the
-    # [L, L] scores); "cudnn" (NVIDIA GPU, bfloat16 compute) = jax.nn.dot_product_attention's
-    # fused flash attention.
-    attention_impl: Literal["xla", "cudnn"] = "xla"
+    # Rematerialisation of every encoder / decoder block in the backward pass: "none", "full"
+    # (save only the block inputs) or a jax.checkpoint_policies name (REMAT_POLICIES) that saves
+    # some intermediates. Legacy true / false = "full" / "none".
+    remat: RematPolicy | bool = "none"
+    # Attention of the full (training / prefill) pass (model/attention.py attend): "auto" = cuDNN
+    # fused attention on GPU with bf16/fp16 compute (else blockwise), Pallas splash on TPU,
+    # blockwise on CPU; "dense" = materialised [T, S] scores (legacy name "xla"); "blockwise" =
+    # online softmax over [attention_block_q, attention_block_kv] blocks; "cudnn"; "splash".
+    attention_impl: Literal["auto", "dense", "blockwise", "cudnn", "splash", "xla"] = "auto"
+    attention_block_q: int = 512
+    attention_block_kv: int = 1024
     encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
 
     def validate(self):
@@ -83,6 +112,21 @@ class ModelConfig:
             raise ValueError(f"levels must be >= 0 blocks each, got {self.levels}")
         if self.mlp_ratio <= 0:
             raise ValueError(f"mlp_ratio must be > 0, got {self.mlp_ratio}")
+        if isinstance(self.remat, bool):
+            new = LEGACY_REMAT[self.remat]
+            warnings.warn(
+                f"model.remat: {str(self.remat).lower()} is deprecated, use {new}", FutureWarning, 2
+            )
+            self.remat = new
+        remat_policy_name(self.remat)
+        if self.attention_impl in LEGACY_ATTENTION:
+            new = LEGACY_ATTENTION[self.attention_impl]
+            warnings.warn(
+                f"model.attention_impl: {self.attention_impl} is deprecated, use {new}", FutureWarning, 2
+            )
+            self.attention_impl = new
+        if self.attention_block_q < 1 or self.attention_block_kv < 1:
+            raise ValueError("model.attention_block_q and attention_block_kv must be >= 1")
         if self.attention_impl == "cudnn" and self.compute_dtype != "bfloat16":
             raise ValueError("attention_impl=cudnn needs compute_dtype=bfloat16")
         if self.vocab_size < vocab.VOCAB_SIZE:

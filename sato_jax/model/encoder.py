@@ -20,7 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sato_jax.model.blocks import EncoderBlock
+from sato_jax.model.attention import AttentionKernel
+from sato_jax.model.blocks import EncoderBlock, remat_block
 from sato_jax.model.config import EncoderConfig
 from sato_jax.model.norms import RMSNorm
 from sato_jax.model.projection import Dense, logical_param
@@ -65,8 +66,8 @@ class PointEncoder(nn.Module):
     cfg: EncoderConfig
     dtype: jnp.dtype = jnp.float32
     param_dtype: jnp.dtype = jnp.float32
-    remat: bool = False  # rematerialise each block in the backward pass (cfg.model.remat)
-    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+    remat: str | bool = "none"  # per-block rematerialisation policy (cfg.model.remat)
+    attention_impl: AttentionKernel | str | None = None  # see attention.attend
 
     @nn.compact
     def __call__(self, points: jax.Array) -> jax.Array:
@@ -99,7 +100,7 @@ class PointEncoder(nn.Module):
         else:  # fps
             idx = farthest_point_indices(points[..., :3], cfg.num_latents)
             queries = jnp.take_along_axis(x, idx[..., None], axis=1)
-        block_cls = nn.remat(EncoderBlock) if self.remat else EncoderBlock
+        block_cls = remat_block(EncoderBlock, self.remat)
         block = functools.partial(
             block_cls,
             cfg.width,

@@ -47,7 +47,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from sato_jax.model.blocks import DecoderBlock
+from sato_jax.model.attention import AttentionKernel
+from sato_jax.model.blocks import DecoderBlock, remat_block
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.norms import RMSNorm
 from sato_jax.model.partitioning import constrain
@@ -108,6 +109,11 @@ class Upsample(_Resampling):
         """y [B, J, D] → [B, J·k, D]."""
         batch, inner, width = y.shape
         return self.expand(y).reshape(batch, inner * self.factor, width)
+
+
+def attention_kernel(cfg: ModelConfig) -> AttentionKernel:
+    """The attention kernel of ``cfg`` (``attention_impl`` + the blockwise block sizes)."""
+    return AttentionKernel(cfg.attention_impl, cfg.attention_block_q, cfg.attention_block_kv)
 
 
 def window_per_depth(sliding_window: SlidingWindow, num_depths: int) -> tuple[int | None, ...]:
@@ -200,7 +206,7 @@ class HourglassDecoder(nn.Module):
     def setup(self):
         cfg = self.cfg
         kw = dict(dtype=dtype_of(cfg.compute_dtype), param_dtype=dtype_of(cfg.param_dtype))
-        block_cls = nn.remat(DecoderBlock, static_argnums=(4,)) if cfg.remat else DecoderBlock
+        block_cls = remat_block(DecoderBlock, cfg.remat, static_argnums=(4,))
         self.embed = logical_param(
             self,
             "embed",
@@ -219,7 +225,7 @@ class HourglassDecoder(nn.Module):
                     cfg.mlp_ratio,
                     cfg.rope_theta,
                     name=f"level{i}_block{j}",
-                    attention_impl=cfg.attention_impl,
+                    attention_impl=attention_kernel(cfg),
                     **kw,
                 )
                 for j in range(n)

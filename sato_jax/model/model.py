@@ -28,7 +28,7 @@ import numpy as np
 
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.encoder import PointEncoder
-from sato_jax.model.hourglass import HourglassDecoder, SlidingWindow, dtype_of
+from sato_jax.model.hourglass import HourglassDecoder, SlidingWindow, attention_kernel, dtype_of
 
 
 class SatoModel(nn.Module):
@@ -43,7 +43,7 @@ class SatoModel(nn.Module):
             dtype=dtype_of(cfg.compute_dtype),
             param_dtype=dtype_of(cfg.param_dtype),
             remat=cfg.remat,
-            attention_impl=cfg.attention_impl,
+            attention_impl=attention_kernel(cfg),
         )
         self.decoder = HourglassDecoder(cfg, cond_width=cfg.encoder.width)
 

@@ -1,0 +1,233 @@
+"""Blockwise (flash-style) attention == dense attention; kernel choice; splash (Pallas interpret);
+config aliases and remat policies; the whole model with blockwise == dense."""
+
+from __future__ import annotations
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import sato_jax.model as model_lib
+from sato_jax.config import load_config
+from sato_jax.model.attention import (
+    AttentionKernel,
+    attend,
+    blockwise_attention,
+    dense_attention,
+    resolve_impl,
+    splash_attention,
+)
+from sato_jax.model.testing import quick_params
+from sato_jax.tokenizer import vocab
+
+TINY = [
+    "model.width=32",
+    "model.heads=2",
+    "model.mlp_ratio=2.0",
+    "model.encoder.width=32",
+    "model.encoder.heads=2",
+    "model.encoder.num_latents=8",
+    "model.encoder.num_layers=1",
+    "model.encoder.mlp_ratio=2.0",
+    "model.levels=[1, 1, 1]",
+    "model.shortening=[3]",
+]
+
+
+def _rand(shape, seed, dtype=jnp.float32):
+    return jnp.asarray(np.random.default_rng(seed).normal(size=shape), dtype)
+
+
+def _vjp_pair(f, g, args, d_out):
+    out_f, vjp_f = jax.vjp(f, *args)
+    out_g, vjp_g = jax.vjp(g, *args)
+    return (out_f, out_g), list(zip(vjp_f(d_out), vjp_g(d_out)))
+
+
+def _max_err(a, b):
+    return float(jnp.max(jnp.abs(a.astype(jnp.float32) - b.astype(jnp.float32))))
+
+
+# (causal, window, T, S, block_q, block_kv): odd lengths, lengths below one block, windows
+# narrower / wider than a block, cross with padded keys (S % block_kv != 0).
+CASES = [
+    (True, None, 37, 37, 16, 16),
+    (True, None, 37, 37, 16, 8),
+    (True, 5, 37, 37, 16, 8),
+    (True, 20, 37, 37, 8, 16),
+    (True, None, 7, 7, 16, 16),
+    (False, None, 37, 50, 16, 16),
+    (False, None, 8, 81, 4, 32),
+    (False, None, 37, 37, 64, 64),
+]
+
+
+@pytest.mark.parametrize("causal, window, t, s, bq, bkv", CASES)
+def test_blockwise_equals_dense_values_and_gradients_fp32(causal, window, t, s, bq, bkv):
+    q, k, v = _rand((2, t, 2, 8), 0), _rand((2, s, 2, 8), 1), _rand((2, s, 2, 8), 2)
+    d_out = _rand((2, t, 2, 8), 3)
+
+    def ours(q, k, v):
+        return blockwise_attention(q, k, v, causal=causal, sliding_window=window, block_q=bq, block_kv=bkv)
+
+    def dense(q, k, v):
+        return dense_attention(q, k, v, causal, window)
+
+    (out, ref), grads = _vjp_pair(ours, dense, (q, k, v), d_out)
+    assert _max_err(out, ref) < 1e-5
+    for got, want in grads:
+        assert _max_err(got, want) < 1e-5
+
+
+@pytest.mark.parametrize("causal, window", [(True, None), (True, 9), (False, None)])
+def test_blockwise_equals_dense_in_bfloat16_within_bf16_rounding(causal, window):
+    t = 37
+    q, k, v = (_rand((1, t, 2, 16), i, jnp.bfloat16) for i in range(3))
+    d_out = _rand((1, t, 2, 16), 3, jnp.bfloat16)
+
+    def ours(q, k, v):
+        return blockwise_attention(q, k, v, causal=causal, sliding_window=window, block_q=16, block_kv=8)
+
+    def exact(q, k, v):  # float32 reference
+        f32 = [x.astype(jnp.float32) for x in (q, k, v)]
+        return dense_attention(*f32, causal, window)
+
+    (out, ref), grads = _vjp_pair(ours, lambda *a: exact(*a).astype(jnp.bfloat16), (q, k, v), d_out)
+    dense_bf16 = dense_attention(q, k, v, causal, window)
+    # bf16 has an 8-bit mantissa: both kernels sit within a few bf16 ulps of the float32 result.
+    assert out.dtype == jnp.bfloat16
+    assert _max_err(out, ref) < 0.05 and _max_err(dense_bf16, ref) < 0.05
+    for got, want in grads:
+        assert _max_err(got, want) < 0.1
+
+
+@pytest.mark.parametrize("window", [None, 4])
+def test_blockwise_position_masked_equals_the_dense_masked_path(window):
+    # The cached prefill: positions with empty (−1) key slots; every query sees its own key.
+    t, s = 21, 29
+    q, k, v = _rand((2, t, 2, 8), 4), _rand((2, s, 2, 8), 5), _rand((2, s, 2, 8), 6)
+    q_pos = jnp.broadcast_to(jnp.arange(t) + 3, (2, t))
+    k_pos = jnp.concatenate([jnp.arange(s - 5), jnp.full((5,), -1)])  # last slots empty
+    k_pos = jnp.stack([k_pos, jnp.roll(k_pos, 7)])  # another ring order in row 1
+    d_out = _rand((2, t, 2, 8), 7)
+
+    def ours(q, k, v):
+        return attend(
+            q, k, v, q_pos, k_pos, sliding_window=window, implementation=AttentionKernel("blockwise", 8, 8)
+        )
+
+    def dense(q, k, v):
+        return attend(q, k, v, q_pos, k_pos, sliding_window=window, implementation="dense")
+
+    (out, ref), grads = _vjp_pair(ours, dense, (q, k, v), d_out)
+    assert _max_err(out, ref) < 1e-5
+    for got, want in grads:
+        assert _max_err(got, want) < 1e-5
+
+
+def test_blockwise_never_materialises_the_scores():
+    t, bq, bkv = 2048, 128, 256
+    q = jax.ShapeDtypeStruct((1, t, 2, 16), jnp.float32)
+
+    def loss(q, k, v, impl):
+        return attend(q, k, v, implementation=AttentionKernel(impl, bq, bkv)).sum()
+
+    def temp_bytes(impl):
+        grad = jax.jit(jax.grad(loss, argnums=(0, 1, 2)), static_argnums=3)
+        return grad.lower(q, q, q, impl).compile().memory_analysis().temp_size_in_bytes
+
+    dense, blockwise = temp_bytes("dense"), temp_bytes("blockwise")
+    assert dense >= 2 * t * t * 4  # [H, T, T] float32 scores at least once
+    assert blockwise < dense / 10
+
+
+def test_auto_picks_cudnn_on_gpu_for_bf16_splash_on_tpu_blockwise_elsewhere():
+    assert resolve_impl("auto", jnp.bfloat16, "gpu") == "cudnn"
+    assert resolve_impl("auto", jnp.float16, "gpu") == "cudnn"
+    assert resolve_impl("auto", jnp.float32, "gpu") == "blockwise"
+    assert resolve_impl("auto", jnp.bfloat16, "tpu") == "splash"
+    assert resolve_impl("auto", jnp.float32, "cpu") == "blockwise"
+    assert resolve_impl("xla", jnp.float32, "cpu") == "dense"
+    with pytest.raises(ValueError, match="unknown attention"):
+        resolve_impl("flash", jnp.float32, "cpu")
+
+
+@pytest.mark.parametrize(
+    "causal, window, t, s", [(True, None, 200, 200), (True, 50, 200, 200), (False, None, 200, 300)]
+)
+def test_splash_attention_in_pallas_interpret_mode_equals_dense(causal, window, t, s):
+    q, k, v = _rand((1, t, 2, 64), 8), _rand((1, s, 2, 64), 9), _rand((1, s, 2, 64), 10)
+    d_out = _rand((1, t, 2, 64), 11)
+
+    def ours(q, k, v):
+        return splash_attention(q, k, v, causal=causal, sliding_window=window, interpret=True, block=128)
+
+    def dense(q, k, v):
+        return dense_attention(q, k, v, causal, window)
+
+    (out, ref), grads = _vjp_pair(ours, dense, (q, k, v), d_out)
+    assert _max_err(out, ref) < 1e-5
+    for got, want in grads:
+        assert _max_err(got, want) < 1e-5
+
+
+def test_legacy_config_values_load_with_a_deprecation_note():
+    with pytest.warns(FutureWarning, match="attention_impl: xla is deprecated, use dense"):
+        cfg = load_config(None, ["model.attention_impl=xla"]).model
+    assert cfg.attention_impl == "dense"
+    with pytest.warns(FutureWarning, match="remat: true is deprecated, use full"):
+        assert load_config(None, ["model.remat=true"]).model.remat == "full"
+    with pytest.warns(FutureWarning, match="remat: false is deprecated, use none"):
+        assert load_config(None, ["model.remat=false"]).model.remat == "none"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cfg = load_config(None, ["model.remat=dots_saveable", "model.attention_impl=blockwise"]).model
+    assert (cfg.remat, cfg.attention_impl) == ("dots_saveable", "blockwise")
+    assert load_config(None).model.attention_impl == "auto"
+    with pytest.raises(ValueError, match="remat"):
+        load_config(None, ["model.remat=some_policy"])
+
+
+def _grads_and_logits(cfg, params, tokens, points, window=None):
+    apply = model_lib.create(cfg)[1]
+
+    def loss(p):
+        logits = apply(p, tokens, points, sliding_window=window)[..., : vocab.VOCAB_SIZE]
+        return jnp.sum(jnp.tanh(logits) * jnp.cos(jnp.arange(vocab.VOCAB_SIZE) * 0.1)), logits
+
+    (_, logits), grads = jax.jit(jax.value_and_grad(loss, has_aux=True))(params)
+    return logits, grads
+
+
+@pytest.mark.parametrize("window", [None, 5])
+def test_whole_model_blockwise_equals_dense_logits_and_gradients(window):
+    blocks = ["model.attention_block_q=8", "model.attention_block_kv=16"]
+    dense = load_config(None, TINY + ["model.attention_impl=dense"]).model
+    blockwise = load_config(None, TINY + ["model.attention_impl=blockwise"] + blocks).model
+    params = quick_params(dense)
+    rng = np.random.default_rng(0)
+    tokens = jnp.asarray(rng.integers(0, vocab.VOCAB_SIZE, (2, 37)), jnp.int32)
+    points = jnp.asarray(rng.normal(size=(2, 40, 6)) * 0.3, jnp.float32)  # 40 keys: padded blocks
+    logits_d, grads_d = _grads_and_logits(dense, params, tokens, points, window)
+    logits_b, grads_b = _grads_and_logits(blockwise, params, tokens, points, window)
+    np.testing.assert_allclose(logits_b, logits_d, atol=2e-5, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(grads_b), jax.tree.leaves(grads_d)):
+        # float32 summation order differs: error relative to the leaf's scale (|grad| up to ~20).
+        assert _max_err(a, b) <= 1e-5 * max(1.0, float(jnp.max(jnp.abs(b))))
+
+
+def test_remat_policies_give_the_same_gradients():
+    base = load_config(None, TINY + ["model.attention_impl=blockwise"]).model
+    params = quick_params(base)
+    rng = np.random.default_rng(1)
+    tokens = jnp.asarray(rng.integers(0, vocab.VOCAB_SIZE, (1, 9)), jnp.int32)
+    points = jnp.asarray(rng.normal(size=(1, 16, 6)) * 0.3, jnp.float32)
+    _, want = _grads_and_logits(base, params, tokens, points)
+    for policy in ("dots_with_no_batch_dims_saveable",):
+        cfg = load_config(None, TINY + ["model.attention_impl=blockwise", f"model.remat={policy}"]).model
+        _, got = _grads_and_logits(cfg, params, tokens, points)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            assert _max_err(a, b) <= 1e-5 * max(1.0, float(jnp.max(jnp.abs(b))))
