@@ -78,7 +78,7 @@ def hourglass_vs_flat(args) -> list[dict]:
     common = [
         f"model.width={args.width}",
         f"model.heads={args.heads}",
-        f"model.remat={str(args.remat).lower()}",
+        f"model.remat={'full' if args.remat else 'none'}",
         f"model.encoder.width={args.width}",
         f"model.encoder.heads={args.heads}",
         f"model.encoder.num_latents={args.num_latents}",

@@ -1,0 +1,191 @@
+"""One-command accelerator check: the paper-scale train step and the sampler on this machine's devices.
+
+    python -m benchmarks.accelerator [--config sato_0p5b] [--steps 3] [--sample-tokens 1024] [--tiny]
+
+Prints one strict-JSON object per line (``allow_nan=False``):
+
+* ``{"name": "accelerator", "backend", "device_kind", "devices", "peak_bf16_flops_per_s",
+  "peak_source" | "peak_reason"}`` — the card and its dense bf16 peak from a table of known
+  parts (H100 / H200 SXM 989 TFLOP/s, H100 PCIe 756, A100 312, TPU v5e 197, v5p 459, v4 275);
+  unknown parts (and CPUs) get ``null`` and a reason;
+* ``{"name": "accelerator_train_step", "config", "batch", "window", "num_points", "step_time_s"
+  (median of ``--steps`` ≥ 3 after one untimed run, with min / max), "tokens_per_s",
+  "model_flops_per_step", "mfu" (model FLOPs / step time / (peak × devices); null + reason
+  without a known peak), "memory": device.memory_stats() after the steps (bytes_in_use,
+  peak_bytes_in_use, bytes_limit; null + reason where the backend has none), ...}`` — the real
+  jitted train step (``benchmarks.train.bench_config``: AdamW, remat, data parallel over the
+  devices, one window per device) of ``configs/<config>.yaml`` (default the 0.5B model,
+  window 9216, 81,920 points);
+* ``{"name": "accelerator_sampler", "tokens", "seconds", "tokens_per_s", ...}`` — batch-1
+  ``sato_jax.sampling.Sampler.generate`` of ``--sample-tokens`` tokens (grammar on, all steps
+  run), timed on the second call (the first compiles), with random parameters.
+
+On a CPU (no accelerator) it runs automatically at tiny size (``configs/tiny.yaml``, window 64,
+64 points, 32 sampled tokens) — the fallback the tests exercise; ``--tiny`` forces that anywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+# Dense bf16 peaks (no sparsity), FLOP/s, matched against jax's device_kind (first match wins).
+KNOWN_PEAKS = (
+    ("H100 PCIe", 756e12, "NVIDIA H100 PCIe, dense bf16"),
+    ("H100", 989e12, "NVIDIA H100 SXM, dense bf16"),
+    ("H200", 989e12, "NVIDIA H200, dense bf16"),
+    ("A100", 312e12, "NVIDIA A100, dense bf16"),
+    ("TPU v5 lite", 197e12, "TPU v5e, bf16"),
+    ("TPU v5e", 197e12, "TPU v5e, bf16"),
+    ("TPU v5p", 459e12, "TPU v5p, bf16"),
+    ("TPU v5", 459e12, "TPU v5p, bf16"),
+    ("TPU v4", 275e12, "TPU v4, bf16"),
+)
+TINY = {"config": "tiny", "window": 64, "points": 64, "sample_tokens": 32}
+
+
+def emit(record: dict) -> None:
+    print(json.dumps(record, allow_nan=False), flush=True)
+
+
+def peak_for(backend: str, device_kind: str) -> dict:
+    """{"peak_bf16_flops_per_s", "peak_source"} or a null peak with "peak_reason"."""
+    if backend == "cpu":
+        return {"peak_bf16_flops_per_s": None, "peak_reason": "no bf16 peak is tabled for CPUs"}
+    for key, peak, source in KNOWN_PEAKS:
+        if key.lower() in device_kind.lower():
+            return {"peak_bf16_flops_per_s": peak, "peak_source": source}
+    return {
+        "peak_bf16_flops_per_s": None,
+        "peak_reason": f"device kind {device_kind!r} is not in the peak table",
+    }
+
+
+def memory_in_use(device) -> dict:
+    """The allocator's counters of ``device`` (bytes), or nulls and the reason."""
+    try:
+        stats = device.memory_stats()
+    except Exception as err:  # some backends raise instead of returning None
+        stats, reason = None, f"memory_stats() failed: {err}"
+    else:
+        reason = "the backend reports no memory_stats()"
+    if not stats:
+        return {"bytes_in_use": None, "peak_bytes_in_use": None, "bytes_limit": None, "reason": reason}
+    keys = ("bytes_in_use", "peak_bytes_in_use", "bytes_limit")
+    return {k: int(stats[k]) if k in stats else None for k in keys}
+
+
+def _finite(x):
+    return x if isinstance(x, (int, float)) and x == x and abs(x) != float("inf") else None
+
+
+def train_step(config: str, steps: int, window: int | None, points: int | None, peak: float | None) -> dict:
+    import jax
+
+    from benchmarks.train import bench_config
+
+    row, _ = bench_config(config, steps, jax.device_count(), window, points)
+    flops = _finite(row.pop("model_flops_per_step"))
+    out = {"name": "accelerator_train_step", **row, "model_flops_per_step": flops}
+    out["hardware_flops_per_step"] = _finite(out.get("hardware_flops_per_step"))
+    out["loss"] = _finite(out.get("loss"))
+    if peak is None or flops is None:
+        out["mfu"] = None
+        out["mfu_reason"] = "no known bf16 peak for this device" if peak is None else "no FLOP count from XLA"
+    else:
+        out["mfu"] = flops / row["step_time_s"] / (peak * jax.device_count())
+    out["memory"] = memory_in_use(jax.devices()[0])
+    return out
+
+
+def sampler_run(config: str, tokens: int, num_points: int | None) -> dict:
+    import jax
+    import numpy as np
+
+    from sato_jax.config import load_config
+    from sato_jax.model.testing import quick_params
+    from sato_jax.sampling.sampler import Sampler
+
+    cfg = load_config(f"configs/{config}.yaml")
+    num_points = num_points or cfg.data.num_points
+    params = quick_params(cfg.model)
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-0.5, 0.5, (1, num_points, 3))
+    points = np.concatenate([xyz, xyz / np.linalg.norm(xyz, axis=-1, keepdims=True)], -1).astype(np.float32)
+    sampler = Sampler(cfg.model)
+
+    def run():
+        out = sampler.generate(params, points, max_tokens=tokens, stop_when_done=False)
+        jax.block_until_ready(out.tokens)
+        return out
+
+    start = time.perf_counter()
+    run()
+    first_s = time.perf_counter() - start
+    times = []
+    for _ in range(2):
+        start = time.perf_counter()
+        out = run()
+        times.append(time.perf_counter() - start)
+    seconds = statistics.median(times)
+    generated = int(np.asarray(out.tokens).shape[1]) - 1  # every step runs (stop_when_done=False)
+    return {
+        "name": "accelerator_sampler",
+        "config": config,
+        "batch": 1,
+        "num_points": num_points,
+        "tokens": generated,
+        "first_call_s": round(first_s, 3),
+        "seconds": round(seconds, 4),
+        "tokens_per_s": generated / seconds,
+        "memory": memory_in_use(jax.devices()[0]),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", default="sato_0p5b", help="configs/<name>.yaml (default sato_0p5b)")
+    parser.add_argument("--steps", type=int, default=3, help="timed train steps (>= 3)")
+    parser.add_argument("--sample-tokens", type=int, default=1024)
+    parser.add_argument("--window", type=int, default=0, help="0 = the config's data.window")
+    parser.add_argument("--points", type=int, default=0, help="0 = the config's data.num_points")
+    parser.add_argument("--tiny", action="store_true", help="tiny config (automatic on CPU)")
+    parser.add_argument("--skip-sampler", action="store_true")
+    args = parser.parse_args(argv)
+    if args.steps < 3:
+        parser.error("--steps must be >= 3")
+
+    import jax
+
+    device = jax.devices()[0]
+    backend, kind = jax.default_backend(), device.device_kind
+    tiny = args.tiny or backend == "cpu"
+    if tiny:
+        args.config, args.window, args.points = TINY["config"], TINY["window"], TINY["points"]
+        args.sample_tokens = min(args.sample_tokens, TINY["sample_tokens"])
+    peak = peak_for(backend, kind)
+    emit(
+        {
+            "name": "accelerator",
+            "backend": backend,
+            "device_kind": kind,
+            "devices": jax.device_count(),
+            "tiny": tiny,
+            **peak,
+        }
+    )
+    emit(
+        train_step(
+            args.config, args.steps, args.window or None, args.points or None, peak["peak_bf16_flops_per_s"]
+        )
+    )
+    if not args.skip_sampler:
+        emit(sampler_run(args.config, args.sample_tokens, args.points or None))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
