@@ -226,7 +226,7 @@ def test_remat_policies_give_the_same_gradients():
     tokens = jnp.asarray(rng.integers(0, vocab.VOCAB_SIZE, (1, 9)), jnp.int32)
     points = jnp.asarray(rng.normal(size=(1, 16, 6)) * 0.3, jnp.float32)
     _, want = _grads_and_logits(base, params, tokens, points)
-    for policy in ("dots_with_no_batch_dims_saveable",):
+    for policy in ("dots_saveable",):
         cfg = load_config(None, TINY + ["model.attention_impl=blockwise", f"model.remat={policy}"]).model
         _, got = _grads_and_logits(cfg, params, tokens, points)
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):

@@ -25,6 +25,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 from sato_jax.model.kv_cache import update_kv_cache
 from sato_jax.model.projection import fan_in_init, logical_param, project, project_each
@@ -340,6 +341,8 @@ def _blockwise_head_major(blocking, q, k, v, q_pos, k_pos):
 
 def _blockwise_fwd(blocking, q, k, v, q_pos, k_pos):
     out, lse = _blockwise_forward(blocking, q, k, v, q_pos, k_pos)
+    # Named for the remat policies: saving them spares the backward pass the forward kernel.
+    out, lse = checkpoint_name(out, "attention_out"), checkpoint_name(lse, "attention_lse")
     return out, (q, k, v, q_pos, k_pos, out, lse)
 
 

@@ -48,12 +48,36 @@ swiglu.defvjp(_swiglu_fwd, _swiglu_bwd)
 
 def remat_block(cls: type[nn.Module], remat: str | bool, **kwargs) -> type[nn.Module]:
     """``cls`` rematerialised per ``model.remat``: "none" → cls itself, "full" → ``nn.remat`` (save
-    only the inputs), any other name → ``nn.remat`` with ``jax.checkpoint_policies.<name>``."""
+    only the inputs), any other name → ``nn.remat`` with that policy (``_POLICIES``)."""
     name = remat_policy_name(remat)
     if name == "none":
         return cls
-    policy = None if name == "full" else getattr(jax.checkpoint_policies, name)
-    return nn.remat(cls, policy=policy, **kwargs)
+    return nn.remat(cls, policy=_POLICIES[name](), **kwargs)
+
+
+def _names(*names):
+    return jax.checkpoint_policies.save_only_these_names(*names)
+
+
+def _both(a, b):
+    return jax.checkpoint_policies.save_from_both_policies(a, b)
+
+
+# The model's matmuls against weights are custom_vjp ``project`` calls and its attention kernels
+# custom_vjp too, invisible to the dot-based policies; they are matched by their checkpoint names
+# ("projection", "attention_out" / "attention_lse": the blockwise kernel's O and log-sum-exp).
+_POLICIES = {
+    "full": lambda: None,  # save nothing but the block inputs
+    "nothing_saveable": lambda: jax.checkpoint_policies.nothing_saveable,
+    "everything_saveable": lambda: jax.checkpoint_policies.everything_saveable,
+    "save_attention": lambda: _names("attention_out", "attention_lse"),
+    "dots_saveable": lambda: _both(
+        jax.checkpoint_policies.dots_saveable, _names("projection", "attention_out", "attention_lse")
+    ),
+    "dots_with_no_batch_dims_saveable": lambda: _both(
+        jax.checkpoint_policies.dots_with_no_batch_dims_saveable, _names("projection")
+    ),
+}
 
 
 class Mlp(nn.Module):

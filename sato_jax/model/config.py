@@ -47,6 +47,7 @@ RematPolicy = Literal[
     "full",
     "dots_saveable",
     "dots_with_no_batch_dims_saveable",
+    "save_attention",
     "everything_saveable",
     "nothing_saveable",
 ]
@@ -85,8 +86,9 @@ class ModelConfig:
     compute_dtype: Literal["float32", "bfloat16"] = "float32"
     param_dtype: Literal["float32", "bfloat16"] = "float32"
     # Rematerialisation of every encoder / decoder block in the backward pass: "none", "full"
-    # (save only the block inputs) or a jax.checkpoint_policies name (REMAT_POLICIES) that saves
-    # some intermediates. Legacy true / false = "full" / "none".
+    # (save only the block inputs), "save_attention" (also the blockwise kernel's O and
+    # log-sum-exp), "dots_saveable" (every weight projection and attention output),
+    # "dots_with_no_batch_dims_saveable" (the weight projections); legacy true / false = full / none.
     remat: RematPolicy | bool = "none"
     # Attention of the full (training / prefill) pass (model/attention.py attend): "auto" = cuDNN
     # fused attention on GPU with bf16/fp16 compute (else blockwise), Pallas splash on TPU,

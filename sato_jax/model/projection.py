@@ -13,6 +13,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 Dtype = Any
 
@@ -76,8 +77,10 @@ def project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None) -> jax.A
     dot_general often makes it copy the larger one (e.g. the [tokens, 4·D] gradient of an MLP
     up-projection): 1.5× faster weight-gradient matmuls for a [4104, 256] × [256, 2048] projection.
     ``out_dtype``: ``preferred_element_type`` of the forward einsum (e.g. float32 logits).
+    The output is named "projection" for the remat policies (``blocks.remat_block``): the
+    custom_vjp hides the dot_general from ``jax.checkpoint_policies.dots_saveable``.
     """
-    return _project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype)
+    return checkpoint_name(_project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype), "projection")
 
 
 def project_each(spec: str, x: jax.Array, stacked_kernel: jax.Array) -> tuple[jax.Array, ...]:
