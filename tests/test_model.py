@@ -226,7 +226,7 @@ def test_bad_inputs_raise_clear_errors(base_model):
 
 def test_remat_gives_the_same_gradients():
     cfg = small_cfg([1, 1, 1], [3], "model.encoder.num_layers=1")
-    cfg_remat = small_cfg([1, 1, 1], [3], "model.encoder.num_layers=1", "model.remat=true")
+    cfg_remat = small_cfg([1, 1, 1], [3], "model.encoder.num_layers=1", "model.remat=full")
     params = quick_params(cfg)
     tokens, points = random_inputs(1, 7)
 
