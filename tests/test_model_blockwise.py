@@ -231,3 +231,44 @@ def test_remat_policies_give_the_same_gradients():
         _, got = _grads_and_logits(cfg, params, tokens, points)
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             assert _max_err(a, b) <= 1e-5 * max(1.0, float(jnp.max(jnp.abs(b))))
+
+
+SPLASH_ON_A_MESH = """
+import jax, jax.numpy as jnp, numpy as np
+from jax.sharding import NamedSharding, PartitionSpec as P
+from sato_jax.model.attention import dense_attention, splash_attention
+mesh = jax.make_mesh((1, 2, 2), ("data", "fsdp", "tensor"))
+rng = np.random.default_rng(0)
+q, k, v, do = (jnp.asarray(rng.normal(size=(2, 200, 2, 64)), jnp.float32) for _ in range(4))
+with jax.set_mesh(mesh):
+    sh = NamedSharding(mesh, P(("data", "fsdp"), None, "tensor", None))
+    q, k, v, do = (jax.device_put(x, sh) for x in (q, k, v, do))
+    def grads(fn):
+        return jax.jit(lambda q, k, v: jax.vjp(fn, q, k, v))(q, k, v)
+    out, vjp = grads(lambda *a: splash_attention(*a, causal=True, sliding_window=50, block=128))
+    ref, ref_vjp = grads(lambda *a: dense_attention(*a, True, 50))
+    err = float(jnp.abs(out - ref).max())
+    gerr = max(float(jnp.abs(a - b).max()) for a, b in zip(vjp(do), ref_vjp(do)))
+assert err < 1e-5 and gerr < 1e-5, (err, gerr)
+print("ok")
+"""
+
+
+def test_splash_attention_runs_per_shard_on_a_mesh_in_interpret_mode():
+    # A Pallas call is opaque to the SPMD partitioner: splash_attention wraps it in shard_map
+    # (batch over data x fsdp, heads over tensor). 4 forced CPU devices, interpret mode.
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=root)
+    proc = subprocess.run(
+        [sys.executable, "-c", SPLASH_ON_A_MESH],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]

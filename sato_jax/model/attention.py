@@ -497,8 +497,10 @@ def splash_attention(
         block_q_dq=bq,
         block_kv_dq=bkv,
     )
+    mesh_spec = _head_major_spec(batch, heads)
+    local_heads = heads // _spec_size(mesh_spec, 1)
     kernel = sk.make_splash_mha(
-        sm.MultiHeadMask([mask] * heads),
+        sm.MultiHeadMask([mask] * local_heads),
         block_sizes=sizes,
         head_shards=1,
         q_seq_shards=1,
@@ -508,17 +510,50 @@ def splash_attention(
     def head_major(x, length):
         return jnp.pad(jnp.swapaxes(x, 1, 2), ((0, 0), (0, 0), (0, length - x.shape[1]), (0, 0)))
 
-    qh = head_major(q * jnp.asarray(head_dim**-0.5, q.dtype), tq)
-    kh, vh = head_major(k, tk), head_major(v, tk)
-    if tk != num_keys or tq != num_queries:
+    def local(qh, kh, vh):  # per shard: [B_local, H_local, T, Dh]
+        if tk == num_keys and tq == num_queries:
+            return jax.vmap(kernel)(qh, kh, vh)
+        rows = qh.shape[0]
         segments = sk.SegmentIds(
-            q=jnp.zeros((batch, tq), jnp.int32),
-            kv=jnp.broadcast_to((jnp.arange(tk) >= num_keys).astype(jnp.int32), (batch, tk)),
+            q=jnp.zeros((rows, tq), jnp.int32),
+            kv=jnp.broadcast_to((jnp.arange(tk) >= num_keys).astype(jnp.int32), (rows, tk)),
         )
-        out = jax.vmap(kernel)(qh, kh, vh, segment_ids=segments)
-    else:
-        out = jax.vmap(kernel)(qh, kh, vh)
+        return jax.vmap(kernel)(qh, kh, vh, segment_ids=segments)
+
+    if mesh_spec is not None:
+        # A Pallas call is opaque to the SPMD partitioner: run it per shard (batch over data × fsdp,
+        # heads over tensor, as the logical-axis rules shard the activations).
+        local = jax.shard_map(local, in_specs=(mesh_spec,) * 3, out_specs=mesh_spec, check_vma=False)
+    qh = head_major(q * jnp.asarray(head_dim**-0.5, q.dtype), tq)
+    out = local(qh, head_major(k, tk), head_major(v, tk))
     return jnp.swapaxes(out[:, :, :num_queries], 1, 2).astype(q.dtype)
+
+
+def _spec_size(spec, dim: int) -> int:
+    """Shards of dimension ``dim`` under PartitionSpec ``spec`` on the current mesh (1: none)."""
+    if spec is None or spec[dim] is None:
+        return 1
+    mesh = jax.sharding.get_abstract_mesh()
+    names = (spec[dim],) if isinstance(spec[dim], str) else spec[dim]
+    return math.prod(mesh.shape[n] for n in names)
+
+
+def _head_major_spec(batch: int, heads: int):
+    """PartitionSpec of head-major [B, H, T, Dh] activations on the current mesh, or None (no mesh,
+    one device). Mesh axes that do not divide their dimension are dropped (that one replicated)."""
+    from jax.sharding import PartitionSpec
+
+    from sato_jax.model.partitioning import LOGICAL_AXIS_RULES, _mesh_spec_for
+
+    mesh = jax.sharding.get_abstract_mesh()
+    if mesh is None or mesh.empty or mesh.size == 1:
+        return None
+    spec = _mesh_spec_for(PartitionSpec("batch", "heads", None, None), mesh, LOGICAL_AXIS_RULES)
+    entries = list(spec)
+    for dim, size in ((0, batch), (1, heads)):
+        if size % _spec_size(PartitionSpec(*entries), dim):
+            entries[dim] = None
+    return PartitionSpec(*entries)
 
 
 def _stacked_head_kernels(module: nn.Module, name: str, count: int, in_width: int, head_dim: int):
