@@ -4,6 +4,9 @@
 #   python -m benchmarks.overfit --workdir runs/overfit --skip-train
 name: overfit
 model:
+  # The proof's figures (docs/overfit.md) were measured with dense attention; pinned so that it
+  # reruns bit for bit (blockwise, auto's CPU choice, equals it up to float rounding).
+  attention_impl: dense
   width: 128
   heads: 4
   levels: [1, 2, 1]

@@ -11,7 +11,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from sato_jax.model.attention import CrossAttention, SelfAttention
+from sato_jax.model.attention import AttentionKernel, CrossAttention, SelfAttention
+from sato_jax.model.config import remat_policy_name
 from sato_jax.model.norms import RMSNorm
 from sato_jax.model.partitioning import constrain
 from sato_jax.model.projection import fan_in_init, logical_param, project, project_each
@@ -43,6 +44,40 @@ def _swiglu_bwd(residuals, grad):
 
 
 swiglu.defvjp(_swiglu_fwd, _swiglu_bwd)
+
+
+def remat_block(cls: type[nn.Module], remat: str | bool, **kwargs) -> type[nn.Module]:
+    """``cls`` rematerialised per ``model.remat``: "none" → cls itself, "full" → ``nn.remat`` (save
+    only the inputs), any other name → ``nn.remat`` with that policy (``_POLICIES``)."""
+    name = remat_policy_name(remat)
+    if name == "none":
+        return cls
+    return nn.remat(cls, policy=_POLICIES[name](), **kwargs)
+
+
+def _names(*names):
+    return jax.checkpoint_policies.save_only_these_names(*names)
+
+
+def _both(a, b):
+    return jax.checkpoint_policies.save_from_both_policies(a, b)
+
+
+# The model's matmuls against weights are custom_vjp ``project`` calls and its attention kernels
+# custom_vjp too, invisible to the dot-based policies; they are matched by their checkpoint names
+# ("projection", "attention_out" / "attention_lse": the blockwise kernel's O and log-sum-exp).
+_POLICIES = {
+    "full": lambda: None,  # save nothing but the block inputs
+    "nothing_saveable": lambda: jax.checkpoint_policies.nothing_saveable,
+    "everything_saveable": lambda: jax.checkpoint_policies.everything_saveable,
+    "save_attention": lambda: _names("attention_out", "attention_lse"),
+    "dots_saveable": lambda: _both(
+        jax.checkpoint_policies.dots_saveable, _names("projection", "attention_out", "attention_lse")
+    ),
+    "dots_with_no_batch_dims_saveable": lambda: _both(
+        jax.checkpoint_policies.dots_with_no_batch_dims_saveable, _names("projection")
+    ),
+}
 
 
 class Mlp(nn.Module):
@@ -85,7 +120,7 @@ class DecoderBlock(nn.Module):
     rope_theta: float = 10000.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
-    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+    attention_impl: AttentionKernel | str | None = None  # see attention.attend
 
     def setup(self):
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
@@ -113,7 +148,7 @@ class DecoderBlock(nn.Module):
     ):
         """x [B, T, D] → [B, T, D]; cond: [B, M, Dc] tokens or this block's (k, v).
 
-        ``sliding_window`` is positional (static argnum 4 under ``cfg.remat``).
+        ``sliding_window`` is positional (static argnum 4 under remat).
 
         With ``cache`` returns (y, new_cache) — see :meth:`SelfAttention.__call__`.
         """
@@ -140,7 +175,7 @@ class EncoderBlock(nn.Module):
     mlp_ratio: float = 4.0
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
-    attention_impl: str | None = None  # jax.nn.dot_product_attention implementation
+    attention_impl: AttentionKernel | str | None = None  # see attention.attend
 
     @nn.compact
     def __call__(self, x: jax.Array, context: jax.Array | None = None) -> jax.Array:
