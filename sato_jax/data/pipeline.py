@@ -13,14 +13,18 @@ only, so batches do not depend on worker count, prefetching or process layout.
 
 Crop-start distribution: for a full sequence ``s`` of ``L`` tokens (BOS … EOS) there are
 ``L - 1`` (input, target) pairs. If ``L - 1 <= window`` the window starts at 0 (padded with
-PAD). Otherwise the start ``i`` is uniform over ``{0, …, L - 1 - window}`` — every window
-that lies fully inside the sequence, each equally likely — and ``inputs = s[i:i+W]``,
-``targets = s[i+1:i+W+1]``, ``loss_mask = targets != PAD``.
+PAD). Otherwise ``crop_start`` draws ``i`` uniformly over ``{−(W−1), …, last + W − 1}`` and clamps
+it to ``[0, last]`` (``last = L − 1 − W``, the last full window): every position, BOS context and
+EOS target included, is covered about equally often, and every window is full. ``inputs =
+s[i:i+W]``, ``targets = s[i+1:i+W+1]``, ``loss_mask = targets != PAD``.
 
 Eval split: finite, one pass, no shuffle, the same augmentation every time (epoch 0).
 Every process yields the same number of batches (``ceil(ceil(N_eval / P) / B)``): the
 missing rows, and rejected meshes, are all-PAD rows with ``loss_mask`` False, so
 multi-process evaluation stays in lock-step.
+
+Over ~300 lines on purpose: the per-example function, the batching iterator and its Grain
+checkpoint state are one pipeline whose determinism argument is easiest to check in one place.
 """
 
 from __future__ import annotations

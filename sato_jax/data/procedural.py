@@ -9,6 +9,9 @@ lathe bands, torus segments. Each island is one edge-connected set of faces.
 Deterministic: ``generate(family, seed)`` is a pure function of its arguments. Face
 counts: both the polygon count and the fan-triangulated count lie in
 [MIN_FACES, MAX_FACES] for every family and seed.
+
+Over ~300 lines on purpose: twelve small family builders that share the grid / lathe / cap
+helpers above them; split per family they would each import the same private helpers.
 """
 
 from __future__ import annotations

@@ -11,6 +11,10 @@ updates the progress bar and stops once every row has emitted EOS (or its ``max_
 Randomness: row ``i`` of a call uses ``fold_in(fold_in(key(seed), first_row + i), position)`` for
 the token at ``position`` — a row's tokens depend only on (seed, its row id, its inputs), not on
 the batch, the chunk size or the other rows.
+
+Over ~300 lines on purpose: the token filters (top-k / top-p by bisection, the inverse-CDF draw),
+the loop state and the chunked driver are one sampler; the grammar, the cache layout and the
+cached decoder live in their own modules.
 """
 
 from __future__ import annotations

@@ -3,6 +3,11 @@
 ``run_training(cfg, workdir)`` is what ``python -m sato_jax.train`` calls. The model and data come
 from ``sato_jax.model.create`` and ``sato_jax.data.pipeline.make_dataset``; both are injectable
 (``model_factory``, ``dataset_factory``) so the loop can be exercised with other components.
+
+Over ~300 lines on purpose: one run's lifecycle (data first, then the workdir lock, restore with
+fallback, init_from, the step loop with logging / eval / checkpoints / preemption) reads top to
+bottom here; the pieces with their own job (checkpointing, metrics log, lock, sharding, steps)
+live in their own modules.
 """
 
 from __future__ import annotations
