@@ -21,7 +21,11 @@ def test_stage_configs_are_paper_scale(name):
     assert cfg.name == name
     assert cfg.data.window == cfg.model.window == 9216 and cfg.data.num_points == 81920
     assert cfg.model.levels == [4, 4, 5, 4, 4] and cfg.model.shortening == [3, 3] and cfg.model.width == 1024
-    assert cfg.model.compute_dtype == "bfloat16" and cfg.model.param_dtype == "float32" and cfg.model.remat == "full"
+    assert (
+        cfg.model.compute_dtype == "bfloat16"
+        and cfg.model.param_dtype == "float32"
+        and cfg.model.remat == "full"
+    )
     assert cfg.train.batch_size % (8 * cfg.train.grad_accum) == 0 and cfg.mesh.fsdp == 8
 
 

@@ -272,3 +272,16 @@ def test_splash_attention_runs_per_shard_on_a_mesh_in_interpret_mode():
         timeout=600,
     )
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]
+
+
+def test_blockwise_propagates_nan_inputs_like_dense():
+    # A NaN key or value must poison the rows that see it (as dense does), never come out as 0:
+    # the train step's NaN guard relies on it.
+    q = jnp.ones((1, 16, 2, 4))
+    k = jnp.ones((1, 16, 2, 4)).at[0, 5].set(jnp.nan)
+    v = jnp.ones((1, 16, 2, 4))
+    for causal in (False, True):  # causal: rows before position 5 stay finite
+        out = blockwise_attention(q, k, v, causal=causal, block_q=4, block_kv=8)
+        ref = dense_attention(q, k, v, causal=causal)
+        np.testing.assert_array_equal(np.isnan(np.asarray(out)), np.isnan(np.asarray(ref)))
+    assert np.isnan(np.asarray(blockwise_attention(q, k, v, causal=False))).all()

@@ -46,7 +46,13 @@ from sato_jax.tokenizer import vocab
 
 log = logging.getLogger(__name__)
 
-BATCH_KEYS = ("inputs", "targets", "loss_mask", "points", "example_id")  # example_id: source index, -1 = padding
+BATCH_KEYS = (
+    "inputs",
+    "targets",
+    "loss_mask",
+    "points",
+    "example_id",
+)  # example_id: source index, -1 = padding
 _SPLIT_SALT = {"train": 0, "eval": 1}
 _SPLIT_SEED = 0x5A70  # the train/eval split ignores data.seed, so reshuffling keeps the eval set
 

@@ -116,7 +116,7 @@ def _blockwise_forward(blocking: _Blocking, q, k, v, q_pos, k_pos):
         )
         lo, hi = blocking.kv_range(i)
         o, m, denom = jax.lax.fori_loop(lo, hi, step, init)
-        seen = denom > 0
+        seen = denom != 0  # not `> 0`: a NaN denominator (NaN inputs) must give NaN, never a silent 0
         out = jnp.where(seen[..., None], o / jnp.where(seen, denom, 1.0)[..., None], 0.0)
         lse = jnp.where(
             seen, jnp.where(jnp.isfinite(m), m, 0.0) + jnp.log(jnp.where(seen, denom, 1.0)), jnp.inf

@@ -63,7 +63,9 @@ def abstract_sharded_state(
     """
     abstract = jax.eval_shape(init_state_fn, jax.random.PRNGKey(seed))
     shardings = state_shardings(abstract, param_shardings_fn(abstract["params"]), optimizer, mesh)
-    abstract = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings)
+    abstract = jax.tree.map(
+        lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings
+    )
     return abstract, shardings
 
 
@@ -85,7 +87,9 @@ def init_sharded_state(
     Returns:
       ``(state, shardings, abstract_state)``; ``abstract_state`` carries the shardings (for restore).
     """
-    abstract_state, shardings = abstract_sharded_state(init_state_fn, param_shardings_fn, optimizer, mesh, seed)
+    abstract_state, shardings = abstract_sharded_state(
+        init_state_fn, param_shardings_fn, optimizer, mesh, seed
+    )
     state = jax.jit(init_state_fn, out_shardings=shardings)(jax.random.PRNGKey(seed))
     return state, shardings, abstract_state
 
