@@ -54,12 +54,18 @@ DISTURBED_SPREAD = 0.15  # peak readings spreading more than this (relative to t
 
 
 def measure_matmul_peak(n: int = 2048, repeats: int = 5) -> dict:
-    """Best float32 matmul FLOP/s of this process (XLA:CPU uses all of its threads)."""
+    """Best float32 matmul FLOP/s of this process over all its devices (XLA:CPU uses all threads)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
     b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+    if jax.device_count() > 1:  # the machine's peak: rows of `a` over every device (forced CPU
+        # devices share the same cores; one device alone gets only its share of the threads)
+        mesh = jax.sharding.Mesh(np.asarray(jax.devices()), ("d",))
+        a = jax.device_put(a, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d", None)))
+        b = jax.device_put(b, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
     matmul = jax.jit(lambda x, y: x @ y)
     matmul(a, b).block_until_ready()
     best = float("inf")
