@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_model import TINY_OVERRIDES
 
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
@@ -23,18 +24,8 @@ from sato_jax.model.attention import (
 from sato_jax.model.testing import quick_params
 from sato_jax.tokenizer import vocab
 
-TINY = [
-    "model.width=32",
-    "model.heads=2",
-    "model.mlp_ratio=2.0",
-    "model.encoder.width=32",
-    "model.encoder.heads=2",
-    "model.encoder.num_latents=8",
-    "model.encoder.num_layers=1",
-    "model.encoder.mlp_ratio=2.0",
-    "model.levels=[1, 1, 1]",
-    "model.shortening=[3]",
-]
+# test_model's tiny model, with one encoder self-attention block (blockwise there too).
+TINY = [*TINY_OVERRIDES, "model.encoder.num_layers=1", "model.levels=[1, 1, 1]", "model.shortening=[3]"]
 
 
 def _rand(shape, seed, dtype=jnp.float32):
