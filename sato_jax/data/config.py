@@ -54,8 +54,35 @@ class ProceduralConfig:
 
 
 @dataclasses.dataclass
+class ParametricConfig:
+    """Parametric families with a disjoint held-out split (sato_jax.data.parametric).
+
+    Source items 0..num_train-1 are the train split, the next num_heldout the eval split
+    (held-out parameter strata); data.eval_fraction does not apply to this source.
+    """
+
+    num_train: int = 4096
+    num_heldout: int = 48
+    seed: int = 0
+    families: list[str] = dataclasses.field(default_factory=list)  # empty = all
+    strata: int = 8  # K: each continuous parameter range cut into 2K strata
+    quad: bool = True
+
+    def validate(self):
+        from sato_jax.data.parametric import FAMILIES  # lazy: keeps config import light
+
+        unknown = [f for f in self.families if f not in FAMILIES]
+        if unknown:
+            raise ValueError(f"unknown parametric families {unknown}; known: {', '.join(FAMILIES)}")
+        if self.num_train < 1 or self.num_heldout < 0:
+            raise ValueError("parametric.num_train must be >= 1 and parametric.num_heldout >= 0")
+        if self.strata < 2:
+            raise ValueError(f"parametric.strata must be >= 2, got {self.strata}")
+
+
+@dataclasses.dataclass
 class DataConfig:
-    source: Literal["procedural", "directory", "arrayrecord"] = "procedural"
+    source: Literal["procedural", "parametric", "directory", "arrayrecord"] = "procedural"
     path: str = ""
     mode: Literal["tri", "quad"] = "tri"
     uv: bool = False
@@ -73,14 +100,16 @@ class DataConfig:
     max_consecutive_rejects: int = 0
     filters: FilterConfig = dataclasses.field(default_factory=FilterConfig)
     procedural: ProceduralConfig = dataclasses.field(default_factory=ProceduralConfig)
+    parametric: ParametricConfig = dataclasses.field(default_factory=ParametricConfig)
 
     def validate(self):
-        if self.source != "procedural" and not self.path:
+        builtin = self.source in ("procedural", "parametric")
+        if not builtin and not self.path:
             raise ValueError(f"data.path must be set when data.source={self.source!r}")
-        if self.source == "procedural" and self.path:
+        if builtin and self.path:
             # Training on built-in meshes while the user named a dataset would be silently wrong.
             raise ValueError(
-                f"data.path={self.path!r} is set but data.source is 'procedural' (built-in meshes, no path): "
+                f"data.path={self.path!r} is set but data.source is {self.source!r} (built-in meshes, no path): "
                 "set data.source to 'directory' or 'arrayrecord', or data.path to ''"
             )
         if self.window < 2:

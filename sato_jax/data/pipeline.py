@@ -345,17 +345,17 @@ def make_dataset(
     data: DataConfig = cfg.data
     batch_size = resolve_batch_size(cfg, process_count)
     source = make_source(data)
-    splits = split_ids(len(source), data.eval_fraction)
+    # A source with its own split (parametric: held-out strata) keeps it; others are permuted.
+    splits = source.splits() if hasattr(source, "splits") else split_ids(len(source), data.eval_fraction)
     ids = splits[split]
+    how = "the source's own split" if hasattr(source, "splits") else f"eval_fraction={data.eval_fraction}"
     if len(ids) == 0:
-        raise DataError(
-            f"data: the {split} split is empty ({len(source)} source items, eval_fraction={data.eval_fraction})"
-        )
+        raise DataError(f"data: the {split} split is empty ({len(source)} source items, {how})")
     eval_every = getattr(getattr(cfg, "train", None), "eval_every", 0)
     if split == "train" and eval_every and len(splits["eval"]) == 0:  # found now, not at the first eval
         raise DataError(
             f"data: train.eval_every={eval_every} but the eval split is empty ({len(source)} source items, "
-            f"eval_fraction={data.eval_fraction}); raise data.eval_fraction or set train.eval_every=0"
+            f"{how}); raise data.eval_fraction (data.parametric.num_heldout) or set train.eval_every=0"
         )
     ds = example_id_dataset(
         ids, split=split, seed=data.seed, process_index=process_index, process_count=process_count

@@ -434,12 +434,25 @@ def generate(family: str, seed: int | Sequence[int], *, quad: bool = True) -> Me
         raise RuntimeError(
             f"procedural family {family!r} found no mesh within [{MIN_FACES}, {MAX_FACES}] faces"
         )
+    return _finish(vertices, faces, labels, quad)
+
+
+def _finish(vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray, quad: bool) -> Mesh:
+    """Islands as edge-connected components per label; fan-triangulated when ``quad`` is False."""
     island = _islands_as_components(faces, labels)
     if not quad:
         tris, src = triangulate_faces(faces)
         faces = np.concatenate([tris, -np.ones((len(tris), 1), np.int64)], axis=1)
         island = island[src]
     return Mesh(vertices=vertices, faces=faces, face_island=island)
+
+
+def mesh_from_pieces(pieces: Sequence[Piece], *, quad: bool = True) -> Mesh:
+    """A :class:`Mesh` from builder pieces: seams welded, one island per edge-connected label set.
+
+    The family builders here and in :mod:`sato_jax.data.parametric` end in this one step.
+    """
+    return _finish(*_assemble(pieces), quad)
 
 
 def procedural_mesh(index: int, *, seed: int, families: Sequence[str] = (), quad: bool = True) -> Mesh:

@@ -1,8 +1,10 @@
-"""Random-access mesh sources: built-in procedural meshes, a folder of mesh files, ArrayRecord shards.
+"""Random-access mesh sources: built-in procedural and parametric meshes, mesh files, ArrayRecord shards.
 
 Every source has ``len(source)``, ``source.name(i)`` (a stable string for reports) and
 ``source.load(i) -> Mesh``, which raises :class:`MeshLoadError` for an unreadable item.
 Sources are small picklable objects (worker processes get a copy), and open files lazily.
+A source may define ``splits()`` ({"train", "eval"} → item ids) to fix its own split (the
+parametric one does: held-out parameter strata); others are split by ``data.eval_fraction``.
 `make_source` raises :class:`DataError` (one line naming data.path) when the data cannot be found.
 """
 
@@ -11,7 +13,9 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 
-from sato_jax.data.config import DataConfig
+import numpy as np
+
+from sato_jax.data.config import DataConfig, ParametricConfig
 from sato_jax.data.procedural import procedural_mesh
 from sato_jax.data.records import list_shards, read_records, record_to_mesh
 from sato_jax.mesh import MESH_SUFFIXES, Mesh, load_mesh
@@ -43,6 +47,47 @@ class ProceduralSource:
 
     def load(self, index: int) -> Mesh:
         return procedural_mesh(index, seed=self.seed, families=self.families, quad=self.quad)
+
+
+class ParametricSource:
+    """Parametric meshes (sato_jax.data.parametric): items 0..num_train-1 train, then held-out."""
+
+    def __init__(self, cfg: ParametricConfig):
+        self.cfg = cfg
+
+    def __len__(self) -> int:
+        return self.cfg.num_train + self.cfg.num_heldout
+
+    def splits(self) -> dict[str, np.ndarray]:
+        """The split is the source's own (disjoint parameter strata), not a permutation."""
+        return {
+            "train": np.arange(self.cfg.num_train, dtype=np.int64),
+            "eval": np.arange(self.cfg.num_train, len(self), dtype=np.int64),
+        }
+
+    def locate(self, index: int) -> tuple[str, int]:
+        """(split, index within that split) of source item ``index``."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"parametric source has {len(self)} items, asked for {index}")
+        return ("train", index) if index < self.cfg.num_train else ("heldout", index - self.cfg.num_train)
+
+    def params(self, index: int) -> tuple[str, dict]:
+        """(family, parameter vector) of source item ``index``."""
+        from sato_jax.data.parametric import mesh_params
+
+        split, local = self.locate(index)
+        return mesh_params(
+            local, split=split, seed=self.cfg.seed, families=self.cfg.families, strata=self.cfg.strata
+        )
+
+    def name(self, index: int) -> str:
+        split, local = self.locate(index)
+        return f"parametric:{self.params(index)[0]}:{split}:{self.cfg.seed}:{local}"
+
+    def load(self, index: int) -> Mesh:
+        from sato_jax.data.parametric import build
+
+        return build(*self.params(index), quad=self.cfg.quad)
 
 
 def list_mesh_files(path: str, extensions: Sequence[str] = MESH_SUFFIXES) -> list[str]:
@@ -109,6 +154,8 @@ def make_source(cfg: DataConfig):
     if cfg.source == "procedural":
         p = cfg.procedural
         return ProceduralSource(p.num_meshes, seed=p.seed, families=p.families, quad=p.quad)
+    if cfg.source == "parametric":
+        return ParametricSource(cfg.parametric)
     if cfg.source == "directory":
         if not os.path.exists(cfg.path):
             raise DataError(f"data.path {cfg.path!r}: no such mesh file or directory")
@@ -126,4 +173,6 @@ def make_source(cfg: DataConfig):
                 f"data.path {cfg.path!r}: cannot read the ArrayRecord shards ({type(err).__name__}: "
                 f"{' '.join(str(err).split())[:200]})"
             ) from None
-    raise ValueError(f"data.source {cfg.source!r} is not one of procedural, directory, arrayrecord")
+    raise ValueError(
+        f"data.source {cfg.source!r} is not one of procedural, parametric, directory, arrayrecord"
+    )

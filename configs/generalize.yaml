@@ -1,0 +1,47 @@
+# Generalisation proof (issue #18): parametric families (box, prism, pyramid, tube, stairs, torus)
+# with continuous sizes and integer segment counts; the eval split holds 48 meshes whose continuous
+# parameters lie in held-out strata (never seen, inside the training ranges; docs/generalization.md).
+#   python -m benchmarks.generalize                 # train (budgeted) → generate held-out → score vs retrieval
+#   python -m sato_jax.train --config configs/generalize.yaml --workdir runs/generalize
+name: generalize
+model:
+  width: 128
+  heads: 4
+  levels: [1, 2, 1]
+  shortening: [3]
+  mlp: swiglu
+  window: 512              # >= the longest sequence (412 tokens) + 1: whole meshes, EOS included
+  encoder:
+    width: 128
+    heads: 4
+    num_latents: 64
+    num_layers: 1
+    query_sampling: fps
+data:
+  source: parametric
+  mode: quad
+  window: 512
+  num_points: 2048
+  seed: 0
+  worker_count: 0
+  parametric:
+    num_train: 4096        # 683 meshes per family (x 4 quarter turns in the pipeline)
+    num_heldout: 48        # 8 per family
+    seed: 0
+    strata: 8
+  filters:
+    min_faces: 1
+    max_faces: 200        # triangles counted (a torus of 60 quads = 120)
+train:
+  steps: 1600             # ~56 min on an idle 2-core CPU (2.1 s per step of 16 x 512 tokens)
+  batch_size: 16
+  lr: 2.0e-3
+  min_lr: 1.0e-4
+  warmup_steps: 50
+  weight_decay: 0.0
+  log_every: 20
+  eval_every: 100          # held-out loss curve (all 48 held-out meshes)
+  eval_batches: 3
+checkpoint:
+  every: 400
+  keep: 4                  # steps 400..1600 kept: --curve scores each

@@ -1,0 +1,92 @@
+"""The generalisation benchmark (issue #18): retrieval pieces, and a short end-to-end run.
+
+The full proof is ``python -m benchmarks.generalize`` (configs/generalize.yaml, ~1 hour of CPU
+training); the slow test runs the same script with a smaller model, 60 training meshes, 6 held-out
+ones and 80 steps, so it proves the stages connect and the held-out loss falls, not the target.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from benchmarks.generalize import coarse_chamfer, exact_chamfer
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+SHORT_RUN = [
+    "train.steps=80",
+    "train.batch_size=4",
+    "train.lr=3e-3",
+    "train.warmup_steps=10",
+    "train.log_every=10",
+    "train.eval_every=20",
+    "train.eval_batches=2",
+    "checkpoint.every=40",
+    "data.parametric.num_train=60",
+    "data.parametric.num_heldout=6",
+    "data.num_points=512",
+    "model.width=64",
+    "model.levels=[1,1,1]",
+    "model.encoder.width=64",
+    "model.encoder.num_latents=32",
+]
+
+
+def test_coarse_chamfer_matches_kdtree_chamfer_to_1e3_and_ranks_the_query_itself_first():
+    rng = np.random.default_rng(0)
+    bank = rng.random((37, 50, 3)).astype(np.float32)  # not a multiple of the chunk: padded
+    query = bank[11] + 1e-4
+    got = coarse_chamfer(query, bank, chunk=8)
+    want = [
+        (cKDTree(b).query(query)[0].mean() + cKDTree(query).query(b)[0].mean()) / 2
+        for b in bank.astype(np.float64)
+    ]
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-3)  # float32 expansion: coarse
+    assert int(np.argmin(got)) == 11
+    assert exact_chamfer(bank[3].astype(np.float64), bank[3].astype(np.float64)) == 0.0
+
+
+@pytest.mark.slow
+def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(tmp_path):
+    workdir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "benchmarks.generalize", "--workdir", str(workdir), "--no-progress"]
+    for item in SHORT_RUN:
+        cmd += ["--set", item]
+    cmd += ["--eval-points", "20000", "--retrieval-shortlist", "4", "--workers", "1", "--curve"]
+    cmd += [
+        "--grid",
+        str(tmp_path / "grid.png"),
+        "--grid-per-family",
+        "1",
+        "--loss-plot",
+        str(tmp_path / "loss.png"),
+    ]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    done = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+
+    rows = [json.loads(line) for line in done.stdout.splitlines()]
+    split = rows[0]
+    assert split["name"] == "split_check" and split["heldout_meshes"] == 6 and split["train_meshes"] == 60
+    assert split["min_heldout_train_param_distance"] >= split["bound"] > 0
+    heldout = [r for r in rows if r["name"] == "heldout"]
+    assert len(heldout) == 6 and len({r["family"] for r in heldout}) == 6
+    for row in heldout:
+        assert row["decoded"] and row["pred_faces"] > 0, row
+        assert 0.0 <= row["model_f1"] <= 1.0 and 0.0 <= row["retrieval_f1"] <= 1.0
+    assert [r["step"] for r in rows if r["name"] == "curve"] == [40, 80]
+    summary = rows[-1]
+    assert summary["name"] == "generalize_summary" and summary["decoded_fraction"] == 1.0
+    assert summary["final_step"] == 80 and summary["train_capped"] is False
+    # The eval split is the held-out one: its loss must fall below where it started.
+    assert summary["final_heldout_loss"] < summary["first_heldout_loss"] - 0.5, summary
+    for key in ("model_median_f1", "retrieval_median_f1", "tokens_per_s_batch", "self_f1_min"):
+        assert summary[key] is not None
+    assert (tmp_path / "grid.png").stat().st_size > 0 and (tmp_path / "loss.png").stat().st_size > 0

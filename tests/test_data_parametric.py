@@ -1,0 +1,134 @@
+"""Parametric families: closed outward meshes, deterministic draws, a held-out split disjoint by construction."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from sato_jax.config import ConfigError, load_config
+from sato_jax.data import parametric
+from sato_jax.data.pipeline import make_dataset
+from sato_jax.data.sources import ParametricSource, make_source
+from sato_jax.mesh import normalize_vertices, triangulate_faces
+from sato_jax.tokenizer import encode
+
+
+def _trimesh(mesh):
+    return trimesh.Trimesh(mesh.vertices, triangulate_faces(mesh.faces)[0], process=False)
+
+
+@pytest.mark.parametrize("family", parametric.FAMILIES)
+@pytest.mark.parametrize("split", parametric.SPLITS)
+def test_every_family_builds_closed_outward_meshes_that_fit_a_512_window(family, split):
+    index = parametric.FAMILIES.index(family)
+    for k in range(6):
+        fam, params = parametric.mesh_params(index + k * len(parametric.FAMILIES), split=split, seed=3)
+        assert fam == family
+        mesh = parametric.build(fam, params)
+        tm = _trimesh(mesh)
+        assert tm.is_watertight and tm.is_winding_consistent and tm.volume > 0, (family, params)
+        assert mesh.face_island is not None and len(mesh.face_island) == len(mesh.faces)
+        tokens = encode(normalize_vertices(mesh.vertices), mesh.faces, mode="quad")
+        assert len(tokens) < 512, (family, params, len(tokens))
+
+
+def test_draws_are_a_pure_function_of_seed_split_and_index():
+    a = parametric.mesh_params(7, split="heldout", seed=5)
+    assert a == parametric.mesh_params(7, split="heldout", seed=5)
+    assert a != parametric.mesh_params(7, split="heldout", seed=6)
+    assert a != parametric.mesh_params(7, split="train", seed=5)
+    m1, m2 = (
+        parametric.parametric_mesh(7, split="heldout", seed=5),
+        parametric.parametric_mesh(7, split="heldout", seed=5),
+    )
+    np.testing.assert_array_equal(m1.vertices, m2.vertices)
+    np.testing.assert_array_equal(m1.faces, m2.faces)
+
+
+@pytest.mark.parametrize("strata", [2, 8])
+def test_heldout_values_lie_between_training_strata_and_never_meet_a_training_value(strata):
+    rng = np.random.default_rng(0)
+    for family, specs in parametric.FAMILY_PARAMS.items():
+        train = [parametric.sample_params(family, rng, "train", strata) for _ in range(300)]
+        held = [parametric.sample_params(family, rng, "heldout", strata) for _ in range(100)]
+        for p in train:
+            parametric.check_split(family, p, "train", strata)
+        for p in held:
+            parametric.check_split(family, p, "heldout", strata)
+        for spec in specs:
+            if spec.integer:
+                continue
+            tv = np.array([p[spec.name] for p in train])
+            hv = np.array([p[spec.name] for p in held])
+            # Interpolation: inside the training values' range, never beyond it.
+            assert tv.min() < hv.min() and hv.max() < tv.max()
+            gap = np.abs(hv[:, None] - tv[None, :]).min() / (spec.hi - spec.lo)
+            assert gap >= 1 / (8 * strata) - 1e-12
+        nearest = min(parametric.normalized_param_distance(family, h, t) for h in held for t in train)
+        assert nearest >= 1 / (8 * strata) - 1e-12
+
+
+def test_check_split_names_the_parameter_that_breaks_the_rule():
+    spec = parametric.FAMILY_PARAMS["box"][0]
+    train_value = spec.lo + (spec.hi - spec.lo) * 0.5 / 16  # inside stratum 0 of 16
+    params = {"size_x": train_value, "size_y": 0.5, "size_z": 0.5}
+    with pytest.raises(ValueError, match=r"box\.size_x=.*stratum 0.*not a heldout value"):
+        parametric.check_split("box", params, "heldout")
+    with pytest.raises(ValueError, match="outside"):
+        parametric.check_split("box", {**params, "size_y": 2.0}, "train")
+
+
+def test_unknown_family_split_or_strata_is_one_clear_error():
+    with pytest.raises(ValueError, match="unknown parametric family 'blob'"):
+        parametric.build("blob", {})
+    with pytest.raises(ValueError, match="split must be one of"):
+        parametric.mesh_params(0, split="test", seed=0)
+    with pytest.raises(ValueError, match="strata must be >= 2"):
+        parametric.sample_params("box", np.random.default_rng(0), "train", strata=1)
+
+
+def _cfg(*extra):
+    return load_config(
+        None,
+        overrides=[
+            "data.source=parametric",
+            "data.parametric.num_train=12",
+            "data.parametric.num_heldout=6",
+            "data.mode=quad",
+            "data.window=512",
+            "data.num_points=64",
+            "data.batch_size=3",
+            "data.filters.min_faces=1",
+            "data.filters.max_faces=200",
+            "data.seed=0",
+            *extra,
+        ],
+    )
+
+
+def test_parametric_source_keeps_its_own_split_train_then_heldout():
+    source = make_source(_cfg().data)
+    assert isinstance(source, ParametricSource) and len(source) == 18
+    splits = source.splits()
+    np.testing.assert_array_equal(splits["train"], np.arange(12))
+    np.testing.assert_array_equal(splits["eval"], np.arange(12, 18))
+    assert source.name(12).startswith("parametric:box:heldout:0:0")
+    for i in splits["eval"]:
+        parametric.check_split(*source.params(int(i)), "heldout")
+
+
+def test_pipeline_eval_split_draws_only_heldout_meshes():
+    it = make_dataset(_cfg("train.eval_every=1"), split="eval", process_index=0, process_count=1)
+    ids = np.concatenate([next(it)["example_id"] for _ in range(2)])
+    assert sorted(ids.tolist()) == list(range(12, 18))
+    train_it = make_dataset(_cfg(), split="train", process_index=0, process_count=1)
+    train_ids = np.concatenate([next(train_it)["example_id"] for _ in range(4)])
+    assert set(train_ids.tolist()) <= set(range(12))
+
+
+def test_parametric_config_rejects_a_path_an_unknown_family_and_bad_counts():
+    with pytest.raises(ConfigError, match="data.path.*parametric"):
+        _cfg("data.path=/tmp/x")
+    with pytest.raises(ConfigError, match="unknown parametric families"):
+        _cfg("data.parametric.families=[blob]")
+    with pytest.raises(ConfigError, match="num_train must be >= 1"):
+        _cfg("data.parametric.num_train=0")
