@@ -12,9 +12,9 @@ from conftest import SHARED_MESHES, shared_mesh_paths
 
 from sato_jax.mesh import Mesh, load_mesh, write_mesh
 from sato_jax.mesh.obj import read_obj
-from sato_jax.mesh.topology import uv_islands
+from sato_jax.mesh.topology import face_components
 from sato_jax.mesh.triangulate import triangulate_faces
-from sato_jax.mesh.uv import island_pieces, parameterize, weld_positions
+from sato_jax.mesh.uv import island_pieces, parameterize
 
 UV_MESHES = [
     pytest.param(p, marks=pytest.mark.slow) if p.stem == "pizza" else p  # 4,740 islands: ~1 min
@@ -68,17 +68,6 @@ def glb_like_trimesh(path, out):
     return out
 
 
-def obj_islands_by_uv_value(path) -> np.ndarray:
-    """The OBJ's islands under the per-vertex-UV rule: positions welded and vt compared by value
-    (what a GLB/PLY can express: two vt lines with equal coordinates are one UV there)."""
-    obj = read_obj(path, uvs=True)
-    _, weld = weld_positions(obj.vertices)
-    faces = np.where(obj.faces >= 0, weld[np.maximum(obj.faces, 0)], -1)
-    _, uv_value = np.unique(obj.uvs, axis=0, return_inverse=True)
-    faces_vt = np.where(obj.faces_vt >= 0, uv_value.reshape(-1)[np.maximum(obj.faces_vt, 0)], -1)
-    return uv_islands(faces, faces_vt)
-
-
 @needs_meshes
 @pytest.mark.parametrize("path", UV_MESHES, ids=lambda p: getattr(p, "stem", str(p)))
 def test_obj_exported_to_glb_keeps_the_obj_islands_face_for_face(path, tmp_path):
@@ -87,13 +76,10 @@ def test_obj_exported_to_glb_keeps_the_obj_islands_face_for_face(path, tmp_path)
     assert got.face_island is not None and got.island_source == "uv"
     tri_face = triangulate_faces(obj_mesh.faces)[1]  # GLB triangle t = OBJ fan triangle t
     assert got.num_faces == len(tri_face)
-    by_value = obj_islands_by_uv_value(path)
-    assert same_partition(by_value[tri_face], got.face_island)
-    if same_partition(by_value, obj_mesh.face_island):
-        # Every mesh but makehuman_hair_bob01, whose coincident duplicate vertices carry vt lines of
-        # equal value: one position and one UV in any per-vertex-UV format.
-        assert same_partition(obj_mesh.face_island[tri_face], got.face_island)
-        assert len(np.unique(got.face_island)) == len(np.unique(obj_mesh.face_island))
+    # Every shared mesh, makehuman_hair_bob01 included: its coincident duplicate vertices carry
+    # equal-valued vt lines, yet stay two vertices (alike in every attribute) and so two islands.
+    assert same_partition(obj_mesh.face_island[tri_face], got.face_island)
+    assert len(np.unique(got.face_island)) == len(np.unique(obj_mesh.face_island))
 
 
 @needs_meshes
@@ -110,14 +96,97 @@ def test_obj_loaded_and_exported_by_trimesh_gives_the_same_islands(path, tmp_pat
     face = obj_face_of_triangles(obj_mesh, np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1)[got.faces[:, :3]])
     ok = face >= 0
     assert ok.mean() > 0.9  # makehuman_hair_bob01: 7 % of its triangles lie on coincident faces
-    want = obj_islands_by_uv_value(path) if path.stem == "makehuman_hair_bob01" else obj_mesh.face_island
-    assert same_partition(want[face[ok]], got.face_island[ok])
-    if ok.all():
-        assert len(np.unique(got.face_island)) == len(np.unique(want))
+    assert same_partition(obj_mesh.face_island[face[ok]], got.face_island[ok])
+    assert len(np.unique(got.face_island)) == len(np.unique(obj_mesh.face_island))
+
+
+def _flat_shaded_prism(k=6):
+    """Per-triangle corners (positions, uvs, normals) of a flat-shaded k-sided prism: the side is one
+    UV strip (its seam at u = 0 / 1), each cap its own island: 3 islands."""
+    angle = np.arange(k) * 2 * np.pi / k
+    ring = np.stack([np.cos(angle), np.sin(angle)], 1)[np.arange(k + 1) % k]  # ring[k] is ring[0]
+    pos, uv, nrm = [], [], []
+    for i in range(k):
+        quad = [[*ring[i], 0], [*ring[i + 1], 0], [*ring[i + 1], 1], [*ring[i], 1]]
+        quad_uv = [[i / k, 0], [(i + 1) / k, 0], [(i + 1) / k, 1], [i / k, 1]]
+        mid = (ring[i] + ring[i + 1]) / 2
+        for t in ((0, 1, 2), (0, 2, 3)):
+            pos += [quad[j] for j in t]
+            uv += [quad_uv[j] for j in t]
+            nrm += [[*(mid / np.linalg.norm(mid)), 0]] * 3
+    for z, offset in ((0, 2.0), (1, 4.0)):
+        for i in range(k):
+            tri = [[0, 0, z], [*ring[i], z], [*ring[i + 1], z]][:: 2 * z - 1]  # bottom cap faces down
+            pos += tri
+            uv += [[p[0] / 2 + offset, p[1] / 2] for p in tri]
+            nrm += [[0, 0, 2 * z - 1]] * 3
+    return np.array(pos, float), np.array(uv, float), np.array(nrm, float)
+
+
+def _export_with_normals(path, vertices, faces, uv, normals):
+    mesh = trimesh.Trimesh(
+        vertices, faces, vertex_normals=normals, visual=trimesh.visual.TextureVisuals(uv=uv), process=False
+    )
+    mesh.export(path, **({"include_normals": True} if path.suffix == ".glb" else {"vertex_normal": True}))
+
+
+@pytest.mark.parametrize("ext", ["glb", "ply"])
+def test_vertices_split_for_hard_edge_normals_weld_back_into_one_island(ext, tmp_path):
+    pos, uv, nrm = _flat_shaded_prism()
+    # As an indexing exporter writes it: one vertex per distinct (position, uv, normal).
+    unique, corner = np.unique(np.concatenate([pos, uv, nrm], 1), axis=0, return_inverse=True)
+    assert len(unique) == 38  # 4 per side face (each its own normal) + 7 per cap
+    path = tmp_path / f"prism.{ext}"
+    _export_with_normals(path, unique[:, :3], corner.reshape(-1, 3), unique[:, 3:5], unique[:, 5:])
+    raw = trimesh.load(path, force="mesh", process=False)
+    assert len(np.unique(face_components(np.asarray(raw.faces), "edge"))) == 8, (
+        "index connectivity over-splits"
+    )
+    got = load_mesh(path)
+    assert got.num_vertices == 14
+    assert len(np.unique(got.face_island)) == 3
+
+
+@pytest.mark.parametrize("ext", ["glb", "ply"])
+def test_coincident_twins_alike_in_every_attribute_stay_two_islands(ext, tmp_path):
+    # Two unit squares meeting along x = 1 with equal UVs there, as two separate pieces (the
+    # source had two vertices at each point of that edge, like makehuman_hair_bob01's cards).
+    # With different normals on the two sides (a hard edge) they are one surface split for shading.
+    v = np.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0]], float
+    )
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    uv = v[:, :2] / 2
+    for hard_edge, want in ((False, 2), (True, 1)):
+        nrm = np.tile([0.0, 0.0, 1.0], (8, 1))
+        if hard_edge:
+            nrm[4:] = [0.0, 0.6, 0.8]
+        path = tmp_path / f"twins{int(hard_edge)}.{ext}"
+        _export_with_normals(path, v, f, uv, nrm)
+        got = load_mesh(path)
+        assert got.num_vertices == 6
+        assert len(np.unique(got.face_island)) == want, (ext, hard_edge)
+
+
+def test_glb_primitives_sharing_a_material_join_across_their_border(tmp_path):
+    # One UV-continuous strip stored as two primitives: glTF cannot share a vertex between them.
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    material = trimesh.visual.material.PBRMaterial(baseColorFactor=[255, 0, 0, 255])
+    scene = trimesh.Scene()
+    for shift in (0.0, 1.0):
+        v = square + [shift, 0, 0]
+        visual = trimesh.visual.TextureVisuals(uv=v[:, :2] / 2, material=material)
+        scene.add_geometry(trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], visual=visual, process=False))
+    path = tmp_path / "two_primitives.glb"
+    scene.export(path)
+    got = load_mesh(path)
+    assert got.num_vertices == 6
+    assert len(np.unique(got.face_island)) == 1
 
 
 def test_glb_and_ply_with_per_vertex_uvs_split_at_a_seam_give_two_islands(tmp_path):
-    # Two triangles sharing edge (1, 2): split vertices there, UVs equal on one side only.
+    # Two triangles sharing edge (1, 2): split vertices there, UVs equal on one side only. No vertex
+    # is used twice (unindexed triangles): such a file carries no connectivity, so twins weld.
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
     f = np.array([[0, 1, 2], [3, 5, 4]])
     for seam, want in ((False, 1), (True, 2)):

@@ -3,7 +3,8 @@
 
 OBJ keeps triangles and quads as they are (larger polygons are fan-triangulated from their first
 corner) and derives UV islands from the per-corner ``vt`` indices; GLB/GLTF/PLY/STL/OFF go through
-trimesh (triangles only, no islands), with glTF's Y-up converted to Z-up (and back on writing).
+trimesh (triangles; islands from island ids or per-vertex UVs), with glTF's Y-up converted to Z-up
+(and back on writing).
 Any reading failure raises `MeshLoadError` naming the file and the reason.
 """
 
@@ -43,7 +44,8 @@ def load_mesh(path, *, uvs: bool = False, islands: str = "auto") -> Mesh:
     Islands: explicit ids written with the file first (OBJ ``g island_K`` groups on every face; a
     GLB ``_ISLAND`` / PLY ``island`` per-vertex attribute), else UV connectivity (OBJ: edges whose
     corners share position and vt index; GLB/glTF/PLY, whose vertices are split at seams: positions
-    welded for the geometry, edges joined where both corners also share the UV value).
+    welded for the geometry, edges joined where both corners also share the UV value, except
+    between coincident twins alike in normal and primitive: see `islands_from_vertex_uvs`).
     islands="ids" / "uv" uses only that source. uvs=True also fills `Mesh.uvs` / `faces_uv`
     (triangulated for non-OBJ formats). Raises MeshLoadError (file + reason) for a
     missing/unreadable file, an unknown suffix, a malformed vertex (with its line), NaN/inf
@@ -105,11 +107,39 @@ def _vertex_island_attribute(mesh, suffix: str):
     return None if attribute is None else np.asarray(attribute, np.float64).reshape(-1)
 
 
+def _vertex_records(scene, num_vertices: int) -> np.ndarray:
+    """(N,) int64 id of what the file records about each vertex of `scene.to_mesh()` besides
+    position and UV: its primitive and its normal (glTF NORMAL, PLY nx ny nz), so that
+    `islands_from_vertex_uvs` welds coincident vertices only where the file had a reason to write
+    them twice. In a primitive without shared vertices (unindexed triangles) every vertex is its own
+    record: such a file carries no connectivity, so all its coincident vertices weld."""
+    import trimesh
+
+    rows = []
+    for part, node in enumerate(scene.graph.nodes_geometry):  # the order to_mesh concatenates in
+        geometry = scene.geometry[scene.graph[node][1]]
+        if not isinstance(geometry, trimesh.Trimesh):
+            continue
+        n = len(geometry.vertices)
+        cache = geometry._cache  # where trimesh keeps the file's normals (vertex_normals would compute some)
+        normals = cache.cache.get("vertex_normals") if "vertex_normals" in cache else None
+        if normals is None or len(normals) != n:
+            normals = np.zeros((n, 3))
+        used = np.bincount(np.asarray(geometry.faces, np.int64).reshape(-1), minlength=n)
+        own = np.arange(n) if n and used.max() <= 1 else np.full(n, -1)
+        rows.append(np.column_stack([np.full(n, part), own, np.nan_to_num(np.asarray(normals, float))]))
+    rows = np.concatenate(rows) if rows else np.zeros((0, 5))
+    if len(rows) != num_vertices:  # not to_mesh's layout: no record to trust, weld every twin
+        return np.arange(num_vertices, dtype=np.int64)
+    return np.unique(rows, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+
+
 def _read_with_trimesh(path: pathlib.Path, y_up: bool, islands: str = "auto"):
     import trimesh  # heavy import: only for non-OBJ files
 
     try:
-        mesh = trimesh.load(str(path), force="mesh", process=False)
+        scene = trimesh.load(str(path), force="scene", process=False)
+        mesh = scene.to_mesh()  # what force="mesh" returns; the scene keeps per-primitive normals
     except Exception as err:  # noqa: BLE001 - trimesh raises many types; all mean "unreadable"
         raise MeshLoadError(path, f"trimesh could not read it: {type(err).__name__}: {err}") from err
     vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
@@ -131,7 +161,8 @@ def _read_with_trimesh(path: pathlib.Path, y_up: bool, islands: str = "auto"):
         # Vertices are split at UV seams (and island borders): weld positions for the geometry.
         welded, vertex_id = weld_positions(vertices)
         if face_island is None and uv is not None and islands != "ids":
-            face_island, source = islands_from_vertex_uvs(tris, vertex_id, uv), "uv"
+            records = _vertex_records(scene, len(vertices))
+            face_island, source = islands_from_vertex_uvs(tris, vertex_id, uv, records), "uv"
         if uv is not None:
             faces_uv = np.concatenate([tris, np.full((len(tris), 1), -1, np.int64)], axis=1)
         vertices, tris = welded, vertex_id[tris]

@@ -7,9 +7,11 @@ without overlap into [0, 1]^2, and UV islands recovered from per-vertex UVs.
 - `parameterize`: one LSCM chart per edge-connected piece of each island (an island need not be
   edge-connected), each scaled to its 3-D area so charts share a texel density, then shelf-packed.
   Returns per-corner UV indices, so quads keep their 4 corners.
-- `islands_from_vertex_uvs`: formats with per-vertex UVs (GLB, PLY) split vertices at seams; weld
-  equal positions for the geometry and join faces across an edge only where both corners also
-  share their UV — the OBJ rule (shared position and vt index) applied to split vertices.
+- `islands_from_vertex_uvs`: formats with per-vertex UVs (GLB, PLY) split vertices at seams (and
+  for normals, and per primitive); join faces across an edge where both corners share the welded
+  position and the UV, unless the two vertices also agree in everything else the file records
+  (then the source had two vertices there) — the OBJ rule (shared position and vt index) applied
+  to split vertices.
 
 libigl and trimesh are imported where used, so `import sato_jax.mesh` stays NumPy-only.
 """
@@ -261,18 +263,30 @@ def weld_positions(vertices) -> tuple[np.ndarray, np.ndarray]:
     return vertices[np.sort(first)], new_index
 
 
-def islands_from_vertex_uvs(faces, vertex_id, uvs) -> np.ndarray:
-    """(F,) int64 island ids for a mesh whose vertices are split at UV seams.
+def islands_from_vertex_uvs(faces, vertex_id, uvs, records) -> np.ndarray:
+    """(F,) int64 island ids for a mesh whose vertices are split at UV seams (GLB, PLY).
 
     faces: (F, 3|4) int indices into the split vertices (-1 padded); vertex_id: (N,) int welded
-    position id of each split vertex; uvs: (N, 2) float UV of each split vertex. Faces join across
-    an edge whose two corners share both the welded position and the exact UV value.
+    position id of each split vertex; uvs: (N, 2) float UV of each split vertex; records: (N,) int
+    id of everything else the file records about a vertex (`io._vertex_records`: primitive, normal).
+    Vertices with the same welded position and exact UV are one vertex when their records differ
+    (the whole group, if it holds more than one record), else they stay apart; faces join across
+    an edge whose two corners are one vertex each. Why: an indexing exporter writes a vertex twice
+    only when something differs — a normal at a hard edge, another primitive — so twins alike in
+    every record were two vertices in the source (makehuman_hair_bob01's coincident hair cards:
+    34 islands in its OBJ). Position and UV alone cannot tell those twins from a seam split (a full
+    weld gives the hair 23 islands; joining only across welded edges with two consistently
+    oriented faces, 30), and indices alone over-split every vertex split for normals.
     """
     faces = np.asarray(faces, np.int64)
     if len(faces) == 0:
         return np.zeros(0, np.int64)
     key = np.concatenate([np.asarray(vertex_id, np.float64).reshape(-1, 1), np.asarray(uvs, np.float64)], 1)
-    corner = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
+    group = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
+    records = np.asarray(records, np.int64).reshape(-1)
+    kinds = np.unique(np.stack([group, records], axis=1), axis=0)[:, 0]  # one row per (group, record)
+    weld = np.bincount(kinds, minlength=len(key))[group] > 1
+    corner = np.where(weld, group, len(key) + np.arange(len(key)))
     return face_components(np.where(faces >= 0, corner[np.maximum(faces, 0)], -1), "edge")
 
 
