@@ -1,6 +1,7 @@
 """One-command accelerator check: the paper-scale train step and the sampler on this machine's devices.
 
-    python -m benchmarks.accelerator [--config sato_0p5b] [--steps 3] [--sample-tokens 1024] [--tiny]
+    python -m benchmarks.accelerator [--config sato_0p5b] [--steps 3] [--sample-tokens 1024]
+                                     [--sample-repeats 3] [--tiny]
 
 Prints one strict-JSON object per line (``allow_nan=False``):
 
@@ -16,9 +17,11 @@ Prints one strict-JSON object per line (``allow_nan=False``):
   jitted train step (``benchmarks.train.bench_config``: AdamW, remat, data parallel over the
   devices, one window per device) of ``configs/<config>.yaml`` (default the 0.5B model,
   window 9216, 81,920 points);
-* ``{"name": "accelerator_sampler", "tokens", "seconds", "tokens_per_s", ...}`` — batch-1
-  ``sato_jax.sampling.Sampler.generate`` of ``--sample-tokens`` tokens (grammar on, all steps
-  run), timed on the second call (the first compiles), with random parameters.
+* ``{"name": "accelerator_sampler", "tokens", "seconds_median", "seconds_min", "seconds_max",
+  "tokens_per_s", ...}`` — batch-1 ``sato_jax.sampling.Sampler.generate`` of ``--sample-tokens``
+  tokens (grammar on, all steps run), with random parameters: the first call (it compiles) is
+  reported as ``first_call_s``, then ``--sample-repeats`` (≥ 3) timed calls; ``tokens_per_s`` is
+  from the median.
 
 On a CPU (no accelerator) it runs automatically at tiny size (``configs/tiny.yaml``, window 64,
 64 points, 32 sampled tokens) — the fallback the tests exercise; ``--tiny`` forces that anywhere.
@@ -28,9 +31,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import time
+
+from benchmarks.timing import require_repeats, time_runs
 
 # Dense bf16 peaks (no sparsity), FLOP/s, matched against jax's device_kind (first match wins).
 KNOWN_PEAKS = (
@@ -101,7 +105,7 @@ def train_step(config: str, steps: int, window: int | None, points: int | None, 
     return out
 
 
-def sampler_run(config: str, tokens: int, num_points: int | None) -> dict:
+def sampler_run(config: str, tokens: int, num_points: int | None, repeats: int = 3) -> dict:
     import jax
     import numpy as np
 
@@ -123,14 +127,10 @@ def sampler_run(config: str, tokens: int, num_points: int | None) -> dict:
         return out
 
     start = time.perf_counter()
-    run()
+    run()  # the warm-up: compiles
     first_s = time.perf_counter() - start
-    times = []
-    for _ in range(2):
-        start = time.perf_counter()
-        out = run()
-        times.append(time.perf_counter() - start)
-    seconds = statistics.median(times)
+    runs = time_runs(run, repeats, warmup=0)
+    seconds, out = runs.wall_stats, runs.result
     generated = int(np.asarray(out.tokens).shape[1]) - 1  # every step runs (stop_when_done=False)
     return {
         "name": "accelerator_sampler",
@@ -139,8 +139,9 @@ def sampler_run(config: str, tokens: int, num_points: int | None) -> dict:
         "num_points": num_points,
         "tokens": generated,
         "first_call_s": round(first_s, 3),
-        "seconds": round(seconds, 4),
-        "tokens_per_s": generated / seconds,
+        "repeats": repeats,
+        **seconds.fields("seconds"),
+        "tokens_per_s": generated / seconds.median,
         "memory": memory_in_use(jax.devices()[0]),
     }
 
@@ -150,13 +151,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", default="sato_0p5b", help="configs/<name>.yaml (default sato_0p5b)")
     parser.add_argument("--steps", type=int, default=3, help="timed train steps (>= 3)")
     parser.add_argument("--sample-tokens", type=int, default=1024)
+    parser.add_argument("--sample-repeats", type=int, default=3, help="timed sampler calls (>= 3)")
     parser.add_argument("--window", type=int, default=0, help="0 = the config's data.window")
     parser.add_argument("--points", type=int, default=0, help="0 = the config's data.num_points")
     parser.add_argument("--tiny", action="store_true", help="tiny config (automatic on CPU)")
     parser.add_argument("--skip-sampler", action="store_true")
     args = parser.parse_args(argv)
-    if args.steps < 3:
-        parser.error("--steps must be >= 3")
+    require_repeats(parser, args.steps, "--steps")
+    require_repeats(parser, args.sample_repeats, "--sample-repeats")
 
     import jax
 
@@ -183,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     if not args.skip_sampler:
-        emit(sampler_run(args.config, args.sample_tokens, args.points or None))
+        emit(sampler_run(args.config, args.sample_tokens, args.points or None, args.sample_repeats))
     return 0
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import time
 
@@ -24,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.timing import require_repeats, stats, time_interleaved
 from sato_jax.model.attention import AttentionKernel, attend
 
 KERNELS = ("dense", "blockwise")
@@ -46,11 +46,8 @@ def compile_kernel(impl: str, length: int, heads: int, head_dim: int, dtype, blo
 
 
 def summary(times: list[float]) -> dict:
-    return {
-        "median_s": round(statistics.median(times), 4),
-        "min_s": round(min(times), 4),
-        "max_s": round(max(times), 4),
-    }
+    median, low, high = stats(times)
+    return {"median_s": round(median, 4), "min_s": round(low, 4), "max_s": round(high, 4)}
 
 
 def bench_length(args, length: int) -> dict:
@@ -60,19 +57,13 @@ def bench_length(args, length: int) -> dict:
         run, temp, compile_s = compile_kernel(
             impl, length, args.heads, args.head_dim, dtype, args.block_q, args.block_kv
         )
-        run()  # warm-up
         runs[impl] = run
         out[impl] = {
             "temp_bytes": int(temp),
             "temp_gib": round(temp / 2**30, 4),
             "compile_s": round(compile_s, 2),
         }
-    times = {impl: [] for impl in KERNELS}
-    for _ in range(args.repeats):
-        for impl in KERNELS:  # interleaved: load changes hit both kernels alike
-            start = time.perf_counter()
-            runs[impl]()
-            times[impl].append(time.perf_counter() - start)
+    times = time_interleaved(runs, args.repeats)  # warm-up, then interleaved: load hits both alike
     for impl in KERNELS:
         out[impl].update(summary(times[impl]))
     return {
@@ -103,8 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--dtype", choices=["float32", "bfloat16"], default="float32")
     args = parser.parse_args(argv)
-    if args.repeats < 3:
-        parser.error("--repeats must be >= 3")
+    require_repeats(parser, args.repeats)
     for length in args.lengths:
         print(json.dumps(bench_length(args, length), allow_nan=False), flush=True)
     return 0

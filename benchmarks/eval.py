@@ -3,7 +3,9 @@
     python -m benchmarks.eval [--repeats 5] [--quick]
 
 One JSON object per line on stdout. Uses ../shared/meshes (SATO_SHARED_MESHES) when present,
-procedural spheres otherwise. Threads are pinned to one (the issue's target is one core).
+procedural spheres otherwise. Threads are pinned to one (the issue's target is one core). Every
+timed figure (metrics pair, unwrap, render) is one untimed call, then ``--repeats`` (>= 3) timed
+calls, reported as ``seconds_median``, ``seconds_min`` and ``seconds_max`` (``benchmarks.timing``).
 """
 
 from __future__ import annotations
@@ -16,11 +18,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from benchmarks.timing import Stats, require_repeats, time_runs  # noqa: E402
 from sato_jax.eval.metrics import mesh_metrics  # noqa: E402
 from sato_jax.eval.unwrap import unwrap, unwrap_distortion  # noqa: E402
 from sato_jax.mesh import Mesh, load_mesh  # noqa: E402
@@ -34,14 +35,11 @@ def _emit(**record) -> None:
     print(json.dumps(record), flush=True)
 
 
-def _timed(fn, repeats: int) -> tuple[float, object]:
-    result = fn()  # warm-up: first calls pay for imports and caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), result
+def _timed(fn, repeats: int) -> tuple[Stats, object]:
+    """One untimed call (first calls pay for imports and caches), then ``repeats`` timed ones:
+    (wall-clock seconds median / min / max, the last result)."""
+    runs = time_runs(fn, repeats)
+    return runs.wall_stats, runs.result
 
 
 def _sphere(subdivisions: int) -> Mesh:
@@ -70,9 +68,9 @@ def bench_metrics(repeats: int) -> None:
         mesh=name,
         faces=mesh.num_faces,
         points=100_000,
-        seconds_median=round(seconds, 4),
+        **seconds.fields("seconds", 4),
         target_seconds=2.0,
-        meets_target=seconds < 2.0,
+        meets_target=seconds.median < 2.0,
         repeats=repeats,
         **{k: round(v, 6) for k, v in got.as_dict().items()},
     )
@@ -84,7 +82,7 @@ def bench_metrics(repeats: int) -> None:
         _emit(
             bench="metrics_pair_with_obj_loading",
             mesh=name,
-            seconds_median=round(seconds, 4),
+            **seconds.fields("seconds", 4),
             repeats=repeats,
         )
 
@@ -115,7 +113,8 @@ def bench_unwrap(repeats: int) -> None:
                 faces=mesh.num_faces,
                 islands=layout.num_islands,
                 charts=layout.num_charts,
-                seconds_median=round(seconds, 4),
+                **seconds.fields("seconds", 4),
+                repeats=repeats,
                 **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in got.items()},
             )
 
@@ -162,42 +161,50 @@ def bench_tokenizer_roundtrip() -> None:
         )
 
 
-def bench_render() -> None:
+def bench_render(repeats: int) -> None:
     import tempfile
 
     from sato_jax.eval.pictures import mesh_grid, save_png
 
     name, mesh = _mesh("spot_quadrangulated.obj", 4)
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        save_png(
-            mesh_grid([mesh, mesh], ["pred", "gt"], ("front", "side", "iso"), 400),
-            pathlib.Path(tmp) / "x.png",
+        seconds, _ = _timed(
+            lambda: save_png(
+                mesh_grid([mesh, mesh], ["pred", "gt"], ("front", "side", "iso"), 400),
+                pathlib.Path(tmp) / "x.png",
+            ),
+            repeats,
         )
-        seconds = time.perf_counter() - start
     _emit(
         bench="render_grid",
         mesh=name,
         faces=mesh.num_faces,
         panels=6,
         panel_px=400,
-        seconds=round(seconds, 3),
+        **seconds.fields("seconds", 3),
+        repeats=repeats,
     )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.eval", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=5, help="timed repetitions (median reported)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=5,
+        help="timed runs per measurement, >= 3, after one untimed run (median, min, max reported)",
+    )
     parser.add_argument("--seeds", type=int, default=5, help="independent seeds for the sampling floor")
     parser.add_argument("--quick", action="store_true", help="only the metric-speed benchmark")
     args = parser.parse_args(argv)
+    require_repeats(parser, args.repeats)
     bench_metrics(args.repeats)
     if not args.quick:
         bench_sampling_floor(args.seeds)
-        bench_unwrap(max(1, args.repeats // 2))
+        bench_unwrap(args.repeats)
         bench_artist_uv()
         bench_tokenizer_roundtrip()
-        bench_render()
+        bench_render(args.repeats)
     return 0
 
 

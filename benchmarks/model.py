@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import time
 
@@ -31,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 import sato_jax.model as model_lib
+from benchmarks.timing import require_repeats, stats, time_interleaved
 from sato_jax.config import load_config
 from sato_jax.model.testing import quick_params
 from sato_jax.tokenizer import vocab
@@ -62,16 +62,8 @@ def compile_train_step(cfg, batch: int, length: int, num_points: int):
 
 def time_side_by_side(runs: dict, repeats: int) -> dict:
     """One untimed warm-up run each, then alternate (a, b, a, b, ...) so load changes on a shared CPU
-    hit both; ``{name: (median, min, max) seconds}``."""
-    for run in runs.values():
-        run()
-    times = {name: [] for name in runs}
-    for _ in range(repeats):
-        for name, run in runs.items():
-            start = time.perf_counter()
-            run()
-            times[name].append(time.perf_counter() - start)
-    return {name: (statistics.median(ts), min(ts), max(ts)) for name, ts in times.items()}
+    hit both; ``{name: Stats(median, min, max) seconds}``."""
+    return {name: stats(ts) for name, ts in time_interleaved(runs, repeats).items()}
 
 
 def hourglass_vs_flat(args) -> list[dict]:
@@ -213,8 +205,7 @@ def main(argv=None) -> int:
         "--num-points", type=int, default=81920, help="condition points of the memory analysis"
     )
     args = parser.parse_args(argv)
-    if args.repeats < 3:
-        parser.error("--repeats must be >= 3")
+    require_repeats(parser, args.repeats)
     if not args.skip_speed:
         hourglass_vs_flat(args)
     if not args.skip_memory:

@@ -1,25 +1,30 @@
 """Sampler benchmarks: cached vs full-prefix recomputation, throughput, cache memory, bandwidth bound.
 
     python -m benchmarks.sampler [--configs tiny,small] [--lengths 1024,4096] [--batches 1,8] [--quick]
-        [--sections cached_vs_full,throughput,flat] [--runs 3]
+        [--sections cached_vs_full,throughput,flat] [--repeats 3]
+
+Every timed figure is one untimed run of the same executable (the first also compiles), then
+``--repeats`` (>= 3; alias ``--runs``) timed runs, reported as ``<name>_median`` / ``_min`` /
+``_max`` (``benchmarks.timing``); ratios are computed from medians of the same run.
 
 One strict-JSON object per line on stdout (no NaN / Infinity):
 
+* ``copy_bandwidth``: bytes/s moved by a jitted 256 MB array copy (read + write counted).
 * ``cached_vs_full`` (per config and length L): ``cached_tokens_per_s`` — the jitted sampler
   generating L tokens at batch 1 (grammar on, run to L); ``full_tokens_per_s`` — sampling by a full
   decoder forward over the whole prefix at every step, L / Σ_t time(forward of t tokens), the sum
-  integrated piecewise-linearly from forwards timed at a few prefix lengths (timing all L
-  forwards would take hours at 4K on a CPU); ``speedup``.
+  integrated piecewise-linearly from the median times of forwards at a few prefix lengths (timing
+  all L forwards would take hours at 4K on a CPU); ``speedup`` = cached median / full.
 * ``throughput`` (config × batch): tokens/s over all rows, ms per decode step.
 * ``cache_memory`` (config): KV-cache bytes at the sliding window (past the window the cache size
   is fixed) and parameter bytes.
 * ``bandwidth_bound`` (config, batch 1): bytes a decode step must read (parameters of the levels
-  that run, their caches, cross-attention K/V; averaged over the super-step), the measured copy
-  bandwidth, the bound = bytes / bandwidth, the measured step time and their ratio.
+  that run, their caches, cross-attention K/V; averaged over the super-step), the median copy
+  bandwidth, the bound = bytes / bandwidth, the median step time and their ratio.
 * ``sliding_window_flat`` (config, batch 1): the sampler with its default per-depth windows (what
   each depth saw in training, ``ceil(model.window / P_d)``) run to ``3 × model.window`` tokens and
   ``--flat-chunks`` chunks further; ms per token of each chunk wholly past ``3 × window``, per run
-  (one warm-up run of the same executable first, then ``--runs`` timed runs); ``max_over_min`` —
+  (one warm-up run of the same executable first, then ``--repeats`` timed runs); ``max_over_min`` —
   max / min over those chunks — as the median, min and max over the runs (target ≤ 1.3).
 
 Random (untrained) parameters: speed does not depend on the values. Model params are float32.
@@ -30,13 +35,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import sato_jax.model as model_lib
+from benchmarks.timing import Stats, require_repeats, stats, time_runs
 from sato_jax.config import load_config
 from sato_jax.sampling.cache import bytes_read_per_token, cache_nbytes, make_cache_spec
 from sato_jax.sampling.sampler import Sampler
@@ -65,19 +70,22 @@ def nbytes(tree) -> int:
     return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
 
 
-def copy_bandwidth(megabytes: int = 256, repeats: int = 5) -> float:
-    """Bytes/s moved by a jitted array copy (read + write counted), best of ``repeats``."""
+def copy_bandwidth(megabytes: int = 256, repeats: int = 5) -> Stats:
+    """Bytes/s moved by a jitted array copy (read + write counted): median, min, max over
+    ``repeats`` runs after one untimed run (which also compiles)."""
     x = jnp.ones((megabytes * 2**20 // 4,), jnp.float32)
     copy = jax.jit(lambda a: a * 1.0001)
-    jax.block_until_ready(copy(x))
-    best = min(_time(lambda: jax.block_until_ready(copy(x))) for _ in range(repeats))
-    return 2 * x.nbytes / best
+    runs = time_runs(lambda: jax.block_until_ready(copy(x)), repeats)
+    return stats(2 * x.nbytes / t for t in runs.wall)
 
 
-def _time(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
+def timed_generate(sampler, params, points, tokens, repeats, **kwargs) -> tuple:
+    """One untimed ``cached_run`` (the warm-up; it compiles), then ``repeats`` timed ones:
+    (warm-up output, [timed outputs]); each carries its own decode-loop ``seconds`` (compile and
+    prefill excluded) and ``compile_seconds``."""
+    first = cached_run(sampler, params, points, tokens, **kwargs)
+    runs = time_runs(lambda: cached_run(sampler, params, points, tokens, **kwargs), repeats, warmup=0)
+    return first, runs.results
 
 
 def cached_run(sampler, params, points, tokens, chunk=256, window="model"):
@@ -87,12 +95,12 @@ def cached_run(sampler, params, points, tokens, chunk=256, window="model"):
     return out
 
 
-def full_forward_seconds(fns, params, cond, length, repeats=2) -> float:
-    """Seconds of one jitted full decoder forward over ``length`` tokens (compile excluded)."""
+def full_forward_seconds(fns, params, cond, length, repeats: int) -> Stats:
+    """Seconds of one jitted full decoder forward over ``length`` tokens: one untimed run
+    (compiles), then ``repeats`` timed runs; median, min, max."""
     tokens = jnp.zeros((cond.shape[0], length), jnp.int32)
     run = jax.jit(lambda p, t, c: fns.decode_tokens(p, t, c)[:, -1])
-    jax.block_until_ready(run(params, tokens, cond))
-    return min(_time(lambda: jax.block_until_ready(run(params, tokens, cond))) for _ in range(repeats))
+    return time_runs(lambda: jax.block_until_ready(run(params, tokens, cond)), repeats).wall_stats
 
 
 def integrated_full_seconds(samples: dict[int, float], length: int) -> float:
@@ -118,8 +126,7 @@ def sliding_window_flat(name, cfg, params, points, window, args) -> None:
         inside = [m for (n, _), end, m in zip(out.chunk_times, ends, ms) if n == chunk and end <= window]
         return [m for (n, _), end, m in zip(out.chunk_times, ends, ms) if end - n >= start], inside, out
 
-    run()  # warm-up: the same executables, first-touch effects out of the timings
-    runs = [run() for _ in range(args.runs)]
+    runs = time_runs(run, args.repeats).results  # warm-up first: the same executables
     per_run = [per_chunk for per_chunk, _, _ in runs]
     ratios = [max(per_chunk) / min(per_chunk) for per_chunk in per_run]
     inside = [m for _, chunks, _ in runs for m in chunks]
@@ -134,9 +141,11 @@ def sliding_window_flat(name, cfg, params, points, window, args) -> None:
         chunk_tokens=chunk,
         measured_from_token=start,
         chunks_measured=len(per_run[0]),
-        runs=args.runs,
+        runs=args.repeats,
         ms_per_token_per_chunk=per_run,
         ms_per_token_median=float(np.median(per_run)),
+        ms_per_token_min=float(np.min(per_run)),
+        ms_per_token_max=float(np.max(per_run)),
         # context: while the output is still inside the first window (caches not yet full)
         ms_per_token_inside_window_median=float(np.median(inside)) if inside else None,
         max_over_min_median=float(np.median(ratios)),
@@ -163,7 +172,14 @@ def main(argv=None) -> int:
         help="comma-separated subset of cached_vs_full (with cache_memory), throughput (with "
         "bandwidth_bound), flat (sliding_window_flat); default all",
     )
-    p.add_argument("--runs", type=int, default=3, help="timed runs of sliding_window_flat (default 3)")
+    p.add_argument(
+        "--repeats",
+        "--runs",
+        dest="repeats",
+        type=int,
+        default=3,
+        help="timed runs per measurement, >= 3, after one untimed run (median, min, max; default 3)",
+    )
     p.add_argument("--flat-chunks", type=int, default=4, help="chunks measured past 3 x window (default 4)")
     p.add_argument(
         "--flat-window",
@@ -174,13 +190,20 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     sections = set(args.sections.split(","))
     unknown = sections - {"cached_vs_full", "throughput", "flat"}
-    if unknown or args.runs < 1 or args.flat_chunks < 2:
-        p.error(f"bad --sections {sorted(unknown)} or --runs < 1 or --flat-chunks < 2")
+    if unknown or args.flat_chunks < 2:
+        p.error(f"bad --sections {sorted(unknown)} or --flat-chunks < 2")
+    require_repeats(p, args.repeats)
     lengths = [256, 512] if args.quick else [int(x) for x in args.lengths.split(",")]
     batches = [int(x) for x in args.batches.split(",")]
     n_tokens = 128 if args.quick else args.throughput_tokens
-    bandwidth = copy_bandwidth()
-    emit(name="copy_bandwidth", bytes_per_s=bandwidth, gb_per_s=bandwidth / 1e9, device=str(jax.devices()[0]))
+    bandwidth_stats = copy_bandwidth(repeats=max(5, args.repeats))
+    bandwidth = bandwidth_stats.median
+    emit(
+        name="copy_bandwidth",
+        **bandwidth_stats.fields("bytes_per_s"),
+        gb_per_s_median=bandwidth / 1e9,
+        device=str(jax.devices()[0]),
+    )
 
     for name in args.configs.split(","):
         cfg = load_config(CONFIGS[name]).model
@@ -218,37 +241,42 @@ def main(argv=None) -> int:
             lengths = []
         cond = jax.jit(fns.encode_points)(params, jnp.asarray(points))
         probe = sorted({max(length // d, 1) for length in lengths for d in (8, 4, 2, 1)})
-        full_times = {t: full_forward_seconds(fns, params, cond, t) for t in probe}
+        full_times = {t: full_forward_seconds(fns, params, cond, t, args.repeats) for t in probe}
         for length in lengths:
-            out = cached_run(sampler, params, points, length)
-            cached = out.steps / out.seconds
+            first, outs = timed_generate(sampler, params, points, length, args.repeats)
+            cached = stats(out.steps / out.seconds for out in outs)
             full = length / integrated_full_seconds(
-                {t: s for t, s in full_times.items() if t <= length}, length
+                {t: s.median for t, s in full_times.items() if t <= length}, length
             )
             emit(
                 name="cached_vs_full",
                 config=name,
                 tokens=length,
                 batch=1,
-                cached_tokens_per_s=cached,
+                repeats=args.repeats,
+                **cached.fields("cached_tokens_per_s"),
                 full_tokens_per_s=full,
-                speedup=cached / full,
-                full_forward_seconds_at={str(t): s for t, s in full_times.items() if t <= length},
-                cached_compile_seconds=out.compile_seconds,
+                speedup=cached.median / full,
+                full_forward_seconds_at={
+                    str(t): s._asdict() for t, s in full_times.items() if t <= length
+                },
+                cached_compile_seconds=first.compile_seconds,
             )
 
         # Throughput and the bandwidth bound.
         for batch in batches if "throughput" in sections else []:
             points_b = condition_points(cfg, batch, num_points)
-            out = cached_run(sampler, params, points_b, n_tokens)
-            step_s = out.seconds / out.steps
+            _, outs = timed_generate(sampler, params, points_b, n_tokens, args.repeats)
+            step = stats(out.seconds / out.steps for out in outs)
+            step_s = step.median
             record = dict(
                 name="throughput",
                 config=name,
                 batch=batch,
                 tokens=n_tokens,
-                tokens_per_s=batch * out.steps / out.seconds,
-                ms_per_step=1e3 * step_s,
+                repeats=args.repeats,
+                **stats(batch * out.steps / out.seconds for out in outs).fields("tokens_per_s"),
+                **stats(1e3 * out.seconds / out.steps for out in outs).fields("ms_per_step"),
             )
             emit(**record)
             if batch == 1:
@@ -265,7 +293,7 @@ def main(argv=None) -> int:
                     tokens=n_tokens,
                     bytes_read_per_token=per_token,
                     bound_ms_per_step=1e3 * bound,
-                    measured_ms_per_step=1e3 * step_s,
+                    measured_ms_per_step_median=1e3 * step_s,
                     ratio=step_s / bound,
                 )
 

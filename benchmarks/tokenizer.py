@@ -5,9 +5,11 @@
 PATHs are mesh files or directories (default: ../shared/meshes). Besides the real meshes it times
 synthetic closed quad tori of the given face counts (tri mode splits each quad, so a tri-mode torus
 of F faces has F/2 quads) to show linearity, and a 20K-face fan around one non-manifold edge. Prints one JSON object per line: one per (mesh, mode,
-uv) and a final summary. Times are the best of --repeats runs, as wall-clock seconds and as process
-CPU seconds (the CPU figure is the one-core throughput even when other processes share the
-machine). Peak memory is tracemalloc's peak over one encode + decode (a separate, untimed run).
+uv) and a final summary. Each encode and decode is called once untimed (warm-up), then timed
+--repeats (>= 3) times, as wall-clock seconds and as process CPU seconds (the CPU figure is the
+one-core throughput even when other processes share the machine); every time and rate is reported
+as ``<name>_median``, ``<name>_min`` and ``<name>_max`` over those runs (``benchmarks.timing``).
+Peak memory is tracemalloc's peak over one encode + decode (a separate, untimed run).
 """
 
 from __future__ import annotations
@@ -15,11 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import time
 import tracemalloc
 
 import numpy as np
 
+from benchmarks.timing import require_repeats, stats, time_runs
 from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh
 from sato_jax.tokenizer import decode, encode_with_report, mesh_stats, roundtrip_exact
 
@@ -48,15 +50,17 @@ def edge_fan(num_faces: int) -> tuple[np.ndarray, np.ndarray]:
     return v, np.stack([zeros, zeros + 1, np.arange(2, num_faces + 2)], axis=1)
 
 
-def _best(fn, repeats: int):
-    """(best wall s, best CPU s, last result) over `repeats` calls."""
-    wall, cpu, out = [], [], None
-    for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        cpu.append(time.process_time() - c0)
-        wall.append(time.perf_counter() - w0)
-    return min(wall), min(cpu), out
+def _timing_fields(name: str, runs, count: int, unit: str) -> dict:
+    """``{name}_s`` / ``{name}_cpu_s`` and the ``count``-per-second rates (wall and CPU), each as
+    median / min / max over the timed runs."""
+    rate = f"{name}_{unit}_per_s"
+    wall_rates = stats(count / max(t, 1e-9) for t in runs.wall).fields(rate)
+    cpu_rates = stats(count / max(t, 1e-9) for t in runs.cpu).fields(f"{rate}_cpu")
+    return {
+        **runs.wall_stats.fields(f"{name}_s", 5),
+        **runs.cpu_stats.fields(f"{name}_cpu_s", 5),
+        **{k: round(v) for k, v in {**wall_rates, **cpu_rates}.items()},
+    }
 
 
 def _peak_mb(fn) -> float:
@@ -69,12 +73,12 @@ def _peak_mb(fn) -> float:
 
 
 def bench_mesh(name: str, vertices, faces, mode: str, face_island, repeats: int) -> dict:
-    enc_wall, enc_cpu, (tokens, report) = _best(
-        lambda: encode_with_report(vertices, faces, mode=mode, face_island=face_island), repeats
-    )
-    dec_wall, dec_cpu, decoded = _best(lambda: decode(tokens, mode=mode), repeats)
+    enc = time_runs(lambda: encode_with_report(vertices, faces, mode=mode, face_island=face_island), repeats)
+    tokens, report = enc.result
+    dec = time_runs(lambda: decode(tokens, mode=mode), repeats)
+    decoded = dec.result
     n_faces = report.cleanup.faces_encoded
-    stats = mesh_stats(tokens, n_faces)
+    counts = mesh_stats(tokens, n_faces)
     peak = _peak_mb(
         lambda: decode(encode_with_report(vertices, faces, mode=mode, face_island=face_island)[0], mode=mode)
     )
@@ -85,21 +89,17 @@ def bench_mesh(name: str, vertices, faces, mode: str, face_island, repeats: int)
         "uv": face_island is not None,
         "faces_in": int(len(faces)),
         "faces": n_faces,
-        "tokens": stats["tokens"],
-        "comp_rate": round(stats["comp_rate"], 4) if n_faces else None,  # strict JSON: no NaN
+        "tokens": counts["tokens"],
+        "comp_rate": round(counts["comp_rate"], 4) if n_faces else None,  # strict JSON: no NaN
         "null_reason": None if n_faces else "comp_rate: no face left after clean-up",
-        "strips": stats["strips"],
-        "islands": stats["islands"],
-        "frac_c1": round(stats["frac_c1"], 4),
-        "frac_c2": round(stats["frac_c2"], 4),
-        "frac_c3": round(stats["frac_c3"], 4),
-        "encode_s": round(enc_wall, 5),
-        "encode_cpu_s": round(enc_cpu, 5),
-        "encode_faces_per_s": round(n_faces / enc_wall),
-        "encode_faces_per_s_cpu": round(n_faces / max(enc_cpu, 1e-9)),
-        "decode_s": round(dec_wall, 5),
-        "decode_tokens_per_s": round(len(tokens) / dec_wall),
-        "decode_tokens_per_s_cpu": round(len(tokens) / max(dec_cpu, 1e-9)),
+        "strips": counts["strips"],
+        "islands": counts["islands"],
+        "frac_c1": round(counts["frac_c1"], 4),
+        "frac_c2": round(counts["frac_c2"], 4),
+        "frac_c3": round(counts["frac_c3"], 4),
+        "repeats": repeats,
+        **_timing_fields("encode", enc, n_faces, "faces"),
+        **_timing_fields("decode", dec, len(tokens), "tokens"),
         "decoded_faces": int(len(decoded.faces)),
         "peak_mem_mb": round(peak, 2),
         "roundtrip": bool(roundtrip_exact(vertices, faces, mode=mode, face_island=face_island)),
@@ -121,6 +121,7 @@ def _summary(rows: list[dict]) -> dict:
     tri_real = [r for r in real if r["mode"] == "tri" and not r["uv"]]
     big = [r for r in rows if r["faces"] >= 10_000]
     out = {"bench": "tokenizer", "summary": True, "meshes": len({r["mesh"] for r in real})}
+    out["statistic"] = "per-row medians (min / max over rows of each row's median)"
     if tri_real:
         for k in ("comp_rate", "frac_c1", "frac_c2", "frac_c3"):
             values = [r[k] for r in tri_real if r[k] is not None]
@@ -128,20 +129,21 @@ def _summary(rows: list[dict]) -> dict:
     for mode in ("tri", "quad"):
         sel = [r for r in big if r["mode"] == mode]
         if sel:
-            out[f"min_encode_faces_per_s_cpu_{mode}_10k+"] = min(r["encode_faces_per_s_cpu"] for r in sel)
-            out[f"min_encode_faces_per_s_wall_{mode}_10k+"] = min(r["encode_faces_per_s"] for r in sel)
+            cpu = min(r["encode_faces_per_s_cpu_median"] for r in sel)
+            out[f"min_encode_faces_per_s_cpu_{mode}_10k+"] = cpu
+            out[f"min_encode_faces_per_s_wall_{mode}_10k+"] = min(r["encode_faces_per_s_median"] for r in sel)
         tori = sorted(
             (r for r in rows if r["mesh"].startswith("torus_") and r["mode"] == mode),
             key=lambda r: r["faces"],
         )
         if len(tori) >= 2:  # linearity: CPU µs per face at each size
             out[f"encode_cpu_us_per_face_{mode}"] = {
-                str(r["faces"]): round(1e6 * r["encode_cpu_s"] / r["faces"], 3) for r in tori
+                str(r["faces"]): round(1e6 * r["encode_cpu_s_median"] / r["faces"], 3) for r in tori
             }
+    long = [r["decode_tokens_per_s_cpu_median"] for r in rows if r["tokens"] > 10_000]
+    if long:
+        out["min_decode_tokens_per_s_cpu"] = min(long)
     if rows:
-        out["min_decode_tokens_per_s_cpu"] = min(
-            r["decode_tokens_per_s_cpu"] for r in rows if r["tokens"] > 10_000
-        )
         out["roundtrip_exact_fraction"] = float(np.mean([r["roundtrip"] for r in rows]))
     return out
 
@@ -149,10 +151,16 @@ def _summary(rows: list[dict]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.tokenizer", description=__doc__.split("\n\n")[0])
     p.add_argument("paths", nargs="*", default=[str(DEFAULT_MESHES)], help="mesh files/directories")
-    p.add_argument("--repeats", type=int, default=3, help="timed runs per measurement (best is kept)")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="timed runs per measurement, >= 3, after one untimed run (median, min, max reported)",
+    )
     p.add_argument("--sizes", default="1000,10000,100000", help="synthetic torus face counts ('' for none)")
     p.add_argument("--no-uv", action="store_true", help="skip the UV-mode rows of meshes with UV islands")
     args = p.parse_args(argv)
+    require_repeats(p, args.repeats)
     rows = []
     for size in [int(s) for s in args.sizes.split(",") if s]:
         v, f = torus(size // 2)

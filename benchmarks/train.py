@@ -49,6 +49,8 @@ import subprocess
 import sys
 import time
 
+from benchmarks.timing import require_repeats, stats
+
 HUGEPAGE_TUNABLE = "glibc.malloc.hugetlb=1"
 DISTURBED_SPREAD = 0.15  # peak readings spreading more than this (relative to their median): disturbed
 
@@ -151,7 +153,8 @@ def bench_config(
             times.append(time.perf_counter() - t0)
             peaks.append(measure_matmul_peak()["peak_flops_per_s"])
     params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(state["params"]))
-    step_time = statistics.median(times)
+    step = stats(times)
+    step_time = step.median
     return {
         "config": config,
         "devices": jax.device_count(),
@@ -161,8 +164,8 @@ def bench_config(
         "params": params,
         "compile_s": compile_s,
         "step_time_s": step_time,
-        "step_time_min_s": min(times),
-        "step_time_max_s": max(times),
+        "step_time_min_s": step.min,
+        "step_time_max_s": step.max,
         "timed_steps": len(times),
         "tokens_per_s": b * w / step_time,
         "model_flops_per_step": 3 * _flops(forward, jax.device_count()),
@@ -240,8 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.steps < 3:
-        parser.error("--steps must be >= 3 (the median of at least three timed steps is reported)")
+    require_repeats(parser, args.steps, "--steps")
     if args.worker:
         run_worker(args)
         return 0

@@ -5,9 +5,10 @@
 One JSON object per line on stdout:
 
 * ``write`` (per mesh and format): a shared mesh encoded and decoded as `generate` decodes
-  (``decode(...).to_mesh(repair=True)``), then ``write_mesh`` timed with UVs (per-island LSCM +
-  packing + vt / TEXCOORD_0) and with ``uvs=False`` (island ids only, what generate wrote before):
-  one warm-up, then ``--repeats`` (>= 3) alternating runs; median, min and max seconds.
+  (``decode(...).to_mesh(repair=True)``, timed too: one warm-up, then ``--repeats`` runs), then
+  ``write_mesh`` timed with UVs (per-island LSCM + packing + vt / TEXCOORD_0) and with
+  ``uvs=False`` (island ids only, what generate wrote before): one warm-up, then ``--repeats``
+  (>= 3) alternating runs; median, min and max seconds.
 * ``sampler``: tokens/s of the jitted, cached sampler (``--config``, random parameters: speed does
   not depend on their values) at batch 1 over ``--sampler-tokens`` tokens, warm-up + >= 3 runs.
 * ``generate_share`` (per write record): the estimated wall time of `generate` for that mesh,
@@ -29,10 +30,10 @@ import os
 import pathlib
 import statistics
 import tempfile
-import time
 
 import numpy as np
 
+from benchmarks import timing
 from sato_jax.mesh import load_mesh, write_mesh
 from sato_jax.tokenizer import decode, encode
 
@@ -52,12 +53,8 @@ def emit(**record) -> None:
 
 
 def stats(times: list[float]) -> dict:
-    return {
-        "median_s": statistics.median(times),
-        "min_s": min(times),
-        "max_s": max(times),
-        "runs": len(times),
-    }
+    median, low, high = timing.stats(times)
+    return {"median_s": median, "min_s": low, "max_s": high, "runs": len(times)}
 
 
 def sampler_tokens_per_s(config: str, tokens: int, repeats: int) -> dict:
@@ -80,12 +77,8 @@ def sampler_tokens_per_s(config: str, tokens: int, repeats: int) -> dict:
     def run():
         return sampler.generate(params, points, max_tokens=tokens, stop_when_done=False, chunk_tokens=256)
 
-    run()  # warm-up: compile
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = run()
-        times.append(time.perf_counter() - start)
+    runs = timing.time_runs(run, repeats)  # the warm-up compiles
+    times, out = runs.wall, runs.result
     rates = [int(out.generated_tokens) / t for t in times]
     return {
         "config": config,
@@ -102,8 +95,7 @@ def main(argv=None) -> int:
     p.add_argument("--sampler-tokens", type=int, default=1024, help="tokens per sampler run")
     p.add_argument("--no-sampler", action="store_true", help="skip the sampler timing (write records only)")
     args = p.parse_args(argv)
-    if args.repeats < 3:
-        p.error(f"--repeats must be >= 3, got {args.repeats}")
+    timing.require_repeats(p, args.repeats)
     sampler = None
     if not args.no_sampler:
         sampler = sampler_tokens_per_s(args.config, args.sampler_tokens, args.repeats)
@@ -116,22 +108,20 @@ def main(argv=None) -> int:
             continue
         source = load_mesh(path)
         tokens = encode(source.vertices, source.faces, mode=mode, face_island=source.face_island)
-        decode_times = []
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            mesh = decode(tokens, mode=mode).to_mesh(repair=True)
-            decode_times.append(time.perf_counter() - start)
+        decoded = timing.time_runs(
+            lambda tokens=tokens, mode=mode: decode(tokens, mode=mode).to_mesh(repair=True), args.repeats
+        )
+        decode_times, mesh = decoded.wall, decoded.result
         for suffix in (".obj", ".glb"):
             out = tmp / f"{path.stem}{suffix}"
-            write_mesh(out, mesh), write_mesh(out, mesh, uvs=False)  # warm-up
-            with_uv, without = [], []
-            for _ in range(args.repeats):  # alternating, so drift hits both alike
-                start = time.perf_counter()
-                write_mesh(out, mesh)
-                with_uv.append(time.perf_counter() - start)
-                start = time.perf_counter()
-                write_mesh(out, mesh, uvs=False)
-                without.append(time.perf_counter() - start)
+            writes = timing.time_interleaved(  # one warm-up each, then alternating: drift hits both alike
+                {
+                    "uv": lambda out=out, mesh=mesh: write_mesh(out, mesh),
+                    "no_uv": lambda out=out, mesh=mesh: write_mesh(out, mesh, uvs=False),
+                },
+                args.repeats,
+            )
+            with_uv, without = writes["uv"], writes["no_uv"]
             record = {
                 "mesh": name,
                 "mode": mode,

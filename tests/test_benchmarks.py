@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import subprocess
@@ -9,9 +10,107 @@ import sys
 
 import pytest
 
+from benchmarks import timing
 from benchmarks.train import DISTURBED_SPREAD, peak_summary
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _rows(text: str, strict: bool = True) -> list[dict]:
+    constant = (lambda c: pytest.fail(f"bare {c} in JSON")) if strict else float
+    return [json.loads(line, parse_constant=constant) for line in text.splitlines() if line.startswith("{")]
+
+
+def _assert_spread(row: dict, *names: str) -> None:
+    """Each figure is reported as name_median / name_min / name_max with min <= median <= max."""
+    for name in names:
+        low, mid, high = (row[f"{name}_{k}"] for k in ("min", "median", "max"))
+        assert low <= mid <= high, (name, low, mid, high)
+
+
+def test_time_runs_warms_up_then_times_at_least_three_runs():
+    calls = []
+    runs = timing.time_runs(lambda: calls.append(len(calls)) or len(calls), 3)
+    assert len(calls) == 4 and runs.results == [2, 3, 4] and runs.result == 4  # call 1 was the warm-up
+    assert len(runs.wall) == len(runs.cpu) == 3
+    assert runs.wall_stats.min <= runs.wall_stats.median <= runs.wall_stats.max
+    with pytest.raises(ValueError, match=">= 3"):
+        timing.time_runs(lambda: None, 2)
+
+
+def test_time_interleaved_alternates_after_one_warm_up_each():
+    order = []
+    times = timing.time_interleaved({"a": lambda: order.append("a"), "b": lambda: order.append("b")}, 3)
+    assert order == ["a", "b"] * 4 and {k: len(v) for k, v in times.items()} == {"a": 3, "b": 3}
+
+
+def test_stats_are_median_min_max_and_name_their_fields():
+    got = timing.stats([3.0, 1.0, 2.0, 10.0])
+    assert got == (2.5, 1.0, 10.0)
+    assert got.fields("encode_s", 1) == {"encode_s_median": 2.5, "encode_s_min": 1.0, "encode_s_max": 10.0}
+    with pytest.raises(ValueError, match=">= 3"):
+        timing.stats([1.0, 2.0])
+
+
+@pytest.mark.parametrize(
+    "module, flag",
+    [("tokenizer", "--repeats"), ("data", "--repeats"), ("eval", "--repeats"), ("uv_export", "--repeats"),
+     ("uv_backends", "--repeats"), ("sampler", "--repeats"), ("sampler", "--runs"), ("model", "--repeats"),
+     ("attention", "--repeats"), ("accelerator", "--steps"), ("accelerator", "--sample-repeats")],
+)  # fmt: skip
+def test_benchmarks_refuse_fewer_than_three_timed_runs(module, flag, capsys):
+    main = importlib.import_module(f"benchmarks.{module}").main
+    with pytest.raises(SystemExit) as exit_info:
+        main([flag, "2"])
+    assert exit_info.value.code == 2 and " must be >= 3" in capsys.readouterr().err
+
+
+def test_tokenizer_benchmark_reports_median_min_max(tmp_path, capsys):
+    from benchmarks import tokenizer
+
+    assert tokenizer.main([str(tmp_path), "--sizes", "1000", "--repeats", "3"]) == 0  # no mesh files there
+    rows = _rows(capsys.readouterr().out)
+    summary = rows.pop()
+    assert summary["summary"] and [(r["mesh"], r["mode"]) for r in rows] == [
+        ("torus_1000", "tri"), ("torus_1000", "quad"), ("edge_fan_20000", "tri"), ("edge_fan_20000", "quad")
+    ]  # fmt: skip
+    for row in rows:
+        assert row["repeats"] == 3 and "encode_s" not in row  # the old best-of-N field is gone
+        _assert_spread(row, "encode_s", "encode_cpu_s", "decode_s", "decode_cpu_s", "encode_faces_per_s",
+                       "encode_faces_per_s_cpu", "decode_tokens_per_s", "decode_tokens_per_s_cpu")  # fmt: skip
+    fan = [r for r in rows if r["mesh"] == "edge_fan_20000" and r["mode"] == "quad"][0]
+    assert summary["min_encode_faces_per_s_cpu_quad_10k+"] == fan["encode_faces_per_s_cpu_median"]
+
+
+def test_data_benchmark_reports_median_min_max(capsys):
+    from benchmarks import data
+
+    data.main(["--faces", "400", "--num-points", "256", "--window", "64", "--examples", "4",
+               "--batch-size", "2", "--repeats", "3"])  # fmt: skip
+    stages, pipeline = _rows(capsys.readouterr().out)
+    names = [f"{k}_ms" for k in (*data.STAGES, "total")]
+    assert stages["name"] == "stages" and stages["repeats"] == 3
+    _assert_spread(stages, *names)
+    assert pipeline["name"] == "pipeline" and pipeline["examples"] == 4
+    _assert_spread(pipeline, "examples_per_s_per_core", "examples_per_s_wall", "cpu_s", "wall_s")
+    _assert_spread(pipeline["time_split_ms"], *names)
+
+
+def test_eval_benchmark_reports_median_min_max(tmp_path, monkeypatch, capsys):
+    from benchmarks import eval as bench_eval
+
+    small = bench_eval._sphere(1)
+    monkeypatch.setattr(bench_eval, "SHARED", tmp_path)  # no shared meshes: no OBJ-loading variant
+    monkeypatch.setattr(bench_eval, "_mesh", lambda name, sub: ("icosphere1", small))
+    assert bench_eval.main(["--quick", "--repeats", "3"]) == 0
+    bench_eval.bench_unwrap(3)
+    bench_eval.bench_render(3)
+    rows = _rows(capsys.readouterr().out, strict=False)  # a closed one-island sphere's LSCM gives inf
+    assert [r["bench"] for r in rows] == ["metrics_pair"] + ["unwrap"] * 6 + ["render_grid"]
+    for row in rows:
+        assert row["repeats"] == 3
+        _assert_spread(row, "seconds")
+    assert rows[0]["meets_target"] == (rows[0]["seconds_median"] < 2.0)
 
 
 def test_peak_summary_uses_the_median_and_flags_a_spread_over_15_percent():
