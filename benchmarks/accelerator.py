@@ -3,7 +3,8 @@
     python -m benchmarks.accelerator [--config sato_0p5b] [--steps 3] [--sample-tokens 1024]
                                      [--sample-repeats 3] [--tiny]
 
-Prints one strict-JSON object per line (``allow_nan=False``):
+Prints one strict-JSON object per line (``benchmarks.jsonl.emit``: a non-finite number is null,
+named in ``"non_finite"``):
 
 * ``{"name": "accelerator", "backend", "device_kind", "devices", "peak_bf16_flops_per_s",
   "peak_source" | "peak_reason"}`` — the card and its dense bf16 peak from a table of known
@@ -30,10 +31,11 @@ On a CPU (no accelerator) it runs automatically at tiny size (``configs/tiny.yam
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import sys
 import time
 
+from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, time_runs
 
 # Dense bf16 peaks (no sparsity), FLOP/s, matched against jax's device_kind (first match wins).
@@ -49,10 +51,6 @@ KNOWN_PEAKS = (
     ("TPU v4", 275e12, "TPU v4, bf16"),
 )
 TINY = {"config": "tiny", "window": 64, "points": 64, "sample_tokens": 32}
-
-
-def emit(record: dict) -> None:
-    print(json.dumps(record, allow_nan=False), flush=True)
 
 
 def peak_for(backend: str, device_kind: str) -> dict:
@@ -82,21 +80,16 @@ def memory_in_use(device) -> dict:
     return {k: int(stats[k]) if k in stats else None for k in keys}
 
 
-def _finite(x):
-    return x if isinstance(x, (int, float)) and x == x and abs(x) != float("inf") else None
-
-
 def train_step(config: str, steps: int, window: int | None, points: int | None, peak: float | None) -> dict:
     import jax
 
     from benchmarks.train import bench_config
 
     row, _ = bench_config(config, steps, jax.device_count(), window, points)
-    flops = _finite(row.pop("model_flops_per_step"))
+    # NaN without XLA's count: emit writes it (like a non-finite loss) as null, named in "non_finite"
+    flops = row.pop("model_flops_per_step")
     out = {"name": "accelerator_train_step", **row, "model_flops_per_step": flops}
-    out["hardware_flops_per_step"] = _finite(out.get("hardware_flops_per_step"))
-    out["loss"] = _finite(out.get("loss"))
-    if peak is None or flops is None:
+    if peak is None or not math.isfinite(flops):
         out["mfu"] = None
         out["mfu_reason"] = "no known bf16 peak for this device" if peak is None else "no FLOP count from XLA"
     else:

@@ -15,7 +15,6 @@ blockwise temporaries. The CPU may be shared: times are noisy, the memory figure
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -23,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats, time_interleaved
 from sato_jax.model.attention import AttentionKernel, attend
 
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     require_repeats(parser, args.repeats)
     for length in args.lengths:
-        print(json.dumps(bench_length(args, length), allow_nan=False), flush=True)
+        emit(bench_length(args, length))
     return 0
 
 

@@ -25,13 +25,13 @@ One JSON object per line on stdout.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
 
 import numpy as np
 
+from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
 from sato_jax.config import load_config
 from sato_jax.data.config import FilterConfig
@@ -131,7 +131,7 @@ def main(argv=None) -> None:
     faces = int(meshes[0].faces.shape[0] * 2)
     common = {"faces": faces, "num_points": args.num_points, "window": args.window, "mode": args.mode}
     common["repeats"] = args.repeats
-    print(json.dumps({"name": "stages", **common, **stage_split(records, args, filters)}), flush=True)
+    emit({"name": "stages", **common, **stage_split(records, args, filters)})
 
     with tempfile.TemporaryDirectory() as tmp:
         write_shard(os.path.join(tmp, shard_name(0, 1)), records)
@@ -166,24 +166,21 @@ def main(argv=None) -> None:
         else:
             per_core = [examples / wall / args.workers for wall in walls]
         split = stage_split(records[:4], args, filters)
-        print(
-            json.dumps(
-                {
-                    "name": "pipeline",
-                    **common,
-                    "workers": args.workers,
-                    "examples": examples,
-                    **stats(per_core).fields("examples_per_s_per_core", 2),
-                    **stats(examples / wall for wall in walls).fields("examples_per_s_wall", 2),
-                    **stats(cpus).fields("cpu_s", 3),
-                    **stats(walls).fields("wall_s", 3),
-                    "target_examples_per_s_per_core": 20,
-                    "time_split_ms": {k: v for k, v in split.items() if "_ms_" in k},
-                    "cpu_count": os.cpu_count(),
-                    "load_avg_1m": round(os.getloadavg()[0], 2),
-                }
-            ),
-            flush=True,
+        emit(
+            {
+                "name": "pipeline",
+                **common,
+                "workers": args.workers,
+                "examples": examples,
+                **stats(per_core).fields("examples_per_s_per_core", 2),
+                **stats(examples / wall for wall in walls).fields("examples_per_s_wall", 2),
+                **stats(cpus).fields("cpu_s", 3),
+                **stats(walls).fields("wall_s", 3),
+                "target_examples_per_s_per_core": 20,
+                "time_split_ms": {k: v for k, v in split.items() if "_ms_" in k},
+                "cpu_count": os.cpu_count(),
+                "load_avg_1m": round(os.getloadavg()[0], 2),
+            }
         )
 
 

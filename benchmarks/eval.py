@@ -16,11 +16,11 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before NumPy/SciPy load their BLAS
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import pathlib  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from benchmarks.jsonl import emit  # noqa: E402
 from benchmarks.timing import Stats, require_repeats, time_runs  # noqa: E402
 from sato_jax.eval.metrics import mesh_metrics  # noqa: E402
 from sato_jax.eval.unwrap import unwrap, unwrap_distortion  # noqa: E402
@@ -29,10 +29,6 @@ from sato_jax.mesh import Mesh, load_mesh  # noqa: E402
 SHARED = pathlib.Path(
     os.environ.get("SATO_SHARED_MESHES", pathlib.Path(__file__).resolve().parents[2] / "shared" / "meshes")
 )
-
-
-def _emit(**record) -> None:
-    print(json.dumps(record), flush=True)
 
 
 def _timed(fn, repeats: int) -> tuple[Stats, object]:
@@ -63,7 +59,7 @@ def bench_metrics(repeats: int) -> None:
     name, mesh = _mesh("bob_tri.obj", 5)
     noisy = Mesh(mesh.vertices + np.random.default_rng(0).normal(0, 1e-3, mesh.vertices.shape), mesh.faces)
     seconds, got = _timed(lambda: mesh_metrics(noisy, mesh, num_points=100_000, seed=0), repeats)
-    _emit(
+    emit(
         bench="metrics_pair",
         mesh=name,
         faces=mesh.num_faces,
@@ -79,7 +75,7 @@ def bench_metrics(repeats: int) -> None:
         seconds, _ = _timed(
             lambda: mesh_metrics(load_mesh(path), load_mesh(path), num_points=100_000), repeats
         )
-        _emit(
+        emit(
             bench="metrics_pair_with_obj_loading",
             mesh=name,
             **seconds.fields("seconds", 4),
@@ -97,7 +93,7 @@ def bench_sampling_floor(seeds: int) -> None:
             vals = np.array([r[key] for r in runs])
             stats[key] = round(float(vals.mean()), 6)
             stats[f"{key}_std"] = round(float(vals.std()), 6)
-        _emit(bench="sampling_floor", mesh=name, faces=mesh.num_faces, points=100_000, seeds=seeds, **stats)
+        emit(bench="sampling_floor", mesh=name, faces=mesh.num_faces, points=100_000, seeds=seeds, **stats)
 
 
 def bench_unwrap(repeats: int) -> None:
@@ -106,7 +102,7 @@ def bench_unwrap(repeats: int) -> None:
         for backend in ("lscm", "xatlas"):
             seconds, layout = _timed(lambda mesh=mesh, backend=backend: unwrap(mesh, backend), repeats)
             got = unwrap_distortion(mesh, layout).as_dict()
-            _emit(
+            emit(
                 bench="unwrap",
                 mesh=name,
                 backend=backend,
@@ -126,7 +122,7 @@ def bench_artist_uv() -> None:
     for filename in ("spot_triangulated.obj", "bob_tri.obj", "avocado.obj", "makehuman_hair_bob01.obj"):
         if (SHARED / filename).is_file():
             got = artist_uv_distortion(SHARED / filename).as_dict()
-            _emit(
+            emit(
                 bench="artist_uv",
                 mesh=filename,
                 **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in got.items()},
@@ -146,7 +142,7 @@ def bench_tokenizer_roundtrip() -> None:
         decoded = decode(tokens, mode=mode).to_mesh(repair=True)
         got = mesh_metrics(decoded, mesh, num_points=100_000, seed=0).as_dict()
         uv = unwrap_distortion(decoded, unwrap(decoded)).as_dict()
-        _emit(
+        emit(
             bench="tokenizer_roundtrip",
             mesh=filename,
             mode=mode,
@@ -175,7 +171,7 @@ def bench_render(repeats: int) -> None:
             ),
             repeats,
         )
-    _emit(
+    emit(
         bench="render_grid",
         mesh=name,
         faces=mesh.num_faces,

@@ -20,7 +20,6 @@ The CPU is shared: figures on a loaded machine are lower bounds and noisy.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -30,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 import sato_jax.model as model_lib
+from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats, time_interleaved
 from sato_jax.config import load_config
 from sato_jax.model.testing import quick_params
@@ -115,7 +115,7 @@ def hourglass_vs_flat(args) -> list[dict]:
             "warmup_run": True,
             "device": jax.devices()[0].device_kind,
         }
-        print(json.dumps(row), flush=True)
+        emit(row)
         rows.append(row)
     return rows
 
@@ -209,7 +209,7 @@ def main(argv=None) -> int:
     if not args.skip_speed:
         hourglass_vs_flat(args)
     if not args.skip_memory:
-        print(json.dumps(paper_train_step_memory(args.config, args.window, args.num_points)), flush=True)
+        emit(paper_train_step_memory(args.config, args.window, args.num_points))
     return 0
 
 

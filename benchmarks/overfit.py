@@ -21,7 +21,6 @@ with ``--eval-points`` samples per mesh.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 import subprocess
@@ -29,6 +28,8 @@ import sys
 import time
 
 import numpy as np
+
+from benchmarks.jsonl import emit
 
 MODES = ("tri", "quad")
 
@@ -258,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
                 row.update(cd=None, f1=0.0, nc=None, hd=None, error=str(err))
             row["tokens_per_s_batch"] = round(batch_rate, 1)
             row["pred_path"], row["gt_path"] = str(pred_path), str(pair["gt_path"])
-            print(json.dumps(row, allow_nan=False), flush=True)
+            emit(row)
             rows.append(row)
 
     tri = [r for r in rows if r["mode"] == "tri"]
@@ -293,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_count": os.cpu_count(),
         "load_avg_1m": round(os.getloadavg()[0], 2),
     }
-    print(json.dumps(summary, allow_nan=False), flush=True)
+    emit(summary)
     return 0
 
 

@@ -34,23 +34,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import sato_jax.model as model_lib
+from benchmarks.jsonl import emit
 from benchmarks.timing import Stats, require_repeats, stats, time_runs
 from sato_jax.config import load_config
 from sato_jax.sampling.cache import bytes_read_per_token, cache_nbytes, make_cache_spec
 from sato_jax.sampling.sampler import Sampler
 
 CONFIGS = {"tiny": "configs/tiny.yaml", "small": "configs/small.yaml"}
-
-
-def emit(**record) -> None:
-    print(json.dumps(record, allow_nan=False), flush=True)
 
 
 def random_params(cfg, seed=0):
@@ -257,9 +253,7 @@ def main(argv=None) -> int:
                 **cached.fields("cached_tokens_per_s"),
                 full_tokens_per_s=full,
                 speedup=cached.median / full,
-                full_forward_seconds_at={
-                    str(t): s._asdict() for t, s in full_times.items() if t <= length
-                },
+                full_forward_seconds_at={str(t): s._asdict() for t, s in full_times.items() if t <= length},
                 cached_compile_seconds=first.compile_seconds,
             )
 

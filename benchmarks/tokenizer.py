@@ -15,12 +15,12 @@ Peak memory is tracemalloc's peak over one encode + decode (a separate, untimed 
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import tracemalloc
 
 import numpy as np
 
+from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats, time_runs
 from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh
 from sato_jax.tokenizer import decode, encode_with_report, mesh_stats, roundtrip_exact
@@ -168,28 +168,25 @@ def main(argv: list[str] | None = None) -> int:
         v, f = torus(size)
         rows.append(bench_mesh(f"torus_{size}", v, f, "quad", None, args.repeats))
         for r in rows[-2:]:
-            print(json.dumps(r, allow_nan=False), flush=True)
+            emit(r)
     if args.sizes:
         v, f = edge_fan(20_000)
         for mode in ("tri", "quad"):
             rows.append(bench_mesh("edge_fan_20000", v, f, mode, None, args.repeats))
-            print(json.dumps(rows[-1], allow_nan=False), flush=True)
+            emit(rows[-1])
     for path in _mesh_files(args.paths):
         try:
             mesh = load_mesh(path)
         except MeshLoadError as err:
-            print(
-                json.dumps({"bench": "tokenizer", "mesh": path.name, "error": str(err)}, allow_nan=False),
-                flush=True,
-            )
+            emit({"bench": "tokenizer", "mesh": path.name, "error": str(err)})
             continue
         variants = [None] if args.no_uv or mesh.face_island is None else [None, mesh.face_island]
         for mode in ("tri", "quad"):
             for islands in variants:
                 row = bench_mesh(path.name, mesh.vertices, mesh.faces, mode, islands, args.repeats)
                 rows.append(row)
-                print(json.dumps(row, allow_nan=False), flush=True)
-    print(json.dumps(_summary(rows), allow_nan=False), flush=True)
+                emit(row)
+    emit(_summary(rows))
     return 0
 
 

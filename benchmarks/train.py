@@ -41,7 +41,6 @@ drops ~7×. Export the same variable for CPU training runs (``launch/local_multi
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -49,6 +48,7 @@ import subprocess
 import sys
 import time
 
+from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
 
 HUGEPAGE_TUNABLE = "glibc.malloc.hugetlb=1"
@@ -196,16 +196,14 @@ def run_worker(args) -> None:
         out = {
             "name": "train_step",
             **row,
-            "model_flops_per_step": flops if math.isfinite(flops) else None,
+            "model_flops_per_step": flops,  # NaN without XLA's count: emit writes null
             **peak,
             "mfu": mfu,
             "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
         }
         if mfu is None:
             out["mfu_reason"] = "XLA's cost analysis gave no FLOP count for the forward pass"
-        if not math.isfinite(out["hardware_flops_per_step"]):
-            out["hardware_flops_per_step"] = None
-        print(json.dumps(out, allow_nan=False), flush=True)
+        emit(out)
 
 
 def _device_count() -> int:

@@ -16,10 +16,10 @@ Unwrap time: one untimed call, then ``--repeats`` (>= 3) timed calls, as ``secon
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 
+from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, time_runs
 from sato_jax.eval.distortion import METRIC_NAMES, artist_uv_distortion
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion
@@ -39,10 +39,6 @@ DEFAULT_MESHES = (
     "kenney_lanternDouble.obj",
     "pizza.obj",
 )
-
-
-def emit(**record) -> None:
-    print(json.dumps(record), flush=True)
 
 
 def main(argv=None) -> int:

@@ -25,7 +25,6 @@ triangles) and spot_quadrangulated (2,928 quads = 5,856 triangles).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 import statistics
@@ -34,6 +33,7 @@ import tempfile
 import numpy as np
 
 from benchmarks import timing
+from benchmarks.jsonl import emit
 from sato_jax.mesh import load_mesh, write_mesh
 from sato_jax.tokenizer import decode, encode
 
@@ -46,10 +46,6 @@ MESHES = (
     ("makehuman_hair_bob01.obj", "quad"),
     ("kenney_lanternDouble.obj", "tri"),
 )
-
-
-def emit(**record) -> None:
-    print(json.dumps(record), flush=True)
 
 
 def stats(times: list[float]) -> dict:

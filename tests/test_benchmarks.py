@@ -16,9 +16,13 @@ from benchmarks.train import DISTURBED_SPREAD, peak_summary
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _rows(text: str, strict: bool = True) -> list[dict]:
-    constant = (lambda c: pytest.fail(f"bare {c} in JSON")) if strict else float
-    return [json.loads(line, parse_constant=constant) for line in text.splitlines() if line.startswith("{")]
+def _refuse(constant: str):
+    pytest.fail(f"bare {constant} in JSON")
+
+
+def _rows(text: str) -> list[dict]:
+    """The JSON lines of ``text``, parsed strictly (a bare NaN / Infinity fails the test)."""
+    return [json.loads(line, parse_constant=_refuse) for line in text.splitlines() if line.startswith("{")]
 
 
 def _assert_spread(row: dict, *names: str) -> None:
@@ -105,9 +109,12 @@ def test_eval_benchmark_reports_median_min_max(tmp_path, monkeypatch, capsys):
     assert bench_eval.main(["--quick", "--repeats", "3"]) == 0
     bench_eval.bench_unwrap(3)
     bench_eval.bench_render(3)
-    rows = _rows(capsys.readouterr().out, strict=False)  # a closed one-island sphere's LSCM gives inf
+    rows = _rows(capsys.readouterr().out)
     assert [r["bench"] for r in rows] == ["metrics_pair"] + ["unwrap"] * 6 + ["render_grid"]
+    # a closed one-island sphere's LSCM gives inf distortion: written as null, and named
+    assert any(r.get("non_finite") for r in rows if r.get("backend") == "lscm")
     for row in rows:
+        assert all(row[key] is None for key in row.get("non_finite", []))
         assert row["repeats"] == 3
         _assert_spread(row, "seconds")
     assert rows[0]["meets_target"] == (rows[0]["seconds_median"] < 2.0)
