@@ -85,7 +85,9 @@ def time_runs(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> Runs:
     return Runs(wall, cpu, results)
 
 
-def time_interleaved(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int = 1) -> dict[str, list[float]]:
+def time_interleaved(
+    fns: dict[str, Callable[[], Any]], repeats: int, warmup: int = 1
+) -> dict[str, list[float]]:
     """``warmup`` untimed calls of each, then ``repeats`` (>= 3) rounds calling each in turn;
     ``{name: [wall seconds per run]}``."""
     check_repeats(repeats)
