@@ -28,7 +28,6 @@ stdout: JSON lines — ``split_check``, one ``heldout`` row per mesh, ``family``
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import os
 import pathlib
@@ -38,6 +37,8 @@ import sys
 import time
 
 import numpy as np
+
+from benchmarks.jsonl import emit
 
 COARSE_POINTS = 128
 
@@ -337,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     split_row = check_split(source)
-    print(json.dumps(split_row), flush=True)
+    emit(split_row)
 
     out_dir = pathlib.Path(args.out or os.path.join(args.workdir, "heldout_eval"))
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -405,27 +406,22 @@ def main(argv: list[str] | None = None) -> int:
             "retrieval_chamfer": h["retrieval_chamfer"],
         }
         rows.append(row)
-        print(json.dumps(row, allow_nan=False), flush=True)
+        emit(row)
 
     families = sorted({r["family"] for r in rows}, key=[r["family"] for r in rows].index)
     for family in families:
         sub = [r for r in rows if r["family"] == family]
-        print(
-            json.dumps(
-                {
-                    "name": "family",
-                    "family": family,
-                    "meshes": len(sub),
-                    "model_median_f1": _median([r["model_f1"] for r in sub]),
-                    "retrieval_median_f1": _median([r["retrieval_f1"] for r in sub]),
-                    "model_median_cd": _median([r["model_cd"] for r in sub]),
-                    "retrieval_median_cd": _median([r["retrieval_cd"] for r in sub]),
-                    "model_median_nc": _median([r["model_nc"] for r in sub]),
-                    "retrieval_median_nc": _median([r["retrieval_nc"] for r in sub]),
-                    "decoded_fraction": round(float(np.mean([r["decoded"] for r in sub])), 4),
-                }
-            ),
-            flush=True,
+        emit(
+            name="family",
+            family=family,
+            meshes=len(sub),
+            model_median_f1=_median([r["model_f1"] for r in sub]),
+            retrieval_median_f1=_median([r["retrieval_f1"] for r in sub]),
+            model_median_cd=_median([r["model_cd"] for r in sub]),
+            retrieval_median_cd=_median([r["retrieval_cd"] for r in sub]),
+            model_median_nc=_median([r["model_nc"] for r in sub]),
+            retrieval_median_nc=_median([r["retrieval_nc"] for r in sub]),
+            decoded_fraction=round(float(np.mean([r["decoded"] for r in sub])), 4),
         )
 
     if args.curve:
@@ -442,16 +438,11 @@ def main(argv: list[str] | None = None) -> int:
             ]
             step_scores = score_all(step_jobs, args.workers)
             f1s = [step_scores.get((n,), empty)["f1"] for n in range(len(heldout))]
-            print(
-                json.dumps(
-                    {
-                        "name": "curve",
-                        "step": int(step),
-                        "model_median_f1": _median(f1s),
-                        "decoded_fraction": round(float(np.mean([m is not None for m in step_meshes])), 4),
-                    }
-                ),
-                flush=True,
+            emit(
+                name="curve",
+                step=int(step),
+                model_median_f1=_median(f1s),
+                decoded_fraction=round(float(np.mean([m is not None for m in step_meshes])), 4),
             )
 
     series = read_metrics_jsonl(os.path.join(args.workdir, "metrics.jsonl"))[0]
@@ -517,7 +508,7 @@ def main(argv: list[str] | None = None) -> int:
         from sato_jax.eval import pictures
 
         pictures.save_png(pictures.loss_curve(args.workdir), args.loss_plot)
-    print(json.dumps(summary, allow_nan=False), flush=True)
+    emit(summary)
     return 0
 
 

@@ -92,7 +92,7 @@ def test_the_strict_parser_refuses_what_plain_json_dumps_writes():
 
 def test_benchmarks_print_json_lines_only_through_emit():
     root = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
-    skip = {"jsonl.py", "generalize.py"}  # generalize.py has its own strict writer
+    skip = {"jsonl.py"}
     offenders = [
         p.name for p in sorted(root.glob("*.py")) if p.name not in skip and "json.dumps" in p.read_text()
     ]
