@@ -13,8 +13,9 @@
 3. For each held-out mesh (a seeded quarter turn, normalized, written as OBJ): samples its
    condition cloud from the file the way ``python -m sato_jax.generate --input`` does, generates all
    of them in one batch with the cached sampler, decodes in the config's mode and scores against
-   the ground truth (F1 at 0.003, CD, NC, HD; ``--eval-points`` samples per side, enough that
-   the ground truth against itself scores ``self_f1`` >= 0.97, reported).
+   the ground truth (CD, NC, HD from ``--eval-points`` samples per side; F1 at 0.003 from its own
+   ``--f1-points`` samples, enough that the ground truth against itself scores ``self_f1`` >= 0.97,
+   reported).
 4. Retrieval baseline, same run, same input cloud: the training mesh (any of its 4 quarter turns,
    the augmentations the model trained on) nearest to the cloud by Chamfer distance, found
    coarse-to-fine (128-point Chamfer over the whole bank, then exact Chamfer with the full cloud
@@ -76,7 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of rotations, condition points, sampler, metrics"
     )
-    p.add_argument("--eval-points", type=int, default=600_000, help="surface samples per mesh for CD/F1/NC")
+    p.add_argument(
+        "--eval-points", type=int, default=100_000, help="surface samples per mesh for CD/HD/NC (paper: 100K)"
+    )
+    p.add_argument(
+        "--f1-points",
+        type=int,
+        default=1_000_000,
+        help="surface samples per mesh for F1 at 0.003 (own, denser samples: at 100K identical meshes score ~0.8)",
+    )
     p.add_argument(
         "--retrieval-shortlist", type=int, default=32, help="candidates rescored with exact Chamfer"
     )
@@ -234,9 +243,9 @@ def _score(job):
     """(key, metrics dict or error) of one pred/gt pair; runs in a worker process."""
     from sato_jax.eval.metrics import mesh_metrics
 
-    key, pred, gt, num_points, seed = job
+    key, pred, gt, (num_points, f1_points), seed = job
     try:
-        g = mesh_metrics(pred, gt, num_points=num_points, seed=seed)
+        g = mesh_metrics(pred, gt, num_points=num_points, seed=seed, f1_points=f1_points)
         return key, {"f1": round(g.f1, 4), "cd": round(g.cd, 6), "nc": round(g.nc, 4), "hd": round(g.hd, 5)}
     except ValueError as err:  # an empty / degenerate prediction scores as a failure
         return key, {"f1": 0.0, "cd": None, "nc": None, "hd": None, "error": str(err)}
@@ -311,8 +320,13 @@ def write_grid(path, rows) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.eval_points < 1 or args.retrieval_shortlist < 1 or args.workers < 1 or args.train_minutes <= 0:
-        parser.error("--eval-points, --retrieval-shortlist, --workers must be >= 1 and --train-minutes > 0")
+    if (
+        min(args.eval_points, args.f1_points, args.retrieval_shortlist, args.workers) < 1
+        or args.train_minutes <= 0
+    ):
+        parser.error(
+            "--eval-points, --f1-points, --retrieval-shortlist, --workers must be >= 1 and --train-minutes > 0"
+        )
     train_seconds, capped = (None, False) if args.skip_train else train(args)
 
     import jax
@@ -378,10 +392,10 @@ def main(argv: list[str] | None = None) -> int:
 
     jobs = []
     for n, h in enumerate(heldout):
-        jobs.append((("self", n), h["gt"], h["gt"], args.eval_points, args.seed))
-        jobs.append((("retrieval", n), retrieved[n], h["gt"], args.eval_points, args.seed))
+        jobs.append((("self", n), h["gt"], h["gt"], (args.eval_points, args.f1_points), args.seed))
+        jobs.append((("retrieval", n), retrieved[n], h["gt"], (args.eval_points, args.f1_points), args.seed))
         if ours[n] is not None:
-            jobs.append((("ours", n), ours[n], h["gt"], args.eval_points, args.seed))
+            jobs.append((("ours", n), ours[n], h["gt"], (args.eval_points, args.f1_points), args.seed))
     t0 = time.perf_counter()
     scores = score_all(jobs, args.workers)
     score_seconds = time.perf_counter() - t0
@@ -432,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
             step_result = generate_heldout(cfg, step_params, points, args)
             step_meshes = decode_rows(step_result, cfg.data.mode)
             step_jobs = [
-                ((n,), m, h["gt"], args.eval_points, args.seed)
+                ((n,), m, h["gt"], (args.eval_points, args.f1_points), args.seed)
                 for n, (m, h) in enumerate(zip(step_meshes, heldout))
                 if m is not None
             ]
@@ -469,6 +483,7 @@ def main(argv: list[str] | None = None) -> int:
         "heldout_meshes": len(rows),
         "families": len(families),
         "eval_points": args.eval_points,
+        "f1_points": args.f1_points,
         "temperature": args.temperature,
         "generated_tokens": result.generated_tokens,
         "generation_seconds": round(result.seconds, 2),

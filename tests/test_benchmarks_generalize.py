@@ -59,7 +59,17 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     cmd = [sys.executable, "-m", "benchmarks.generalize", "--workdir", str(workdir), "--no-progress"]
     for item in SHORT_RUN:
         cmd += ["--set", item]
-    cmd += ["--eval-points", "20000", "--retrieval-shortlist", "4", "--workers", "1", "--curve"]
+    cmd += [
+        "--eval-points",
+        "20000",
+        "--f1-points",
+        "20000",
+        "--retrieval-shortlist",
+        "4",
+        "--workers",
+        "1",
+        "--curve",
+    ]
     cmd += [
         "--grid",
         str(tmp_path / "grid.png"),

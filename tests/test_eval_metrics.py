@@ -6,7 +6,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sato_jax.eval.metrics import mesh_metrics, normalize_to_unit_box, point_cloud_metrics
+from sato_jax.eval.metrics import f1_from_points, mesh_metrics, normalize_to_unit_box, point_cloud_metrics
 from sato_jax.mesh import Mesh
 
 
@@ -96,6 +96,24 @@ def test_concentric_spheres_give_the_radius_gap():
     assert 0.049 < got.hd < 0.06
     assert got.f1 == 0.0
     assert got.nc > 0.99
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.002, 0.3])
+def test_bounded_f1_equals_the_f1_of_the_full_nearest_neighbour_search(offset):
+    rng = np.random.default_rng(1)
+    pred, gt = rng.random((3000, 3)), rng.random((2000, 3)) * 0.5 + offset
+    normals = np.tile([0.0, 0.0, 1.0], (3000, 1))
+    full = point_cloud_metrics(pred, normals, gt, normals[:2000], threshold=0.05)
+    assert f1_from_points(pred, gt, threshold=0.05) == (full.f1, full.precision, full.recall)
+
+
+def test_f1_points_draw_f1_from_denser_samples_and_keep_cd_from_num_points():
+    a, b = _sphere(1.0), _sphere(1.02)
+    split = mesh_metrics(a, b, num_points=2000, seed=4, f1_points=20000)
+    coarse, dense = mesh_metrics(a, b, num_points=2000, seed=4), mesh_metrics(a, b, num_points=20000, seed=5)
+    assert (split.cd, split.hd, split.nc) == (coarse.cd, coarse.hd, coarse.nc)
+    assert (split.f1, split.precision, split.recall) == (dense.f1, dense.precision, dense.recall)
+    assert split.f1 != coarse.f1
 
 
 def test_translated_plane_copy_chamfer_grows_with_the_offset():

@@ -133,23 +133,23 @@ def point_cloud_metrics(
     )
 
 
-def mesh_metrics(
-    pred: Mesh,
-    gt: Mesh,
-    num_points: int = DEFAULT_NUM_POINTS,
-    seed: int = 0,
-    threshold: float = DEFAULT_F1_THRESHOLD,
-    same_samples: bool = False,
-    normalize: bool = True,
-) -> GeometryMetrics:
-    """The paper's geometry metrics of `pred` against `gt` (module docstring).
+def f1_from_points(pred_points: np.ndarray, gt_points: np.ndarray, threshold: float = DEFAULT_F1_THRESHOLD):
+    """(f1, precision, recall) of two (N, 3) point sets: the F1 of `point_cloud_metrics`, exactly.
 
-        Seeded: the pred and gt samples come from two independent streams spawned from `seed`
-        (the paper's protocol). `same_samples=True` draws both from one stream restarted at `seed`,
-        so a mesh against itself gives CD = HD = 0, F1 = NC = 1 exactly; with independent streams it
-        gives the sampling floor instead. `normalize=False` compares the meshes in their own coordinates
-    (for analytic checks; the paper's protocol normalizes). Raises ValueError naming "pred" or "gt" for unusable meshes.
+    Only "nearer than tau?" matters, so the KD-tree searches are bounded by tau: fast for dense
+    samples of surfaces far apart, where an unbounded nearest-neighbour search visits every sample
+    within the (large) true distance (600K samples: ~0.5 s instead of ~30 s for a poor prediction).
     """
+    gt_tree = cKDTree(gt_points, balanced_tree=False, compact_nodes=False)
+    pred_tree = cKDTree(pred_points, balanced_tree=False, compact_nodes=False)
+    precision = float(np.mean(gt_tree.query(pred_points, k=1, distance_upper_bound=threshold)[0] < threshold))
+    recall = float(np.mean(pred_tree.query(gt_points, k=1, distance_upper_bound=threshold)[0] < threshold))
+    f1 = 0.0 if precision + recall == 0.0 else 2.0 * precision * recall / (precision + recall)
+    return f1, precision, recall
+
+
+def _paired_samples(pred: Mesh, gt: Mesh, num_points: int, seed, same_samples: bool, normalize: bool):
+    """((pred points, normals), (gt points, normals)) drawn as `mesh_metrics` documents."""
     if num_points < 1:
         raise ValueError(f"num_points must be >= 1, got {num_points}")
     if same_samples:
@@ -164,5 +164,36 @@ def mesh_metrics(
             )
         except ValueError as err:
             raise ValueError(f"{name}: {err}") from err
-    (pred_points, pred_normals), (gt_points, gt_normals) = samples
-    return point_cloud_metrics(pred_points, pred_normals, gt_points, gt_normals, threshold)
+    return samples
+
+
+def mesh_metrics(
+    pred: Mesh,
+    gt: Mesh,
+    num_points: int = DEFAULT_NUM_POINTS,
+    seed: int = 0,
+    threshold: float = DEFAULT_F1_THRESHOLD,
+    same_samples: bool = False,
+    normalize: bool = True,
+    f1_points: int | None = None,
+) -> GeometryMetrics:
+    """The paper's geometry metrics of `pred` against `gt` (module docstring).
+
+        Seeded: the pred and gt samples come from two independent streams spawned from `seed`
+        (the paper's protocol). `same_samples=True` draws both from one stream restarted at `seed`,
+        so a mesh against itself gives CD = HD = 0, F1 = NC = 1 exactly; with independent streams it
+        gives the sampling floor instead. `normalize=False` compares the meshes in their own coordinates
+    (for analytic checks; the paper's protocol normalizes). `f1_points`: F1 / precision / recall
+    from their own, denser samples (seed + 1; `f1_from_points`), CD / HD / NC from `num_points`
+    ones: F1 at 0.003 needs ~1M samples on a unit shape to reach its floor, CD does not.
+    Raises ValueError naming "pred" or "gt" for unusable meshes.
+    """
+    (pred_points, pred_normals), (gt_points, gt_normals) = _paired_samples(
+        pred, gt, num_points, seed, same_samples, normalize
+    )
+    metrics = point_cloud_metrics(pred_points, pred_normals, gt_points, gt_normals, threshold)
+    if f1_points is None:
+        return metrics
+    (pred_dense, _), (gt_dense, _) = _paired_samples(pred, gt, f1_points, seed + 1, same_samples, normalize)
+    f1, precision, recall = f1_from_points(pred_dense, gt_dense, threshold)
+    return dataclasses.replace(metrics, f1=f1, precision=precision, recall=recall)
