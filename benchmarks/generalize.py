@@ -32,14 +32,13 @@ import argparse
 import multiprocessing
 import os
 import pathlib
-import signal
-import subprocess
 import sys
 import time
 
 import numpy as np
 
 from benchmarks.jsonl import emit
+from benchmarks.trainer_run import run_trainer
 
 COARSE_POINTS = 128
 
@@ -101,29 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ----------------------------------------------------------------------------- training
 def train(args) -> tuple[float, bool]:
-    """Run the trainer; (seconds, stopped by the --train-minutes cap)."""
-    cmd = [sys.executable, "-m", "sato_jax.train", "--config", args.config, "--workdir", args.workdir]
-    for item in args.overrides:
-        cmd += ["--set", item]
-    if args.no_progress:
-        cmd.append("--no-progress")
-    print("+ " + " ".join(cmd), file=sys.stderr, flush=True)
-    t0 = time.perf_counter()
-    # The trainer's log lines go to stderr so that stdout carries only this benchmark's JSON lines.
-    proc = subprocess.Popen(cmd, stdout=sys.stderr)
-    capped = False
-    try:
-        proc.wait(timeout=args.train_minutes * 60)
-    except subprocess.TimeoutExpired:
-        capped = True
-        print(
-            f"training hit the {args.train_minutes:g}-minute cap: asking it to save and stop", file=sys.stderr
-        )
-        proc.send_signal(signal.SIGTERM)
-        proc.wait()
-    if proc.returncode != 0:
-        raise SystemExit(f"error: training failed with exit status {proc.returncode}")
-    return time.perf_counter() - t0, capped
+    """Run the trainer under the --train-minutes cap; (seconds, stopped by the cap)."""
+    return run_trainer(
+        args.config, args.workdir, args.overrides, no_progress=args.no_progress, minutes=args.train_minutes
+    )
 
 
 # ----------------------------------------------------------------------------- split check
@@ -132,7 +112,8 @@ def check_split(source) -> dict:
     from sato_jax.data import parametric
 
     cfg = source.cfg
-    train_ids, heldout_ids = source.splits()["train"], source.splits()["eval"]
+    splits = source.splits()
+    train_ids, heldout_ids = splits["train"], splits["eval"]
     by_family: dict[str, list[dict]] = {}
     for i in train_ids:
         family, params = source.params(int(i))

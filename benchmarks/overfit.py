@@ -23,13 +23,12 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
-import subprocess
 import sys
-import time
 
 import numpy as np
 
 from benchmarks.jsonl import emit
+from benchmarks.trainer_run import run_trainer
 
 MODES = ("tri", "quad")
 
@@ -103,19 +102,8 @@ def quad_fraction(faces: np.ndarray) -> float:
 
 
 # ----------------------------------------------------------------------------- stages
-def train(args) -> None:
-    cmd = [sys.executable, "-m", "sato_jax.train", "--config", args.config, "--workdir", args.workdir]
-    for item in args.overrides:
-        cmd += ["--set", item]
-    if args.no_progress:
-        cmd.append("--no-progress")
-    print("+ " + " ".join(cmd), file=sys.stderr)
-    t0 = time.perf_counter()
-    # The trainer's log lines go to stderr so that stdout carries only this benchmark's JSON lines.
-    done = subprocess.run(cmd, stdout=sys.stderr, check=False)
-    if done.returncode != 0:
-        raise SystemExit(f"error: training failed with exit status {done.returncode}")
-    return time.perf_counter() - t0
+def train(args) -> float:
+    return run_trainer(args.config, args.workdir, args.overrides, no_progress=args.no_progress)[0]
 
 
 def training_meshes(cfg, limit: int | None):

@@ -346,9 +346,10 @@ def make_dataset(
     batch_size = resolve_batch_size(cfg, process_count)
     source = make_source(data)
     # A source with its own split (parametric: held-out strata) keeps it; others are permuted.
-    splits = source.splits() if hasattr(source, "splits") else split_ids(len(source), data.eval_fraction)
+    own_split = hasattr(source, "splits")
+    splits = source.splits() if own_split else split_ids(len(source), data.eval_fraction)
     ids = splits[split]
-    how = "the source's own split" if hasattr(source, "splits") else f"eval_fraction={data.eval_fraction}"
+    how = "the source's own split" if own_split else f"eval_fraction={data.eval_fraction}"
     if len(ids) == 0:
         raise DataError(f"data: the {split} split is empty ({len(source)} source items, {how})")
     eval_every = getattr(getattr(cfg, "train", None), "eval_every", 0)
