@@ -82,7 +82,9 @@ def hourglass_vs_flat(args) -> list[dict]:
     ).model
     flat = load_config(None, common + [f"model.levels=[{sum(args.levels)}]", "model.shortening=[]"]).model
     rows = []
-    for length in tqdm(args.lengths, desc="hourglass vs flat", file=sys.stderr):
+    for length in tqdm(
+        args.lengths, desc="hourglass vs flat", file=sys.stderr, disable=not sys.stderr.isatty()
+    ):
         run_h, compile_h = compile_train_step(hourglass, args.batch, length, args.num_latents)
         run_f, compile_f = compile_train_step(flat, args.batch, length, args.num_latents)
         seconds = time_side_by_side({"hourglass": run_h, "flat": run_f}, args.repeats)

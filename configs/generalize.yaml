@@ -25,7 +25,7 @@ data:
   seed: 0
   worker_count: 0
   parametric:
-    num_train: 4096        # 683 meshes per family (x 4 quarter turns in the pipeline)
+    num_train: 8192        # 1,365 meshes per family (x 4 quarter turns in the pipeline)
     num_heldout: 48        # 8 per family
     seed: 0
     strata: 8

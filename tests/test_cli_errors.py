@@ -3,8 +3,10 @@ reported skip; JSON output is strict; redirected logs get no progress-bar frames
 
 from __future__ import annotations
 
+import ast
 import json
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -200,6 +202,23 @@ def test_redirected_stderr_gets_no_progress_bar_frames(tmp_path):
         text = log.read_text()
         assert res.returncode == 0, text
         assert "\r" not in text and "it/s" not in text and "mesh/s" not in text, (argv, text)
+
+
+def test_every_progress_bar_in_the_code_hides_itself_off_a_terminal():
+    # The subprocess test above covers three CLIs; this covers every bar (benchmarks included):
+    # each tqdm(...) call names ``disable=`` (isatty, or None: tqdm's own TTY check).
+    offenders = []
+    for path in sorted(
+        [*pathlib.Path(REPO, "sato_jax").rglob("*.py"), *pathlib.Path(REPO, "benchmarks").glob("*.py")]
+    ):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call):
+                name = (
+                    node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
+                )
+                if name == "tqdm" and "disable" not in {k.arg for k in node.keywords}:
+                    offenders.append(f"{path.relative_to(REPO)}:{node.lineno}")
+    assert not offenders, offenders
 
 
 # ----------------------------------------------------------------------------- CI strictness

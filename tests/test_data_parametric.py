@@ -70,11 +70,28 @@ def test_heldout_values_lie_between_training_strata_and_never_meet_a_training_va
 def test_check_split_names_the_parameter_that_breaks_the_rule():
     spec = parametric.FAMILY_PARAMS["box"][0]
     train_value = spec.lo + (spec.hi - spec.lo) * 0.5 / 16  # inside stratum 0 of 16
-    params = {"size_x": train_value, "size_y": 0.5, "size_z": 0.5}
-    with pytest.raises(ValueError, match=r"box\.size_x=.*stratum 0.*not a heldout value"):
+    params = {"ratio_y": train_value, "ratio_z": 0.5}
+    with pytest.raises(ValueError, match=r"box\.ratio_y=.*stratum 0.*not a heldout value"):
         parametric.check_split("box", params, "heldout")
     with pytest.raises(ValueError, match="outside"):
-        parametric.check_split("box", {**params, "size_y": 2.0}, "train")
+        parametric.check_split("box", {**params, "ratio_z": 2.0}, "train")
+
+
+@pytest.mark.parametrize("family", parametric.FAMILIES)
+def test_every_continuous_parameter_changes_the_normalized_shape(family):
+    # The pipeline normalizes scale away; a parameter that only scaled the mesh would let a
+    # held-out vector normalize to a training shape (the split would be disjoint in name only).
+    specs = parametric.FAMILY_PARAMS[family]
+    base = {s.name: (int(s.lo) if s.integer else (s.lo + s.hi) / 2) for s in specs}
+    base_vertices = normalize_vertices(parametric.build(family, base).vertices)
+    for spec in (s for s in specs if not s.integer):
+        step = 0.05 * (spec.hi - spec.lo)
+        moved = normalize_vertices(
+            parametric.build(family, {**base, spec.name: base[spec.name] + step}).vertices
+        )
+        assert moved.shape == base_vertices.shape
+        shift = np.abs(moved - base_vertices).max()
+        assert shift > 1e-3, (family, spec.name, shift)  # a pure scale moves nothing (~1e-16)
 
 
 def test_unknown_family_split_or_strata_is_one_clear_error():

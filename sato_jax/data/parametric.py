@@ -3,7 +3,8 @@
 The generalisation benchmark (``python -m benchmarks.generalize``) trains on meshes drawn from
 these families and scores generations from the point clouds of held-out meshes whose parameter
 values the model never saw. Each family is a small builder over an explicit parameter vector:
-continuous parameters (sizes, radii, heights, ratios) and integer ones (segment counts).
+continuous parameters (ratios of extents: the shape up to scale, since the pipeline normalizes
+scale away) and integer ones (segment counts).
 
 Split rule (per continuous parameter with range [lo, hi]): the range is cut into ``2K`` equal
 strata. Training values are drawn uniformly inside the even strata 0, 2, …, 2K-2; held-out
@@ -52,18 +53,27 @@ class ParamSpec:
     integer: bool = False
 
 
+# Every family is parametrised by its shape up to scale: the pipeline normalizes each mesh (bounding
+# box centred, longest side 1), so a parameter that only scaled the shape would be invisible to the
+# model and to retrieval alike, and a held-out vector could normalize to a training shape. One
+# extent of each family is fixed (box x side 1; outline, tube and torus radii 0.5; stair profile
+# 1 x 1) and the others are ratios to it, each at most 1 where it could otherwise become the
+# longest side, so distinct parameter vectors give distinct normalized shapes.
+_UNIT_RADIUS = 0.5
+
+
 def _box(p: Mapping[str, float]) -> list[Piece]:
-    halves = np.array([p["size_x"], p["size_y"], p["size_z"]]) / 2
+    halves = np.array([1.0, p["ratio_y"], p["ratio_z"]]) / 2
     return _box_sides([np.array([-h, h]) for h in halves], halves, 0)
 
 
 def _prism_family(p: Mapping[str, float]) -> list[Piece]:
-    outline = _ring(np.full(int(p["sides"]), p["radius"]), 0.0)[:, :2]
+    outline = _ring(np.full(int(p["sides"]), _UNIT_RADIUS), 0.0)[:, :2]
     return _prism(outline, p["height"], 1, 0, 0)
 
 
 def _pyramid(p: Mapping[str, float]) -> list[Piece]:
-    ring = _ring(np.full(int(p["sides"]), p["radius"]), 0.0)
+    ring = _ring(np.full(int(p["sides"]), _UNIT_RADIUS), 0.0)
     return [
         (*_fan(ring, np.array([0.0, 0.0, p["height"]]), upward=True), 0),
         (*_fan(ring, np.zeros(3), upward=False), 1),
@@ -72,7 +82,7 @@ def _pyramid(p: Mapping[str, float]) -> list[Piece]:
 
 def _tube(p: Mapping[str, float]) -> list[Piece]:
     unit = _ring(np.ones(int(p["sides"])), 0.0)
-    outer, inner, height = p["outer_radius"], p["outer_radius"] * p["inner_ratio"], p["height"]
+    outer, inner, height = _UNIT_RADIUS, _UNIT_RADIUS * p["inner_ratio"], p["height"]
     lift = lambda r, z: unit * r + np.array([0.0, 0.0, z])  # noqa: E731
     v_out, f_out = _grid(np.stack([lift(outer, 0.0), lift(outer, height)]), wrap_u=True)
     v_in, f_in = _grid(np.stack([lift(inner, 0.0), lift(inner, height)]), wrap_u=True)
@@ -92,7 +102,7 @@ def _stairs(p: Mapping[str, float]) -> list[Piece]:
 
 def _torus(p: Mapping[str, float]) -> list[Piece]:
     n_major, n_minor = int(p["major_segments"]), int(p["minor_segments"])
-    major, minor = p["major_radius"], p["major_radius"] * p["minor_ratio"]
+    major, minor = _UNIT_RADIUS, _UNIT_RADIUS * p["minor_ratio"]
     th, ph = np.meshgrid(2 * np.pi * np.arange(n_major) / n_major, 2 * np.pi * np.arange(n_minor) / n_minor)
     rad = major + minor * np.cos(ph)
     pts = np.stack([rad * np.cos(th), rad * np.sin(th), minor * np.sin(ph)], axis=-1)
@@ -102,20 +112,15 @@ def _torus(p: Mapping[str, float]) -> list[Piece]:
 
 _SIDES = ParamSpec("sides", 5, 10, integer=True)
 FAMILY_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
-    "box": (ParamSpec("size_x", 0.3, 1.0), ParamSpec("size_y", 0.3, 1.0), ParamSpec("size_z", 0.3, 1.0)),
-    "prism": (_SIDES, ParamSpec("radius", 0.2, 0.5), ParamSpec("height", 0.2, 1.0)),
-    "pyramid": (
-        ParamSpec("sides", 4, 10, integer=True),
-        ParamSpec("radius", 0.2, 0.5),
-        ParamSpec("height", 0.3, 1.0),
-    ),
+    "box": (ParamSpec("ratio_y", 0.3, 1.0), ParamSpec("ratio_z", 0.3, 1.0)),  # sides y/x, z/x
+    "prism": (_SIDES, ParamSpec("height", 0.2, 1.0)),  # outline radius 0.5
+    "pyramid": (ParamSpec("sides", 4, 10, integer=True), ParamSpec("height", 0.3, 1.0)),
     "tube": (
         ParamSpec("sides", 6, 12, integer=True),
-        ParamSpec("outer_radius", 0.3, 0.5),
         ParamSpec("inner_ratio", 0.4, 0.8),
-        ParamSpec("height", 0.1, 0.8),
+        ParamSpec("height", 0.1, 0.8),  # outer radius 0.5
     ),
-    "stairs": (
+    "stairs": (  # profile 1 x 1 (run x rise before scaling)
         ParamSpec("steps", 2, 5, integer=True),
         ParamSpec("depth", 0.3, 1.0),
         ParamSpec("rise", 0.4, 1.0),
@@ -123,8 +128,7 @@ FAMILY_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "torus": (
         ParamSpec("major_segments", 6, 10, integer=True),
         ParamSpec("minor_segments", 4, 6, integer=True),
-        ParamSpec("major_radius", 0.3, 0.45),
-        ParamSpec("minor_ratio", 0.2, 0.5),
+        ParamSpec("minor_ratio", 0.2, 0.5),  # major radius 0.5
     ),
 }
 _BUILDERS: dict[str, Callable[[Mapping[str, float]], list[Piece]]] = {
