@@ -33,7 +33,7 @@ data:
     min_faces: 1
     max_faces: 200        # triangles counted (a torus of 60 quads = 120)
 train:
-  steps: 1600             # ~56 min on an idle 2-core CPU (2.1 s per step of 16 x 512 tokens)
+  steps: 1600             # ~53 min on an idle 2-core CPU (1.9 s per step of 16 x 512 tokens)
   batch_size: 16
   lr: 2.0e-3
   min_lr: 1.0e-4

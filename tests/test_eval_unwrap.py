@@ -1,5 +1,9 @@
 """Per-island unwrapping (LSCM, xatlas), chart bookkeeping and the OBJ-with-vt writer."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import trimesh
@@ -7,6 +11,8 @@ import trimesh
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion, write_uv_obj
 from sato_jax.mesh import Mesh
 from sato_jax.mesh.uv import lscm_chart, shelf_pack
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _quad_grid(n: int = 5, bend: float = 0.0) -> Mesh:
@@ -166,3 +172,25 @@ def test_blender_angle_based_unwrap_keeps_islands_and_flattens_a_developable_pat
     # The two islands share no UV vertex: the seam between them is cut.
     uv_of = [set(layout.triangle_uv[layout.triangle_island == k].ravel()) for k in (0, 1)]
     assert not uv_of[0] & uv_of[1]
+
+
+def test_blender_c_output_goes_to_stderr_so_stdout_stays_json_lines():
+    # Blender's C code prints to fd 1 (import: "Unable to initialise audio"; unwrap warnings);
+    # the guard moves fd-1 writes and the C library's buffered printf output to stderr. The last
+    # call exercises the real import where bpy is installed (and is a no-op where it is not).
+    code = (
+        "import ctypes, os\n"
+        "from sato_jax.eval.unwrap import blender_output_to_stderr, bpy_available\n"
+        "print('{\"before\": 1}')\n"
+        "with blender_output_to_stderr():\n"
+        "    os.write(1, b'raw fd-1 write\\n')\n"
+        "    ctypes.CDLL(None).printf(b'buffered printf\\n')\n"
+        "print('{\"after\": 2}')\n"
+        "bpy_available()\n"
+        "print('{\"bpy\": 3}')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": REPO}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.splitlines() == ['{"before": 1}', '{"after": 2}', '{"bpy": 3}'], res.stdout
+    assert "raw fd-1 write" in res.stderr and "buffered printf" in res.stderr

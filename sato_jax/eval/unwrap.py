@@ -16,8 +16,12 @@ Without island ids the whole mesh is one island (lscm) or xatlas segments it its
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
+import os
 import pathlib
+import sys
 
 import numpy as np
 
@@ -54,10 +58,31 @@ class UVUnwrap:
     backend: str
 
 
+@contextlib.contextmanager
+def blender_output_to_stderr():
+    """Send what C code writes to file descriptor 1 to stderr for the duration of the block.
+
+    Blender's C code prints to the process's stdout ("Unable to initialise audio" on import,
+    "Warning: Unwrap failed to solve N of M island(s)" from the unwrap operator), which would break
+    the JSON lines `evaluate --json` and the benchmarks print there. The C library's stdout buffer
+    is flushed before fd 1 is restored, so nothing written in the block reaches stdout later.
+    """
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        ctypes.CDLL(None).fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def bpy_available() -> bool:
     """Whether Blender's `bpy` module can be imported in this interpreter."""
     try:
-        import bpy  # noqa: F401
+        with blender_output_to_stderr():
+            import bpy  # noqa: F401
     except ImportError:
         return False
     return True
@@ -168,6 +193,11 @@ def unwrap_xatlas(mesh: Mesh, max_cost: float = KEEP_ISLANDS_WHOLE_MAX_COST) -> 
 
 def unwrap_bpy(mesh: Mesh) -> UVUnwrap:  # pragma: no cover - needs Blender's bpy module
     """Blender angle-based unwrap with seams on island boundaries (requires `bpy`)."""
+    with blender_output_to_stderr():
+        return _unwrap_bpy(mesh)
+
+
+def _unwrap_bpy(mesh: Mesh) -> UVUnwrap:  # pragma: no cover - needs Blender's bpy module
     import bmesh
     import bpy
 
