@@ -371,12 +371,13 @@ def main(argv: list[str] | None = None) -> int:
         if mesh is not None:
             write_mesh(out_dir / f"{h['stem']}_ours.obj", mesh, f"generated from the cloud of {h['stem']}")
 
+    sample_counts = (args.eval_points, args.f1_points)
     jobs = []
     for n, h in enumerate(heldout):
-        jobs.append((("self", n), h["gt"], h["gt"], (args.eval_points, args.f1_points), args.seed))
-        jobs.append((("retrieval", n), retrieved[n], h["gt"], (args.eval_points, args.f1_points), args.seed))
+        jobs.append((("self", n), h["gt"], h["gt"], sample_counts, args.seed))
+        jobs.append((("retrieval", n), retrieved[n], h["gt"], sample_counts, args.seed))
         if ours[n] is not None:
-            jobs.append((("ours", n), ours[n], h["gt"], (args.eval_points, args.f1_points), args.seed))
+            jobs.append((("ours", n), ours[n], h["gt"], sample_counts, args.seed))
     t0 = time.perf_counter()
     scores = score_all(jobs, args.workers)
     score_seconds = time.perf_counter() - t0
@@ -427,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
             step_result = generate_heldout(cfg, step_params, points, args)
             step_meshes = decode_rows(step_result, cfg.data.mode)
             step_jobs = [
-                ((n,), m, h["gt"], (args.eval_points, args.f1_points), args.seed)
+                ((n,), m, h["gt"], sample_counts, args.seed)
                 for n, (m, h) in enumerate(zip(step_meshes, heldout))
                 if m is not None
             ]

@@ -7,12 +7,11 @@ import sys
 import numpy as np
 import pytest
 import trimesh
+from conftest import REPO_ROOT
 
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion, write_uv_obj
 from sato_jax.mesh import Mesh
 from sato_jax.mesh.uv import lscm_chart, shelf_pack
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _quad_grid(n: int = 5, bend: float = 0.0) -> Mesh:
@@ -189,7 +188,7 @@ def test_blender_c_output_goes_to_stderr_so_stdout_stays_json_lines():
         "bpy_available()\n"
         "print('{\"bpy\": 3}')\n"
     )
-    env = {**os.environ, "PYTHONPATH": REPO}
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.splitlines() == ['{"before": 1}', '{"after": 2}', '{"bpy": 3}'], res.stdout

@@ -179,10 +179,10 @@ def mesh_metrics(
 ) -> GeometryMetrics:
     """The paper's geometry metrics of `pred` against `gt` (module docstring).
 
-        Seeded: the pred and gt samples come from two independent streams spawned from `seed`
-        (the paper's protocol). `same_samples=True` draws both from one stream restarted at `seed`,
-        so a mesh against itself gives CD = HD = 0, F1 = NC = 1 exactly; with independent streams it
-        gives the sampling floor instead. `normalize=False` compares the meshes in their own coordinates
+    Seeded: the pred and gt samples come from two independent streams spawned from `seed`
+    (the paper's protocol). `same_samples=True` draws both from one stream restarted at `seed`,
+    so a mesh against itself gives CD = HD = 0, F1 = NC = 1 exactly; with independent streams it
+    gives the sampling floor instead. `normalize=False` compares the meshes in their own coordinates
     (for analytic checks; the paper's protocol normalizes). `f1_points`: F1 / precision / recall
     from their own, denser samples (seed + 1; `f1_from_points`), CD / HD / NC from `num_points`
     ones: F1 at 0.003 needs ~1M samples on a unit shape to reach its floor, CD does not.
