@@ -24,6 +24,8 @@ data:
   num_points: 2048
   seed: 0
   worker_count: 0
+  pack: true               # several meshes per 512-token row (88 % real targets instead of 37 %)
+  pack_slots: 3            # clouds encoded per row: a 4th slot raised the fill 1 % and the step 23 %
   parametric:
     num_train: 8192        # 1,365 meshes per family (x 4 quarter turns in the pipeline)
     num_heldout: 48        # 8 per family
@@ -33,7 +35,7 @@ data:
     min_faces: 1
     max_faces: 200        # triangles counted (a torus of 60 quads = 120)
 train:
-  steps: 1600             # ~53 min on an idle 2-core CPU (1.9 s per step of 16 x 512 tokens)
+  steps: 1200             # ~55 min on an idle 2-core CPU (2.6 s per packed step of 16 x 512 tokens, ~38 meshes)
   batch_size: 16
   lr: 2.0e-3
   min_lr: 1.0e-4
@@ -43,5 +45,5 @@ train:
   eval_every: 100          # held-out loss curve (all 48 held-out meshes)
   eval_batches: 3
 checkpoint:
-  every: 400
-  keep: 4                  # steps 400..1600 kept: --curve scores each
+  every: 300
+  keep: 4                  # steps 300..1200 kept: --curve scores each

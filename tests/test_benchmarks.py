@@ -60,7 +60,8 @@ def test_stats_are_median_min_max_and_name_their_fields():
     "module, flag",
     [("tokenizer", "--repeats"), ("data", "--repeats"), ("eval", "--repeats"), ("uv_export", "--repeats"),
      ("uv_backends", "--repeats"), ("sampler", "--repeats"), ("sampler", "--runs"), ("model", "--repeats"),
-     ("attention", "--repeats"), ("accelerator", "--steps"), ("accelerator", "--sample-repeats")],
+     ("attention", "--repeats"), ("accelerator", "--steps"), ("accelerator", "--sample-repeats"),
+     ("packing", "--repeats")],
 )  # fmt: skip
 def test_benchmarks_refuse_fewer_than_three_timed_runs(module, flag, capsys):
     main = importlib.import_module(f"benchmarks.{module}").main
@@ -98,6 +99,33 @@ def test_data_benchmark_reports_median_min_max(capsys):
     assert pipeline["name"] == "pipeline" and pipeline["examples"] == 4
     _assert_spread(pipeline, "examples_per_s_per_core", "examples_per_s_wall", "cpu_s", "wall_s")
     _assert_spread(pipeline["time_split_ms"], *names)
+
+
+def test_packing_benchmark_reports_fill_and_interleaved_step_times_against_unpacked(capsys):
+    from benchmarks import packing
+
+    tiny = [
+        "model.width=32",
+        "model.heads=2",
+        "model.encoder.width=32",
+        "model.encoder.heads=2",
+        "model.encoder.num_latents=8",
+        "model.levels=[1,1,1]",
+        "data.num_points=64",
+        "data.parametric.num_train=30",
+        "data.parametric.num_heldout=6",
+        "train.batch_size=2",
+    ]
+    packing.main(["--slots", "2", "--batches", "4", "--repeats", "3", *[f"--set={o}" for o in tiny]])
+    rows = _rows(capsys.readouterr().out)
+    fills = {r["pack_slots"]: r for r in rows if r["name"] == "packing_fill"}
+    steps = {r["pack_slots"]: r for r in rows if r["name"] == "packing_step"}
+    assert set(fills) == set(steps) == {None, 2}
+    assert fills[None]["meshes_per_batch"] == 2 and fills[2]["meshes_per_batch"] > 2
+    assert fills[2]["fill"] > fills[None]["fill"]
+    for row in steps.values():
+        _assert_spread(row, "step_s")
+    assert steps[None]["speedup_vs_unpacked"] == 1.0
 
 
 def test_eval_benchmark_reports_median_min_max(tmp_path, monkeypatch, capsys):

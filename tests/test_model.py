@@ -236,3 +236,93 @@ def test_remat_gives_the_same_gradients():
 
     for a, b in zip(jax.tree.leaves(grads(cfg)), jax.tree.leaves(grads(cfg_remat))):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+# ----------------------------------------------------------------------------- packed rows
+def _pack(sequences, clouds, length, align, slots):
+    """One packed row (the layout of sato_jax.data.packing): tokens, segment_ids [1, L], points [1, S, P, 6]."""
+    tokens = np.full((1, length), vocab.PAD, np.int32)
+    segment_ids = np.zeros((1, length), np.int32)
+    points = np.zeros((1, slots, *clouds[0].shape), np.float32)
+    starts, cursor = [], 0
+    for slot, (seq, cloud) in enumerate(zip(sequences, clouds)):
+        end = cursor + len(seq)
+        tokens[0, cursor:end] = seq
+        aligned = -(-end // align) * align
+        segment_ids[0, cursor:aligned] = slot + 1
+        points[0, slot] = cloud
+        starts.append(cursor)
+        cursor = aligned
+    return tokens, segment_ids, points, starts
+
+
+@pytest.mark.parametrize(
+    "shortening,impl", [([3], "blockwise"), ([3], "dense"), ([2, 2], "blockwise")], ids=str
+)
+def test_each_packed_segment_gets_the_logits_and_gradients_of_its_mesh_alone(shortening, impl):
+    depth = len(shortening)
+    cfg = small_cfg(
+        [1] * (2 * depth + 1),
+        shortening,
+        f"model.attention_impl={impl}",
+        "model.attention_block_q=8",
+        "model.attention_block_kv=8",
+    )
+    _, apply = model_lib.create(cfg)
+    params = quick_params(cfg, seed=3)
+    rng = np.random.default_rng(1)
+    lengths = [11, 5, 9]  # none a multiple of the alignment: alignment pads between segments
+    sequences = [rng.integers(0, vocab.VOCAB_SIZE, n).astype(np.int32) for n in lengths]
+    clouds = [(rng.normal(size=(16, 6)) * 0.3).astype(np.float32) for _ in lengths]
+    tokens, segment_ids, points, starts = _pack(sequences, clouds, 36, math.prod(shortening), slots=4)
+    real = slice(0, vocab.VOCAB_SIZE)
+
+    packed = np.asarray(apply(params, tokens, points, segment_ids=segment_ids))
+    for seq, cloud, start in zip(sequences, clouds, starts):
+        alone = np.asarray(apply(params, seq[None], cloud[None]))
+        np.testing.assert_allclose(packed[0, start : start + len(seq), real], alone[0, :, real], atol=2e-5)
+
+    def packed_loss(p):
+        logits = apply(p, tokens, points, segment_ids=segment_ids)[..., real]
+        return sum(logits[0, s : s + len(q)].sum() for q, s in zip(sequences, starts))
+
+    def unpacked_loss(p):
+        return sum(apply(p, q[None], c[None])[..., real].sum() for q, c in zip(sequences, clouds))
+
+    for a, b in zip(
+        jax.tree.leaves(jax.grad(packed_loss)(params)), jax.tree.leaves(jax.grad(unpacked_loss)(params))
+    ):
+        np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-4)
+
+
+def test_a_packed_segment_is_blind_to_the_tokens_and_cloud_of_its_neighbours(base_model):
+    _, params, apply, _ = base_model
+    rng = np.random.default_rng(2)
+    sequences = [rng.integers(0, vocab.VOCAB_SIZE, n).astype(np.int32) for n in (7, 8)]
+    clouds = [(rng.normal(size=(9, 6)) * 0.3).astype(np.float32) for _ in range(2)]
+    tokens, segment_ids, points, starts = _pack(sequences, clouds, 18, 3, slots=2)
+    base = np.asarray(apply(params, tokens, points, segment_ids=segment_ids))
+    changed_tokens = tokens.copy()
+    changed_tokens[0, starts[0] : starts[0] + 7] = (
+        changed_tokens[0, starts[0] : starts[0] + 7] + 1
+    ) % vocab.VOCAB_SIZE
+    changed_points = points.copy()
+    changed_points[0, 0] += 0.5
+    real = slice(0, vocab.VOCAB_SIZE)
+    second = slice(starts[1], starts[1] + 8)
+    for t, p in ((changed_tokens, points), (tokens, changed_points)):
+        other = np.asarray(apply(params, t, p, segment_ids=segment_ids))
+        np.testing.assert_allclose(other[0, second, real], base[0, second, real], atol=1e-6)
+        assert np.abs(other[0, :7, real] - base[0, :7, real]).max() > 1e-3  # the first segment did change
+
+
+def test_packed_apply_refuses_bad_points_and_segment_ids(base_model):
+    _, params, apply, _ = base_model
+    tokens, points = random_inputs(1, 6)
+    segment_ids = jnp.ones((1, 6), jnp.int32)
+    with pytest.raises(ValueError, match=r"points \[B, S, P, 6\]"):
+        apply(params, tokens, points, segment_ids=segment_ids)
+    with pytest.raises(ValueError, match="tokens' shape"):
+        apply(params, tokens, points[:, None], segment_ids=segment_ids[:, :3])
+    with pytest.raises(ValueError, match=r"segment_ids must lie in \[0, 1\]"):
+        apply(params, tokens, points[:, None], segment_ids=segment_ids * 2)

@@ -57,3 +57,39 @@ def test_one_token_steps_through_a_ring_buffer_cache_equal_the_windowed_full_pas
         outs.append(y)
     np.testing.assert_allclose(jnp.concatenate(outs, axis=1), full, atol=1e-5)
     assert sorted(np.asarray(cache["positions"][0]).tolist()) == list(range(length - window, length))
+
+
+def test_segmented_attention_equals_attention_within_each_segment_for_both_kernels():
+    """Packed rows: each segment attends only to itself (self: causal, cross: its own keys)."""
+    from sato_jax.model.attention import AttentionKernel
+
+    q, k, v = _rand((1, 12, 2, 8), 8), _rand((1, 12, 2, 8), 9), _rand((1, 12, 2, 8), 10)
+    segments = jnp.asarray([[1, 1, 1, 1, 1, 2, 2, 2, 3, 3, 3, 0]])
+    d_out = _rand((1, 12, 2, 8), 11)
+    for kernel in (AttentionKernel("dense"), AttentionKernel("blockwise", block_q=4, block_kv=4)):
+        out, vjp = jax.vjp(
+            lambda q, k, v, kernel=kernel: attend(
+                q, k, v, implementation=kernel, q_segments=segments, k_segments=segments
+            ),
+            q,
+            k,
+            v,
+        )
+        grads = vjp(d_out)
+        for lo, hi in ((0, 5), (5, 8), (8, 11)):
+            part = slice(lo, hi)
+            alone, alone_vjp = jax.vjp(lambda q, k, v: attend(q, k, v), q[:, part], k[:, part], v[:, part])
+            np.testing.assert_allclose(out[:, part], alone, atol=1e-5)
+            for grad, ref in zip(grads, alone_vjp(d_out[:, part])):
+                np.testing.assert_allclose(grad[:, part], ref, atol=1e-5)
+    # Cross-attention: queries of segment s see exactly the keys of segment s, in any order.
+    keys, values = _rand((1, 6, 2, 8), 12), _rand((1, 6, 2, 8), 13)
+    key_segments = jnp.asarray([[1, 1, 2, 2, 3, 3]])
+    for kernel in ("dense", "blockwise"):
+        cross = attend(
+            q, keys, values, causal=False, implementation=kernel, q_segments=segments, k_segments=key_segments
+        )
+        for seg, part in ((1, slice(0, 5)), (2, slice(5, 8)), (3, slice(8, 11))):
+            own = slice(2 * seg - 2, 2 * seg)
+            alone = attend(q[:, part], keys[:, own], values[:, own], causal=False)
+            np.testing.assert_allclose(cross[:, part], alone, atol=1e-5)

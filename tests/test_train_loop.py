@@ -226,3 +226,31 @@ def test_a_second_run_into_a_locked_workdir_is_refused(tmp_path):
     assert not (tmp_path / "metrics.jsonl").exists() and not (tmp_path / "checkpoints").exists()
     run_training(_cfg("train.steps=1"), str(tmp_path), print_logs=False)  # released: runs
     assert not (tmp_path / "train.lock").exists()
+
+
+PACKED_RUN = [
+    "data.source=parametric",
+    "data.mode=quad",
+    "data.parametric.num_train=24",
+    "data.parametric.num_heldout=6",
+    "data.filters.min_faces=1",
+    "data.filters.max_faces=200",
+    "data.pack=true",
+    "data.pack_slots=2",
+    "data.window=240",  # parametric meshes are 56-412 tokens: short ones share a row, long ones are cropped
+    "train.eval_every=4",
+]
+
+
+def test_a_packed_run_trains_and_resumes_bit_for_bit(tmp_path):
+    cfg = _cfg(*PACKED_RUN, "train.steps=6")
+    full = run_training(cfg, str(tmp_path / "a"), print_logs=False)
+    assert all(np.isfinite(v) for v in full.losses.values()) and len(full.losses) == 6
+    stop = StopRequest()
+    first = run_training(
+        cfg, str(tmp_path / "b"), stop=stop, dataset_factory=StopAfter(stop, 3), print_logs=False
+    )
+    assert first.final_step == 3
+    second = run_training(cfg, str(tmp_path / "b"), resume=True, print_logs=False)
+    assert {**first.losses, **second.losses} == full.losses  # float equality: bit-for-bit
+    assert second.eval_losses == full.eval_losses

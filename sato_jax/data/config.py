@@ -98,6 +98,11 @@ class DataConfig:
     # A train iterator that sees this many rejected examples in a row raises (instead of
     # spinning forever on a folder of bad files); 0 = one full pass over the shard.
     max_consecutive_rejects: int = 0
+    # Sequence packing (training split only): several meshes per row of `window` tokens, each
+    # with its own point cloud (at most `pack_slots` per row); attention, the hourglass's pooling
+    # and the condition stay within a mesh (sato_jax.data.packing). The eval split stays unpacked.
+    pack: bool = False
+    pack_slots: int = 4
     filters: FilterConfig = dataclasses.field(default_factory=FilterConfig)
     procedural: ProceduralConfig = dataclasses.field(default_factory=ProceduralConfig)
     parametric: ParametricConfig = dataclasses.field(default_factory=ParametricConfig)
@@ -122,5 +127,7 @@ class DataConfig:
             raise ValueError("data.batch_size must be >= 1 (or null)")
         if self.worker_count < 0 or self.read_threads < 1 or self.prefetch < 0:
             raise ValueError("data.worker_count >= 0, data.read_threads >= 1, data.prefetch >= 0 required")
+        if self.pack_slots < 1:
+            raise ValueError(f"data.pack_slots must be >= 1, got {self.pack_slots}")
         if not 0.0 <= self.eval_fraction < 1.0:
             raise ValueError(f"data.eval_fraction must be in [0, 1), got {self.eval_fraction}")

@@ -7,6 +7,7 @@
       .map_with_index(ExampleFn)                               # load → filter → rotate → encode → sample → crop
       .to_iter_dataset(ReadOptions) [.mp_prefetch(workers)]
     → MeshBatchIterator                                        # drops / pads rejects, stacks batches
+      (PackedBatchIterator with data.pack, train split)        # several meshes per row (data/packing.py)
 
 Per-example randomness comes from ``np.random.SeedSequence([seed, split, epoch, example_id])``
 only, so batches do not depend on worker count, prefetching or process layout.
@@ -218,6 +219,7 @@ class MeshBatchIterator(grain.DatasetIterator):
     ):
         super().__init__(parent)
         self._batch_size, self._pad_rejects = batch_size, pad_rejects
+        self._window, self._num_points = window, num_points
         self._max_consecutive = max_consecutive_rejects
         self._padding = padding_example(window, num_points)
         self._counts = empty_counts()
@@ -227,34 +229,40 @@ class MeshBatchIterator(grain.DatasetIterator):
     def counts(self) -> dict[str, int]:
         return dict(self._counts)
 
+    def _next_row(self) -> dict[str, np.ndarray]:
+        """The next accepted example, or a padding row (eval padding / rejects); counts rejects.
+
+        Raises StopIteration when the parent is exhausted, AllRejectedError past the reject limit.
+        """
+        while True:
+            item = next(self._parent)
+            if "padding" in item:
+                return self._padding
+            if "reject" not in item:
+                self._consecutive = 0
+                self._counts["accepted"] += 1
+                return item
+            if "warning" in item:
+                log.warning("%s", item["warning"])
+            self._counts[item["reject"]] = self._counts.get(item["reject"], 0) + 1
+            if self._pad_rejects:
+                return self._padding
+            self._consecutive += 1
+            if self._consecutive >= self._max_consecutive:
+                raise AllRejectedError(
+                    f"data: {self._consecutive} examples in a row were rejected; is every mesh of the "
+                    f"source filtered out? counts so far: { {k: v for k, v in self._counts.items() if v} }"
+                )
+
     def __next__(self) -> dict[str, np.ndarray]:
         rows: list[dict[str, np.ndarray]] = []
         exhausted = False
         while len(rows) < self._batch_size:
             try:
-                item = next(self._parent)
+                rows.append(self._next_row())
             except StopIteration:
                 exhausted = True
                 break
-            if "padding" in item:
-                rows.append(self._padding)
-            elif "reject" in item:
-                if "warning" in item:
-                    log.warning("%s", item["warning"])
-                self._counts[item["reject"]] = self._counts.get(item["reject"], 0) + 1
-                if self._pad_rejects:
-                    rows.append(self._padding)
-                    continue
-                self._consecutive += 1
-                if self._consecutive >= self._max_consecutive:
-                    raise AllRejectedError(
-                        f"data: {self._consecutive} examples in a row were rejected; is every mesh of the "
-                        f"source filtered out? counts so far: { {k: v for k, v in self._counts.items() if v} }"
-                    )
-            else:
-                self._consecutive = 0
-                self._counts["accepted"] += 1
-                rows.append(item)
         if exhausted and not rows:
             raise StopIteration
         rows.extend([self._padding] * (self._batch_size - len(rows)))  # only the last eval batch
@@ -372,11 +380,20 @@ def make_dataset(
                 num_workers=data.worker_count, per_worker_buffer_size=data.worker_buffer_size
             )
         )
-    return MeshBatchIterator(
-        iter(it_ds),
+    common = dict(
         batch_size=batch_size,
         window=data.window,
         num_points=data.num_points,
-        pad_rejects=split == "eval",
         max_consecutive_rejects=data.max_consecutive_rejects or shard_len,
     )
+    if data.pack and split == "train":
+        from sato_jax.data.packing import PackedBatchIterator  # packing builds on this module
+
+        return PackedBatchIterator(iter(it_ds), slots=data.pack_slots, align=pack_alignment(cfg), **common)
+    return MeshBatchIterator(iter(it_ds), pad_rejects=split == "eval", **common)
+
+
+def pack_alignment(cfg) -> int:
+    """Where packed examples may start: multiples of the model's ``prod(shortening)`` (1 without a model)."""
+    model = getattr(cfg, "model", None)
+    return math.prod(getattr(model, "shortening", ())) or 1

@@ -88,6 +88,8 @@ def attend(
     causal: bool = True,
     sliding_window: int | None = None,
     implementation: AttentionKernel | str | None = None,
+    q_segments: jax.Array | None = None,
+    k_segments: jax.Array | None = None,
 ) -> jax.Array:
     """Scaled dot-product attention.
 
@@ -106,9 +108,29 @@ def attend(
     (:func:`resolve_impl`). The position-masked path runs the blockwise kernel for T > 1 new
     tokens (the prefill) unless the kernel is "dense", and the materialised masked softmax for
     one-token steps ([1, S] scores).
+
+    ``q_segments`` [B, T] / ``k_segments`` [B or 1, S] int32 (packed rows, ``data.pack``): a key is
+    visible only to queries of its own segment, on top of the causal / window rule (``causal``
+    without positions: positions 0..T−1; ``causal=False``: segments only). Segmented attention runs
+    the position-masked path (blockwise unless the kernel is "dense").
     """
     kernel = as_kernel(implementation)
     impl = resolve_impl(kernel.impl, q.dtype)
+    if q_segments is not None or k_segments is not None:
+        if q_segments is None or k_segments is None:
+            raise ValueError("attend: give both q_segments and k_segments, or neither")
+        if q_positions is None and k_positions is None:
+            if causal and q.shape[1] != k.shape[1]:
+                raise ValueError(
+                    f"causal attention without positions needs T == S, got {q.shape[1]} != {k.shape[1]}"
+                )
+            # Causal: the row's own positions. Not causal: all at 0, so only the segments mask.
+            q_positions = jnp.arange(q.shape[1], dtype=jnp.int32)[None] * int(causal)
+            k_positions = jnp.arange(k.shape[1], dtype=jnp.int32)[None] * int(causal)
+        q_segments = jnp.broadcast_to(q_segments, q.shape[:2])
+        k_segments = jnp.broadcast_to(k_segments, (q.shape[0], k.shape[1]))
+        q_positions = jnp.broadcast_to(q_positions, q.shape[:2])
+        k_positions = jnp.broadcast_to(k_positions, (q.shape[0], k.shape[1]))
     if q_positions is None and k_positions is None:
         if impl == "dense":
             return dense_attention(q, k, v, causal, sliding_window)
@@ -142,11 +164,14 @@ def attend(
             v,
             q_positions,
             k_positions,
+            q_segments,
+            k_segments,
             sliding_window=sliding_window,
             block_q=kernel.block_q,
             block_kv=kernel.block_kv,
         )
-    mask = visible(q_positions[:, None, :, None], k_positions[:, None, None, :], sliding_window)
+    segments = () if q_segments is None else (q_segments[:, None, :, None], k_segments[:, None, None, :])
+    mask = visible(q_positions[:, None, :, None], k_positions[:, None, None, :], sliding_window, *segments)
     return jax.nn.dot_product_attention(q, k, v, mask=mask).astype(q.dtype)
 
 
@@ -214,8 +239,10 @@ class SelfAttention(nn.Module):
         *,
         sliding_window: int | None = None,
         cache: dict | None = None,
+        segment_ids: jax.Array | None = None,
     ):
-        """Full pass: x [B, T, D] → [B, T, D]; the rows are their own causal sequence 0..T−1.
+        """Full pass: x [B, T, D] → [B, T, D]; the rows are their own causal sequence 0..T−1
+        (with ``segment_ids`` [B, T] int32: packed rows, each segment its own sequence).
 
         ``positions`` [B, T] int32 are the absolute positions used by RoPE. With ``cache``
         (from :func:`sato_jax.model.kv_cache.init_kv_cache`) the T new tokens are first written
@@ -225,7 +252,14 @@ class SelfAttention(nn.Module):
         q, k, v = self.project_qkv(x, positions)
         if cache is None:
             o = attend(
-                q, k, v, causal=self.causal, sliding_window=sliding_window, implementation=self.attention_impl
+                q,
+                k,
+                v,
+                causal=self.causal,
+                sliding_window=sliding_window,
+                implementation=self.attention_impl,
+                q_segments=segment_ids,
+                k_segments=segment_ids,
             )
             return self.project_out(o)
         cache = update_kv_cache(cache, k, v, positions)
@@ -271,9 +305,22 @@ class CrossAttention(nn.Module):
         """cond [B, M, Dc] → k, v [B, M, H, Dh]: computed once per sequence when sampling."""
         return project_each("bmc,chk->bmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
 
-    def __call__(self, x: jax.Array, cond) -> jax.Array:
-        """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D]."""
+    def __call__(self, x: jax.Array, cond, segments: tuple[jax.Array, jax.Array] | None = None) -> jax.Array:
+        """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D].
+
+        ``segments`` (packed rows): (query segment ids [B, T], condition-token segment ids [1, M])
+        int32; a token attends only to its own mesh's condition tokens.
+        """
         k, v = cond if isinstance(cond, tuple) else self.project_kv(cond)
         q = project("btd,dhk->bthk", x.astype(self.dtype), self.q.astype(self.dtype))
-        o = attend(q, k.astype(q.dtype), v.astype(q.dtype), causal=False, implementation=self.attention_impl)
+        q_seg, k_seg = (None, None) if segments is None else segments
+        o = attend(
+            q,
+            k.astype(q.dtype),
+            v.astype(q.dtype),
+            causal=False,
+            implementation=self.attention_impl,
+            q_segments=q_seg,
+            k_segments=k_seg,
+        )
         return project("bthk,hkd->btd", o, self.out.astype(self.dtype))

@@ -145,21 +145,24 @@ class DecoderBlock(nn.Module):
         cond,
         sliding_window: int | None = None,
         cache: dict | None = None,
+        segments: tuple[jax.Array, jax.Array] | None = None,
     ):
         """x [B, T, D] → [B, T, D]; cond: [B, M, Dc] tokens or this block's (k, v).
 
-        ``sliding_window`` is positional (static argnum 4 under remat).
+        ``sliding_window`` is positional (static argnum 4 under remat). ``segments`` (packed rows,
+        training only): (token segment ids [B, T], condition-token segment ids [1, M]) int32.
 
         With ``cache`` returns (y, new_cache) — see :meth:`SelfAttention.__call__`.
         """
         x = constrain(x, ACT_AXES)
         h = self.self_norm(x)
+        token_segments = None if segments is None else segments[0]
         if cache is None:
-            x = x + self.self_attn(h, positions, sliding_window=sliding_window)
+            x = x + self.self_attn(h, positions, sliding_window=sliding_window, segment_ids=token_segments)
         else:
             a, cache = self.self_attn(h, positions, sliding_window=sliding_window, cache=cache)
             x = x + a
-        x = x + self.cross_attn(self.cross_norm(x), cond)
+        x = x + self.cross_attn(self.cross_norm(x), cond, segments)
         x = x + self.mlp_block(self.mlp_norm(x))
         x = constrain(x, ACT_AXES)
         return x if cache is None else (x, cache)

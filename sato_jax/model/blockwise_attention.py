@@ -34,7 +34,7 @@ class _Blocking:
     block_kv: int
     causal: bool  # implicit positions 0..T−1 / 0..S−1 (no position arrays)
     sliding_window: int | None
-    positional: bool  # masks from q / k position arrays (the cached prefill)
+    positional: bool  # masks from q / k position arrays (the cached prefill, packed rows)
 
     @property
     def q_blocks(self) -> int:
@@ -54,12 +54,22 @@ class _Blocking:
             return 0, hi
         return jnp.maximum(i * self.block_q - self.sliding_window + 1, 0) // self.block_kv, hi
 
-    def mask(self, i, j, q_pos, k_pos):
+    def mask(self, i, j, q_pos, k_pos, q_seg, k_seg):
         """Visibility [B or 1, 1, block_q, block_kv] of key block j to query block i (None = all)."""
         if self.positional:
             qp = jax.lax.dynamic_slice_in_dim(q_pos, i * self.block_q, self.block_q, axis=1)
             kp = jax.lax.dynamic_slice_in_dim(k_pos, j * self.block_kv, self.block_kv, axis=1)
-            return visible(qp[:, None, :, None], kp[:, None, None, :], self.sliding_window)
+            if q_seg is None:
+                return visible(qp[:, None, :, None], kp[:, None, None, :], self.sliding_window)
+            qs = jax.lax.dynamic_slice_in_dim(q_seg, i * self.block_q, self.block_q, axis=1)
+            ks = jax.lax.dynamic_slice_in_dim(k_seg, j * self.block_kv, self.block_kv, axis=1)
+            return visible(
+                qp[:, None, :, None],
+                kp[:, None, None, :],
+                self.sliding_window,
+                qs[:, None, :, None],
+                ks[:, None, None, :],
+            )
         kp = j * self.block_kv + jnp.arange(self.block_kv)
         if self.causal:
             qp = i * self.block_q + jnp.arange(self.block_q)
@@ -73,15 +83,15 @@ def _block(x, index, size):
     return jax.lax.dynamic_slice_in_dim(x, index * size, size, axis=2)
 
 
-def _scores(blocking, qi, kj, i, j, q_pos, k_pos):
+def _scores(blocking, qi, kj, i, j, q_pos, k_pos, q_seg, k_seg):
     """Scaled, masked float32 scores [B, H, block_q, block_kv] (masked entries −inf)."""
     s = jnp.einsum("bhqd,bhkd->bhqk", qi, kj, preferred_element_type=jnp.float32)
     s = s * (qi.shape[-1] ** -0.5)
-    mask = blocking.mask(i, j, q_pos, k_pos)
+    mask = blocking.mask(i, j, q_pos, k_pos, q_seg, k_seg)
     return s if mask is None else jnp.where(mask, s, -jnp.inf)
 
 
-def _blockwise_forward(blocking: _Blocking, q, k, v, q_pos, k_pos):
+def _blockwise_forward(blocking: _Blocking, q, k, v, q_pos, k_pos, q_seg, k_seg):
     """→ out [B, H, Tp, Dh] (q's dtype), lse [B, H, Tp] float32 (+inf for rows that see no key)."""
     bq, bkv = blocking.block_q, blocking.block_kv
     batch, heads, _, head_dim = q.shape
@@ -91,7 +101,7 @@ def _blockwise_forward(blocking: _Blocking, q, k, v, q_pos, k_pos):
 
         def kv_step(j, carry):
             o, m, denom = carry
-            s = _scores(blocking, qi, _block(k, j, bkv), i, j, q_pos, k_pos)
+            s = _scores(blocking, qi, _block(k, j, bkv), i, j, q_pos, k_pos, q_seg, k_seg)
             m_new = jnp.maximum(m, s.max(axis=-1))
             m_safe = jnp.where(jnp.isfinite(m_new), m_new, 0.0)
             p = jnp.exp(s - m_safe[..., None])
@@ -106,7 +116,7 @@ def _blockwise_forward(blocking: _Blocking, q, k, v, q_pos, k_pos):
             if not blocking.positional:
                 return kv_step(j, carry)
             # Position masks (prefill): skip key blocks no query of this block sees.
-            visible = jnp.any(blocking.mask(i, j, q_pos, k_pos))
+            visible = jnp.any(blocking.mask(i, j, q_pos, k_pos, q_seg, k_seg))
             return jax.lax.cond(visible, kv_step, lambda j, c: c, j, carry)
 
         init = (
@@ -130,19 +140,19 @@ def _blockwise_forward(blocking: _Blocking, q, k, v, q_pos, k_pos):
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _blockwise_head_major(blocking, q, k, v, q_pos, k_pos):
-    return _blockwise_forward(blocking, q, k, v, q_pos, k_pos)[0]
+def _blockwise_head_major(blocking, q, k, v, q_pos, k_pos, q_seg, k_seg):
+    return _blockwise_forward(blocking, q, k, v, q_pos, k_pos, q_seg, k_seg)[0]
 
 
-def _blockwise_fwd(blocking, q, k, v, q_pos, k_pos):
-    out, lse = _blockwise_forward(blocking, q, k, v, q_pos, k_pos)
+def _blockwise_fwd(blocking, q, k, v, q_pos, k_pos, q_seg, k_seg):
+    out, lse = _blockwise_forward(blocking, q, k, v, q_pos, k_pos, q_seg, k_seg)
     # Named for the remat policies: saving them spares the backward pass the forward kernel.
     out, lse = checkpoint_name(out, "attention_out"), checkpoint_name(lse, "attention_lse")
-    return out, (q, k, v, q_pos, k_pos, out, lse)
+    return out, (q, k, v, q_pos, k_pos, q_seg, k_seg, out, lse)
 
 
 def _blockwise_bwd(blocking, residuals, d_out):
-    q, k, v, q_pos, k_pos, out, lse = residuals
+    q, k, v, q_pos, k_pos, q_seg, k_seg, out, lse = residuals
     bq, bkv = blocking.block_q, blocking.block_kv
     scale = q.shape[-1] ** -0.5
     # FlashAttention's identity: Σ_s dP·P = Σ_d dO·O per query row.
@@ -157,7 +167,7 @@ def _blockwise_bwd(blocking, residuals, d_out):
         def kv_step(j, inner):
             d_qi, d_k, d_v = inner
             kj, vj = _block(k, j, bkv), _block(v, j, bkv)
-            p = jnp.exp(_scores(blocking, qi, kj, i, j, q_pos, k_pos) - lse_i)  # masked → 0
+            p = jnp.exp(_scores(blocking, qi, kj, i, j, q_pos, k_pos, q_seg, k_seg) - lse_i)  # masked → 0
             d_vj = jnp.einsum(
                 "bhqk,bhqd->bhkd", p.astype(d_oi.dtype), d_oi, preferred_element_type=jnp.float32
             )
@@ -172,7 +182,7 @@ def _blockwise_bwd(blocking, residuals, d_out):
         def step(j, inner):
             if not blocking.positional:
                 return kv_step(j, inner)
-            visible = jnp.any(blocking.mask(i, j, q_pos, k_pos))
+            visible = jnp.any(blocking.mask(i, j, q_pos, k_pos, q_seg, k_seg))
             return jax.lax.cond(visible, kv_step, lambda j, c: c, j, inner)
 
         lo, hi = blocking.kv_range(i)
@@ -186,7 +196,7 @@ def _blockwise_bwd(blocking, residuals, d_out):
         jnp.zeros(v.shape, jnp.float32),
     )
     d_q, d_k, d_v = jax.lax.fori_loop(0, blocking.q_blocks, q_block, zeros)
-    return d_q.astype(q.dtype), d_k.astype(k.dtype), d_v.astype(v.dtype), None, None
+    return d_q.astype(q.dtype), d_k.astype(k.dtype), d_v.astype(v.dtype), None, None, None, None
 
 
 _blockwise_head_major.defvjp(_blockwise_fwd, _blockwise_bwd)
@@ -198,6 +208,8 @@ def blockwise_attention(
     v: jax.Array,
     q_positions: jax.Array | None = None,
     k_positions: jax.Array | None = None,
+    q_segments: jax.Array | None = None,
+    k_segments: jax.Array | None = None,
     *,
     causal: bool = True,
     sliding_window: int | None = None,
@@ -207,7 +219,8 @@ def blockwise_attention(
     """Attention without the [T, S] scores: q [B, T, H, Dh], k, v [B, S, H, Dh] → [B, T, H, Dh].
 
     Same masks as :func:`attend` (implicit causal / banded positions, or ``q_positions`` /
-    ``k_positions`` with −1 = empty slot, or none for cross-attention). Online softmax over key
+    ``k_positions`` with −1 = empty slot, or none for cross-attention; ``q_segments`` [B, T] /
+    ``k_segments`` [B, S] int32 with positions: packed rows, keys of other segments hidden). Online softmax over key
     blocks of ``block_kv`` inside a loop over query blocks of ``block_q`` (each clipped to the
     length when shorter); lengths that are not a multiple are padded and the padding masked.
     Causal / banded masks visit only the key blocks a query block sees; position masks skip
@@ -220,6 +233,10 @@ def blockwise_attention(
     positional = q_positions is not None
     if positional != (k_positions is not None):
         raise ValueError("blockwise_attention: give both q_positions and k_positions, or neither")
+    if (q_segments is None) != (k_segments is None) or (q_segments is not None and not positional):
+        raise ValueError(
+            "blockwise_attention: segment ids need both q_segments and k_segments, and positions"
+        )
     if causal and not positional and num_queries != num_keys:
         raise ValueError(f"causal attention without positions needs T == S, got {num_queries} != {num_keys}")
     bq, bkv = min(block_q, num_queries), min(block_kv, num_keys)
@@ -230,7 +247,18 @@ def blockwise_attention(
     def head_major(x, pad):
         return jnp.pad(jnp.swapaxes(x, 1, 2), ((0, 0), (0, 0), (0, pad), (0, 0)))
 
-    q_pos = k_pos = None
+    q_pos = k_pos = q_seg = k_seg = None
+    if q_segments is not None:  # padding rows / keys get segment −1: they match nothing real
+        q_seg = jnp.pad(
+            jnp.broadcast_to(q_segments, (batch, num_queries)).astype(jnp.int32),
+            ((0, 0), (0, pad_q)),
+            constant_values=-1,
+        )
+        k_seg = jnp.pad(
+            jnp.broadcast_to(k_segments, (batch, num_keys)).astype(jnp.int32),
+            ((0, 0), (0, pad_k)),
+            constant_values=-1,
+        )
     if positional:
         q_pos = jnp.pad(
             jnp.broadcast_to(q_positions, (batch, num_queries)).astype(jnp.int32),
@@ -243,6 +271,6 @@ def blockwise_attention(
             constant_values=-1,
         )
     out = _blockwise_head_major(
-        blocking, head_major(q, pad_q), head_major(k, pad_k), head_major(v, pad_k), q_pos, k_pos
+        blocking, head_major(q, pad_q), head_major(k, pad_k), head_major(v, pad_k), q_pos, k_pos, q_seg, k_seg
     )
     return jnp.swapaxes(out[:, :, :num_queries], 1, 2).astype(q.dtype)

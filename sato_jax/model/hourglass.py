@@ -34,6 +34,15 @@ token completes, and the walk then skips the inner depths).
 
 Any input length L ≥ 1 is padded at the end (with PAD) to a multiple of k_1···k_s and
 the logits are cropped back to L; end padding cannot affect earlier positions.
+
+Packed rows (training with ``data.pack``): ``segment_ids`` [B, L] give each token its mesh
+(0 = row padding). Every segment starts at a multiple of k_1···k_s, so pooling groups and
+upsampled positions never straddle two meshes, except the k−1 entries the shift pulls in front
+of a segment's first group: :meth:`Shorten.__call__` zeroes those (as for the sequence's
+start). Inner tokens inherit the segment of their group's last outer token (``seg[::k]``),
+attention at every depth is masked to the segment and each token cross-attends only to its own
+mesh's condition tokens; RoPE sees row positions, which within a segment differ from the
+unpacked ones by a constant, so every segment's logits equal the unpacked forward's.
 """
 
 from __future__ import annotations
@@ -86,12 +95,18 @@ class Shorten(_Resampling):
         """groups [B, J, k, D] (already shifted: group j = outer jk−k+1..jk) → [B, J, D]."""
         return project("bjrd,rde->bje", groups.astype(self.dtype), self.kernel.astype(self.dtype))
 
-    def __call__(self, x: jax.Array) -> jax.Array:
-        """x [B, L, D] (L % k == 0) → [B, L/k, D]."""
+    def __call__(self, x: jax.Array, segment_ids: jax.Array | None = None) -> jax.Array:
+        """x [B, L, D] (L % k == 0) → [B, L/k, D]; ``segment_ids`` [B, L] (packed rows): a group
+        keeps only the entries of its last token's segment (the others are zero, like the pad)."""
         batch, length, width = x.shape
         k = self.factor
         shifted = jnp.pad(x, ((0, 0), (k - 1, 0), (0, 0)))[:, :length]
-        return self.pool(shifted.reshape(batch, length // k, k, width))
+        groups = shifted.reshape(batch, length // k, k, width)
+        if segment_ids is not None:
+            seg = jnp.pad(segment_ids, ((0, 0), (k - 1, 0)), constant_values=-1)[:, :length]
+            seg = seg.reshape(batch, length // k, k)
+            groups = jnp.where((seg == seg[..., -1:])[..., None], groups, jnp.zeros((), groups.dtype))
+        return self.pool(groups)
 
 
 class Upsample(_Resampling):
@@ -181,17 +196,22 @@ class FullPass:
     decoder: Any  # a bound HourglassDecoder
     cond: Any  # condition tokens [B, M, Dc] (or per-block (k, v) pairs)
     windows: tuple[int | None, ...]
+    # Packed rows: token segment ids [B, L_d] per depth, and the condition tokens' [1, M].
+    segment_ids: tuple[jax.Array, ...] | None = None
+    cond_segments: jax.Array | None = None
 
     def positions(self, depth: int, x: jax.Array) -> jax.Array:
         return depth_positions(x)
 
     def blocks(self, level: int, depth: int, x: jax.Array, positions: jax.Array) -> jax.Array:
+        segments = None if self.segment_ids is None else (self.segment_ids[depth], self.cond_segments)
         for block in self.decoder.blocks[level]:
-            x = block(x, positions, self.cond, self.windows[depth])
+            x = block(x, positions, self.cond, self.windows[depth], None, segments)
         return x
 
     def shorten(self, depth: int, x: jax.Array) -> jax.Array:
-        return self.decoder.shorten[depth](x)
+        segments = None if self.segment_ids is None else self.segment_ids[depth]
+        return self.decoder.shorten[depth](x, segments)
 
     def upsample(self, depth: int, x: jax.Array, inner: jax.Array) -> jax.Array:
         return x + self.decoder.upsample[depth](inner).astype(x.dtype)
@@ -262,13 +282,32 @@ class HourglassDecoder(nn.Module):
         return jnp.where(real, out, -jnp.inf)
 
     # --- full (training) pass ---------------------------------------------------------------
-    def __call__(self, tokens: jax.Array, cond: jax.Array, sliding_window: SlidingWindow = None) -> jax.Array:
-        """tokens [B, L] int32, cond [B, M, Dc] → logits [B, L, V] float32 (t predicts t+1)."""
+    def __call__(
+        self,
+        tokens: jax.Array,
+        cond: jax.Array,
+        sliding_window: SlidingWindow = None,
+        segment_ids: jax.Array | None = None,
+        cond_segments: jax.Array | None = None,
+    ) -> jax.Array:
+        """tokens [B, L] int32, cond [B, M, Dc] → logits [B, L, V] float32 (t predicts t+1).
+
+        Packed rows: ``segment_ids`` [B, L] int32 (0 = padding; each segment starting at a
+        multiple of k_1···k_s) and ``cond_segments`` [1, M] int32, the segment of each condition
+        token (module docstring).
+        """
         length = tokens.shape[1]
         multiple = math.prod(self.cfg.shortening)
         padded = -(-length // multiple) * multiple
         if padded != length:
             tokens = jnp.pad(tokens, ((0, 0), (0, padded - length)), constant_values=vocab.PAD)
+        per_depth = None
+        if segment_ids is not None:
+            per_depth = [jnp.pad(segment_ids.astype(jnp.int32), ((0, 0), (0, padded - length)))]
+            for k in self.cfg.shortening:
+                per_depth.append(per_depth[-1][:, ::k])  # inner token j ends its group at outer jk
+            per_depth = tuple(per_depth)
         windows = window_per_depth(sliding_window, len(self.cfg.shortening) + 1)
-        x = walk_depths(FullPass(self, cond, windows), len(self.cfg.shortening), 0, self.embed_tokens(tokens))
+        full_pass = FullPass(self, cond, windows, per_depth, cond_segments)
+        x = walk_depths(full_pass, len(self.cfg.shortening), 0, self.embed_tokens(tokens))
         return self.logits(x[:, :length])

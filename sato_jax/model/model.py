@@ -6,7 +6,11 @@
   returns a plain (unboxed) pytree ``{"encoder": ..., "decoder": ...}`` of arrays in
   ``cfg.param_dtype``;
 * ``logits = apply(params, tokens, points, *, sliding_window=None)`` — [B, L, V] float32,
-  logits at t predict token t+1; any L ≥ 1.
+  logits at t predict token t+1; any L ≥ 1;
+* packed rows (``data.pack``: several meshes per row): ``apply(params, tokens, points,
+  segment_ids=segment_ids)`` with points [B, S, P, 6] (one cloud per segment slot) and
+  segment_ids [B, L] int32 (0 = padding, s + 1 = slot s; segments start at multiples of
+  ``prod(shortening)``); each segment's logits equal the unpacked forward of that mesh alone.
 
 :func:`build` returns those plus ``encode_points(params, points) -> cond [B, M, Dc]`` and
 ``decode_tokens(params, tokens, cond, *, sliding_window=None) -> logits`` so the sampler
@@ -54,9 +58,21 @@ class SatoModel(nn.Module):
         return self.decoder(tokens, cond, sliding_window)
 
     def __call__(
-        self, tokens: jax.Array, points: jax.Array, sliding_window: SlidingWindow = None
+        self,
+        tokens: jax.Array,
+        points: jax.Array,
+        sliding_window: SlidingWindow = None,
+        segment_ids: jax.Array | None = None,
     ) -> jax.Array:
-        return self.decode(tokens, self.encode(points), sliding_window)
+        if segment_ids is None:
+            return self.decode(tokens, self.encode(points), sliding_window)
+        # Packed rows: one cloud per segment slot, [B, S, P, 6] → condition tokens [B, S·M, Dc].
+        batch, slots = points.shape[:2]
+        cond = self.encode(points.reshape(batch * slots, *points.shape[2:]))
+        cond = cond.reshape(batch, slots * cond.shape[1], cond.shape[2])
+        per_slot = cond.shape[1] // slots
+        cond_segments = jnp.repeat(jnp.arange(1, slots + 1, dtype=jnp.int32), per_slot)[None]
+        return self.decoder(tokens, cond, sliding_window, segment_ids, cond_segments)
 
 
 class ModelFunctions(NamedTuple):
@@ -81,6 +97,28 @@ def _check_points(points: Any, batch: int | None = None) -> None:
         raise ValueError(f"points must be [B, P, 6] (xyz, normal), got shape {shape}")
     if batch is not None and shape[0] != batch:
         raise ValueError(f"points batch {shape[0]} != tokens batch {batch}")
+
+
+def _check_packed(tokens: Any, points: Any, segment_ids: Any) -> None:
+    """Packed rows: points [B, S, P, 6] and segment_ids [B, L] int in [0, S]."""
+    shape, seg_shape = jnp.shape(points), jnp.shape(segment_ids)
+    if len(shape) != 4 or shape[-1] != 6 or shape[0] != jnp.shape(tokens)[0]:
+        raise ValueError(
+            f"packed rows need points [B, S, P, 6] (one cloud per segment slot) with B = {jnp.shape(tokens)[0]}, "
+            f"got shape {shape}"
+        )
+    if seg_shape != jnp.shape(tokens):
+        raise ValueError(f"segment_ids must have the tokens' shape {jnp.shape(tokens)}, got {seg_shape}")
+    if not jnp.issubdtype(jnp.result_type(segment_ids), jnp.integer):
+        raise ValueError(f"segment_ids must be integers, got dtype {jnp.result_type(segment_ids)}")
+    if isinstance(segment_ids, jax.core.Tracer):
+        return
+    values = np.asarray(segment_ids)
+    if values.min() < 0 or values.max() > shape[1]:
+        raise ValueError(
+            f"segment_ids must lie in [0, {shape[1]}] (0 = padding, s + 1 = slot s of {shape[1]}), "
+            f"got values in [{values.min()}, {values.max()}]"
+        )
 
 
 def _check_token_range(tokens: Any, vocab_size: int) -> None:
@@ -114,8 +152,8 @@ def build(cfg: ModelConfig) -> ModelFunctions:
         return nn.unbox(module.init(rng, tokens, points))["params"]
 
     @functools.partial(jax.jit, static_argnames=("sliding_window",))
-    def _apply(params, tokens, points, sliding_window):
-        return module.apply({"params": params}, tokens, points, sliding_window)
+    def _apply(params, tokens, points, sliding_window, segment_ids):
+        return module.apply({"params": params}, tokens, points, sliding_window, segment_ids)
 
     @jax.jit
     def _encode(params, points):
@@ -130,15 +168,27 @@ def build(cfg: ModelConfig) -> ModelFunctions:
         _check_points(points, jnp.shape(tokens)[0])
         return _init(rng, jnp.asarray(tokens, jnp.int32), jnp.asarray(points, jnp.float32))
 
-    def apply(params: Any, tokens: jax.Array, points: jax.Array, *, sliding_window: SlidingWindow = None):
+    def apply(
+        params: Any,
+        tokens: jax.Array,
+        points: jax.Array,
+        *,
+        sliding_window: SlidingWindow = None,
+        segment_ids: jax.Array | None = None,
+    ):
         _check_tokens(tokens)
-        _check_points(points, jnp.shape(tokens)[0])
+        if segment_ids is None:
+            _check_points(points, jnp.shape(tokens)[0])
+        else:
+            _check_packed(tokens, points, segment_ids)
+            segment_ids = jnp.asarray(segment_ids, jnp.int32)
         _check_token_range(tokens, cfg.vocab_size)
         return _apply(
             params,
             jnp.asarray(tokens, jnp.int32),
             jnp.asarray(points, jnp.float32),
             _static_window(sliding_window),
+            segment_ids,
         )
 
     def encode_points(params: Any, points: jax.Array) -> jax.Array:

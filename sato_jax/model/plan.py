@@ -111,6 +111,14 @@ def plan(cfg, top: int) -> dict:
         "loss_mask": jax.ShapeDtypeStruct((batch, window), np.bool_, sharding=data_sharding),
         "points": jax.ShapeDtypeStruct((batch, points, 6), np.float32, sharding=data_sharding),
     }
+    if cfg.data.pack:  # packed rows (sato_jax.data.packing): one cloud per slot, segment ids
+        slots = cfg.data.pack_slots
+        abstract_batch["points"] = jax.ShapeDtypeStruct(
+            (batch, slots, points, 6), np.float32, sharding=data_sharding
+        )
+        abstract_batch["segment_ids"] = jax.ShapeDtypeStruct(
+            (batch, window), np.int32, sharding=data_sharding
+        )
     with jax.set_mesh(mesh), parts.context():
         init_state_fn = make_init_state(parts.init, optimizer, window, points)
         abstract_state, shardings = abstract_sharded_state(
@@ -132,6 +140,7 @@ def plan(cfg, top: int) -> dict:
         "grad_accum": cfg.train.grad_accum,
         "window": window,
         "num_points": points,
+        "pack_slots": cfg.data.pack_slots if cfg.data.pack else None,
         "remat": cfg.model.remat,
         "attention_impl": cfg.model.attention_impl,
         "compute_dtype": cfg.model.compute_dtype,

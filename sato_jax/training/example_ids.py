@@ -2,7 +2,7 @@
 
 Every process appends to ``WORKDIR/example_ids/process_<i>.jsonl`` one line per train step,
 ``{"step": s, "ids": [...]}``: the source indices (the pipeline's ``example_id`` batch entry) of the
-rows of its local batch, in batch order. That proves the per-process data sharding of a multi-process
+rows of its local batch, in batch order (packed batches: every filled slot, row by row). That proves the per-process data sharding of a multi-process
 run (disjoint shards whose union is the training split). After a resume the re-run steps are appended
 again (the last line of a step is the one that trained).
 """
@@ -32,7 +32,8 @@ class ExampleIdLog:
                 f"train.record_example_ids needs batches with an {EXAMPLE_ID_KEY!r} entry (as the Grain "
                 f"pipeline's have); this batch has {sorted(batch)}"
             )
-        ids = np.asarray(batch[EXAMPLE_ID_KEY]).reshape(-1).tolist()
+        ids = np.asarray(batch[EXAMPLE_ID_KEY]).reshape(-1)  # packed batches: [B, slots]
+        ids = ids[ids >= 0].tolist()  # -1: an empty packed slot or an eval padding row
         self._file.write(json.dumps({"step": int(step), "ids": [int(i) for i in ids]}) + "\n")
         self._file.flush()
 

@@ -37,6 +37,7 @@ from sato_jax.training.train_step import jit_train_step, make_eval_step, make_in
 from sato_jax.training.workdir_lock import WorkdirLock
 
 BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
+PACKED_KEYS = ("segment_ids",)  # packed batches (data.pack) only
 
 
 class TrainingDiverged(RuntimeError):
@@ -124,7 +125,8 @@ def _next_batch(iterator, split: str, record: Callable | None = None, keep_all: 
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
         raise KeyError(f"{split} batch lacks {missing}; it has {sorted(batch)}")
-    return dict(batch) if keep_all else {k: batch[k] for k in BATCH_KEYS}
+    keys = BATCH_KEYS + tuple(k for k in PACKED_KEYS if k in batch)
+    return dict(batch) if keep_all else {k: batch[k] for k in keys}
 
 
 def _restore_newest_intact(manager, abstract_state: dict, train_iter, say, prefix: str) -> tuple[dict, int]:

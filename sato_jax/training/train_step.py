@@ -10,7 +10,9 @@ Nothing in a step is random (no dropout; the data pipeline draws rotations, poin
 its own seed), so the state holds no RNG key.
 
 A batch is a dict of arrays: ``inputs``/``targets`` int32 [B, L], ``loss_mask`` [B, L],
-``points`` float32 [B, P, 6] (xyz, normal).
+``points`` float32 [B, P, 6] (xyz, normal). Packed batches (``data.pack``) add ``segment_ids``
+int32 [B, L] and carry one cloud per segment slot, ``points`` [B, S, P, 6]
+(``sato_jax.data.packing``); the model gets ``segment_ids=`` then.
 """
 
 from __future__ import annotations
@@ -54,12 +56,18 @@ def make_init_state(init_fn, optimizer: optax.GradientTransformation, window: in
     return init_state
 
 
+def batch_loss_sum(apply_fn: ApplyFn, params, batch: dict) -> tuple[jax.Array, jax.Array]:
+    """``(loss_sum, count)`` of one (micro-)batch, packed (``segment_ids`` in it) or not."""
+    packed = {"segment_ids": batch["segment_ids"]} if "segment_ids" in batch else {}
+    logits = apply_fn(params, batch["inputs"], batch["points"], **packed)
+    return masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])
+
+
 def _loss_and_grads(apply_fn: ApplyFn, params, batch: dict) -> tuple[jax.Array, jax.Array, Any]:
     """``(loss_sum, count, d loss_sum / d params)`` for one (micro-)batch."""
 
     def loss_sum_fn(p):
-        logits = apply_fn(p, batch["inputs"], batch["points"])
-        return masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])
+        return batch_loss_sum(apply_fn, p, batch)
 
     (loss_sum, count), grads = jax.value_and_grad(loss_sum_fn, has_aux=True)(params)
     return loss_sum, count, grads
@@ -149,8 +157,7 @@ def make_eval_step(apply_fn: ApplyFn):
     """``(params, batch) -> (loss_sum, count)`` float32 scalars; eval loss = Σ loss_sum / Σ count."""
 
     def eval_step(params, batch: dict) -> tuple[jax.Array, jax.Array]:
-        logits = apply_fn(params, batch["inputs"], batch["points"])
-        return masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])
+        return batch_loss_sum(apply_fn, params, batch)
 
     return eval_step
 
