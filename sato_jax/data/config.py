@@ -102,7 +102,7 @@ class DataConfig:
     # with its own point cloud (at most `pack_slots` per row); attention, the hourglass's pooling
     # and the condition stay within a mesh (sato_jax.data.packing). The eval split stays unpacked.
     pack: bool = False
-    pack_slots: int = 4
+    pack_slots: int = 3  # the measured best on configs/generalize.yaml (docs/data.md)
     filters: FilterConfig = dataclasses.field(default_factory=FilterConfig)
     procedural: ProceduralConfig = dataclasses.field(default_factory=ProceduralConfig)
     parametric: ParametricConfig = dataclasses.field(default_factory=ParametricConfig)
