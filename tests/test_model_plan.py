@@ -37,6 +37,17 @@ def test_plan_compiles_the_sharded_step_without_touching_data_or_init_from():
     assert any("jit(train_step)" in t["op"] for t in temporaries)
 
 
+def test_plan_compiles_the_packed_step_sharded_over_two_devices():
+    overrides = SMALL_RUN + ["mesh.data=2", "mesh.fsdp=1", "data.pack=true", "data.pack_slots=3"]
+    proc = _plan(
+        "--config", "configs/tiny.yaml", "--devices", "2", "--json", *[f"--set={o}" for o in overrides]
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    plan = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert plan["pack_slots"] == 3 and plan["mesh"] == {"data": 2, "fsdp": 1, "tensor": 1}
+    assert plan["peak_gib_per_device"] > 0
+
+
 def test_plan_table_and_errors():
     proc = _plan("--config", "configs/tiny.yaml", *[f"--set={o}" for o in SMALL_RUN], "--top", "3")
     assert proc.returncode == 0, proc.stderr[-3000:]
