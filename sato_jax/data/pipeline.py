@@ -396,4 +396,4 @@ def make_dataset(
 def pack_alignment(cfg) -> int:
     """Where packed examples may start: multiples of the model's ``prod(shortening)`` (1 without a model)."""
     model = getattr(cfg, "model", None)
-    return math.prod(getattr(model, "shortening", ())) or 1
+    return math.prod(getattr(model, "shortening", ()))

@@ -247,29 +247,15 @@ def blockwise_attention(
     def head_major(x, pad):
         return jnp.pad(jnp.swapaxes(x, 1, 2), ((0, 0), (0, 0), (0, pad), (0, 0)))
 
-    q_pos = k_pos = q_seg = k_seg = None
-    if q_segments is not None:  # padding rows / keys get segment −1: they match nothing real
-        q_seg = jnp.pad(
-            jnp.broadcast_to(q_segments, (batch, num_queries)).astype(jnp.int32),
-            ((0, 0), (0, pad_q)),
-            constant_values=-1,
-        )
-        k_seg = jnp.pad(
-            jnp.broadcast_to(k_segments, (batch, num_keys)).astype(jnp.int32),
-            ((0, 0), (0, pad_k)),
-            constant_values=-1,
-        )
-    if positional:
-        q_pos = jnp.pad(
-            jnp.broadcast_to(q_positions, (batch, num_queries)).astype(jnp.int32),
-            ((0, 0), (0, pad_q)),
-            constant_values=-1,
-        )
-        k_pos = jnp.pad(
-            jnp.broadcast_to(k_positions, (batch, num_keys)).astype(jnp.int32),
-            ((0, 0), (0, pad_k)),
-            constant_values=-1,
-        )
+    def padded_ids(ids, length, pad):  # positions / segment ids [B, length] int32, −1 past the end
+        if ids is None:
+            return None
+        ids = jnp.broadcast_to(ids, (batch, length)).astype(jnp.int32)
+        return jnp.pad(ids, ((0, 0), (0, pad)), constant_values=-1)
+
+    # Padding queries / keys get position and segment −1: they match nothing real.
+    q_pos, k_pos = padded_ids(q_positions, num_queries, pad_q), padded_ids(k_positions, num_keys, pad_k)
+    q_seg, k_seg = padded_ids(q_segments, num_queries, pad_q), padded_ids(k_segments, num_keys, pad_k)
     out = _blockwise_head_major(
         blocking, head_major(q, pad_q), head_major(k, pad_k), head_major(v, pad_k), q_pos, k_pos, q_seg, k_seg
     )
