@@ -11,8 +11,11 @@
    and reports the smallest normalized parameter distance between a held-out mesh and any training
    mesh of its family (> 0 by construction).
 3. For each held-out mesh (a seeded quarter turn, normalized, written as OBJ): samples its
-   condition cloud from the file the way ``python -m sato_jax.generate --input`` does, generates all
-   of them in one batch with the cached sampler, decodes in the config's mode and scores against
+   condition cloud from the file the way ``python -m sato_jax.generate --input`` does, draws
+   ``--best-of`` K sequences per cloud (all in one batch, cached sampler), decodes them in the
+   config's mode and keeps the draw whose surface is nearest to the input cloud (Chamfer; the input
+   only, as ``generate --best-of`` does). It scores that one, and draw 0 alone (the single-draw
+   score), against
    the ground truth (CD, NC, HD from ``--eval-points`` samples per side; F1 at 0.003 from its own
    ``--f1-points`` samples, enough that the ground truth against itself scores ``self_f1`` >= 0.97,
    reported).
@@ -22,7 +25,7 @@
    on the ``--retrieval-shortlist`` best), scored like the model's output.
 
 stdout: JSON lines — ``split_check``, one ``heldout`` row per mesh, ``family`` rows, optional
-``curve`` rows (``--curve``: model F1 at every kept checkpoint), and last ``generalize_summary``.
+``curve`` rows (``--curve``: best-of-K and single-draw F1 at every kept checkpoint), and last ``generalize_summary``.
 ``--grid`` / ``--loss-plot`` write the pictures (GT | ours | retrieval, and the loss curves).
 """
 
@@ -73,6 +76,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for GT / generated / retrieved OBJ files (default: WORKDIR/heldout_eval)",
     )
     p.add_argument("--temperature", type=float, default=0.5, help="sampling temperature (paper: 0.5)")
+    p.add_argument(
+        "--best-of",
+        type=int,
+        default=8,
+        metavar="K",
+        help="draws per held-out cloud; 'ours' is the one whose surface is nearest to the input cloud "
+        "(Chamfer; reads only the input, as retrieval does over its whole bank). Draw 0 alone is "
+        "reported as the single-draw score",
+    )
     p.add_argument(
         "--seed", type=int, default=0, help="seed of rotations, condition points, sampler, metrics"
     )
@@ -192,18 +204,10 @@ def coarse_chamfer(query: np.ndarray, bank: np.ndarray, run=None, chunk: int = 1
     return np.asarray(run(jnp.asarray(query, jnp.float32), chunks))[: len(bank)]
 
 
-def exact_chamfer(cloud: np.ndarray, points: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
-    a = cKDTree(cloud).query(points, k=1)[0].mean()
-    b = cKDTree(points).query(cloud, k=1)[0].mean()
-    return float((a + b) / 2)
-
-
 def retrieve(cloud_xyz: np.ndarray, keys, bank, source, shortlist: int, seed: int, coarse_run=None):
     """(source id, quarter turns, exact Chamfer) of the bank entry nearest to ``cloud_xyz`` (P, 3)."""
     from sato_jax.data.pipeline import rotate_z
-    from sato_jax.data.points import sample_surface
+    from sato_jax.data.points import chamfer_distance, sample_surface
     from sato_jax.mesh import normalize_vertices
 
     coarse = coarse_chamfer(cloud_xyz[:COARSE_POINTS], bank, coarse_run)
@@ -213,7 +217,7 @@ def retrieve(cloud_xyz: np.ndarray, keys, bank, source, shortlist: int, seed: in
         i, k = keys[j]
         mesh = source.load(i)
         v = normalize_vertices(rotate_z(mesh.vertices, k))
-        d = exact_chamfer(cloud_xyz, sample_surface(v, mesh.faces, 4 * len(cloud_xyz), rng)[0])
+        d = chamfer_distance(cloud_xyz, sample_surface(v, mesh.faces, 4 * len(cloud_xyz), rng)[0])
         if best is None or d < best[2]:
             best = (i, k, d)
     return best
@@ -245,11 +249,13 @@ def _median(values) -> float | None:
 
 
 def generate_heldout(cfg, params, points, args):
+    """--best-of K draws per cloud in one batch; row c * N + n is draw c of held-out mesh n, so draw 0
+    is the row a single-draw run samples."""
     from sato_jax.sampling.sampler import Sampler
 
     return Sampler(cfg.model).generate(
         params,
-        points,
+        np.tile(points, (args.best_of, 1, 1)),
         temperature=args.temperature,
         max_tokens=cfg.model.window,
         seed=args.seed,
@@ -257,6 +263,33 @@ def generate_heldout(cfg, params, points, args):
         chunk_tokens=args.chunk_tokens,
         progress=not args.no_progress,
     )
+
+
+def choose_draws(meshes, points, args) -> tuple[list, list[int], np.ndarray]:
+    """Per held-out cloud n: (the chosen mesh, its draw index, the draws' Chamfer distances [N, K])."""
+    from sato_jax.sampling.rerank import pick_nearest
+
+    count = len(points)
+    chosen, picks, distances = [], [], np.zeros((count, args.best_of))
+    for n in range(count):
+        pick, distances[n] = pick_nearest(points[n, :, :3], meshes[n::count], seed=args.seed)
+        chosen.append(meshes[n + pick * count])
+        picks.append(pick)
+    return chosen, picks, distances
+
+
+def score_draws(chosen, picks, single, heldout, sample_counts, args) -> tuple[list, list]:
+    """F1 / CD / NC / HD of the chosen draw and of draw 0 per held-out mesh (scored once when equal)."""
+    empty = {"f1": 0.0, "cd": None, "nc": None, "hd": None, "error": "no face decoded"}
+    jobs = []
+    for n, h in enumerate(heldout):
+        for name, mesh in (("ours", chosen[n]), ("single", single[n])):
+            if mesh is not None and (name == "ours" or picks[n] != 0):
+                jobs.append(((name, n), mesh, h["gt"], sample_counts, args.seed))
+    scores = score_all(jobs, args.workers)
+    ours = [scores.get(("ours", n), empty) for n in range(len(heldout))]
+    first = [ours[n] if picks[n] == 0 else scores.get(("single", n), empty) for n in range(len(heldout))]
+    return ours, first
 
 
 def decode_rows(result, mode: str):
@@ -302,11 +335,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if (
-        min(args.eval_points, args.f1_points, args.retrieval_shortlist, args.workers) < 1
+        min(args.eval_points, args.f1_points, args.retrieval_shortlist, args.workers, args.best_of) < 1
         or args.train_minutes <= 0
     ):
         parser.error(
-            "--eval-points, --f1-points, --retrieval-shortlist, --workers must be >= 1 and --train-minutes > 0"
+            "--eval-points, --f1-points, --retrieval-shortlist, --workers, --best-of must be >= 1 "
+            "and --train-minutes > 0"
         )
     train_seconds, capped = (None, False) if args.skip_train else train(args)
 
@@ -366,7 +400,9 @@ def main(argv: list[str] | None = None) -> int:
     retrieval_seconds = time.perf_counter() - t0
 
     result = generate_heldout(cfg, params, points, args)
-    ours = decode_rows(result, cfg.data.mode)
+    draws = decode_rows(result, cfg.data.mode)
+    ours, picks, distances = choose_draws(draws, points, args)
+    single = draws[: len(heldout)]
     for h, mesh in zip(heldout, ours):
         if mesh is not None:
             write_mesh(out_dir / f"{h['stem']}_ours.obj", mesh, f"generated from the cloud of {h['stem']}")
@@ -376,16 +412,15 @@ def main(argv: list[str] | None = None) -> int:
     for n, h in enumerate(heldout):
         jobs.append((("self", n), h["gt"], h["gt"], sample_counts, args.seed))
         jobs.append((("retrieval", n), retrieved[n], h["gt"], sample_counts, args.seed))
-        if ours[n] is not None:
-            jobs.append((("ours", n), ours[n], h["gt"], sample_counts, args.seed))
     t0 = time.perf_counter()
     scores = score_all(jobs, args.workers)
+    ours_scores, single_scores = score_draws(ours, picks, single, heldout, sample_counts, args)
     score_seconds = time.perf_counter() - t0
 
-    empty = {"f1": 0.0, "cd": None, "nc": None, "hd": None, "error": "no face decoded"}
     rows = []
     for n, h in enumerate(heldout):
-        ours_m, ret_m = scores.get(("ours", n), empty), scores[("retrieval", n)]
+        row_of = n + picks[n] * len(heldout)
+        ret_m = scores[("retrieval", n)]
         row = {
             "name": "heldout",
             "index": n,
@@ -394,9 +429,13 @@ def main(argv: list[str] | None = None) -> int:
             "gt_faces": int(len(h["gt"].faces)),
             "decoded": ours[n] is not None,
             "pred_faces": 0 if ours[n] is None else int(ours[n].num_faces),
-            "pred_tokens": int(result.lengths[n]),
-            "ended": bool(result.ended[n]),
-            **{f"model_{k}": v for k, v in ours_m.items()},
+            "pred_tokens": int(result.lengths[row_of]),
+            "ended": bool(result.ended[row_of]),
+            "picked_draw": picks[n],
+            "draw_chamfers": [round(float(d), 6) if np.isfinite(d) else None for d in distances[n]],
+            **{f"model_{k}": v for k, v in ours_scores[n].items()},
+            "single_f1": single_scores[n]["f1"],
+            "single_decoded": single[n] is not None,
             **{f"retrieval_{k}": v for k, v in ret_m.items()},
             "self_f1": scores[("self", n)]["f1"],
             "retrieval_chamfer": h["retrieval_chamfer"],
@@ -413,6 +452,7 @@ def main(argv: list[str] | None = None) -> int:
             meshes=len(sub),
             model_median_f1=_median([r["model_f1"] for r in sub]),
             retrieval_median_f1=_median([r["retrieval_f1"] for r in sub]),
+            single_draw_median_f1=_median([r["single_f1"] for r in sub]),
             model_median_cd=_median([r["model_cd"] for r in sub]),
             retrieval_median_cd=_median([r["retrieval_cd"] for r in sub]),
             model_median_nc=_median([r["model_nc"] for r in sub]),
@@ -423,22 +463,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.curve:
         import orbax.checkpoint as ocp
 
-        for step in sorted(ocp.utils.checkpoint_steps(checkpointing.workdir_checkpoint_dir(args.workdir))):
-            _, step_params = load_params_for_inference(args.workdir, step=step)
-            step_result = generate_heldout(cfg, step_params, points, args)
-            step_meshes = decode_rows(step_result, cfg.data.mode)
-            step_jobs = [
-                ((n,), m, h["gt"], sample_counts, args.seed)
-                for n, (m, h) in enumerate(zip(step_meshes, heldout))
-                if m is not None
-            ]
-            step_scores = score_all(step_jobs, args.workers)
-            f1s = [step_scores.get((n,), empty)["f1"] for n in range(len(heldout))]
+        steps = sorted(ocp.utils.checkpoint_steps(checkpointing.workdir_checkpoint_dir(args.workdir)))
+        for step in steps:
+            if step == steps[-1]:  # the newest checkpoint is the one scored above
+                curve_ours, curve_single, curve_decoded = ours_scores, single_scores, ours
+            else:
+                _, step_params = load_params_for_inference(args.workdir, step=step)
+                step_draws = decode_rows(generate_heldout(cfg, step_params, points, args), cfg.data.mode)
+                curve_decoded, step_picks, _ = choose_draws(step_draws, points, args)
+                curve_ours, curve_single = score_draws(
+                    curve_decoded, step_picks, step_draws[: len(heldout)], heldout, sample_counts, args
+                )
             emit(
                 name="curve",
                 step=int(step),
-                model_median_f1=_median(f1s),
-                decoded_fraction=round(float(np.mean([m is not None for m in step_meshes])), 4),
+                model_median_f1=_median([m["f1"] for m in curve_ours]),
+                single_draw_median_f1=_median([m["f1"] for m in curve_single]),
+                decoded_fraction=round(float(np.mean([m is not None for m in curve_decoded])), 4),
             )
 
     series = read_metrics_jsonl(os.path.join(args.workdir, "metrics.jsonl"))[0]
@@ -449,12 +490,19 @@ def main(argv: list[str] | None = None) -> int:
         _median([r["retrieval_f1"] for r in rows]),
     )
     decoded_fraction = float(np.mean([r["decoded"] for r in rows]))
+    single_f1 = _median([r["single_f1"] for r in rows])
+    single_decoded = float(np.mean([r["single_decoded"] for r in rows]))
     summary = {
         "name": "generalize_summary",
         "model_median_f1": model_f1,
         "retrieval_median_f1": retrieval_f1,
         "decoded_fraction": round(decoded_fraction, 4),
         "target_met": bool(model_f1 >= retrieval_f1 + 0.05 and decoded_fraction >= 0.95),
+        "best_of": args.best_of,
+        "single_draw_median_f1": single_f1,
+        "single_draw_mean_f1": round(float(np.mean([r["single_f1"] for r in rows])), 4),
+        "single_draw_decoded_fraction": round(single_decoded, 4),
+        "single_draw_target_met": bool(single_f1 >= retrieval_f1 + 0.05 and single_decoded >= 0.95),
         "model_median_cd": _median([r["model_cd"] for r in rows]),
         "retrieval_median_cd": _median([r["retrieval_cd"] for r in rows]),
         "model_median_nc": _median([r["model_nc"] for r in rows]),
@@ -470,7 +518,7 @@ def main(argv: list[str] | None = None) -> int:
         "generated_tokens": result.generated_tokens,
         "generation_seconds": round(result.seconds, 2),
         "tokens_per_s_batch": round(result.generated_tokens / max(result.seconds, 1e-9), 1),
-        "batch": len(rows),
+        "batch": len(rows) * args.best_of,
         "retrieval_bank": len(keys),
         "retrieval_seconds": round(retrieval_seconds, 1),
         "score_seconds": round(score_seconds, 1),

@@ -4,8 +4,9 @@ Samples the condition point cloud from a mesh (or reads points + normals from a 
 [P, 6]), generates token sequences with the cached, grammar-masked sampler, decodes them in the
 chosen mode (``tri`` or ``quad``) with orientation repair and writes OBJ (quads kept, ``g island_K``
 groups, ``vt`` + ``f v/vt`` from each island unwrapped by LSCM and packed into [0, 1]^2), or GLB /
-PLY (triangulated; TEXCOORD_0 / s,t and a per-vertex island id) by the output's extension. Prints faces, tokens
-and tokens/s per run. Any missing or incompatible checkpoint or input is one clear error line.
+PLY (triangulated; TEXCOORD_0 / s,t and a per-vertex island id) by the output's extension. With
+``--best-of K`` it draws K sequences per written mesh and keeps the one whose surface is nearest to the
+input cloud (``sato_jax.sampling.rerank``). Prints faces, tokens and tokens/s per run. Any missing or incompatible checkpoint or input is one clear error line.
 """
 
 from __future__ import annotations
@@ -47,7 +48,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--mode", choices=["tri", "quad"], default=None, help="decode mode (default: the config's data.mode)"
     )
-    p.add_argument("--num-samples", type=int, default=1, help="sequences generated in one batch (default 1)")
+    p.add_argument(
+        "--num-samples", type=int, default=1, help="meshes written, all drawn in one batch (default 1)"
+    )
+    p.add_argument(
+        "--best-of",
+        type=int,
+        default=1,
+        metavar="K",
+        help="draw K sequences per written mesh (all in one batch) and keep the one whose decoded "
+        "surface is nearest to the input point cloud (symmetric Chamfer distance; reads only the input) "
+        "(default 1: no selection)",
+    )
     p.add_argument(
         "--temperature",
         type=float,
@@ -208,10 +220,13 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--out {args.out}: unsupported output type (use {', '.join(OUTPUT_SUFFIXES)})")
     if args.num_samples < 1:
         return _fail(f"--num-samples must be >= 1, got {args.num_samples}")
+    if args.best_of < 1:
+        return _fail(f"--best-of must be >= 1, got {args.best_of}")
 
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import ConditionInputError, load_condition_points
     from sato_jax.sampling.config import resolve_max_tokens
+    from sato_jax.sampling.rerank import pick_nearest
     from sato_jax.sampling.sampler import Sampler
     from sato_jax.tokenizer import decode
 
@@ -242,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(
             f"{args.input}: {len(points)} points, the model's encoder needs at least {enc.num_latents}"
         )
-    batch = np.broadcast_to(points, (args.num_samples, *points.shape))
+    # Row c * N + s is draw c of written mesh s: draw 0 of each mesh is the row --best-of 1 samples.
+    draws = args.num_samples * args.best_of
+    batch = np.broadcast_to(points, (draws, *points.shape))
     try:
         result = Sampler(cfg.model).generate(
             params,
@@ -262,14 +279,23 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         return _fail(str(err))
     rate = result.generated_tokens / max(result.seconds, 1e-9)
-    for i, path in enumerate(output_paths(args.out, args.num_samples)):
-        tokens = result.tokens[i, : result.lengths[i]]
-        decoded = decode(tokens, mode=mode)
-        mesh = decoded.to_mesh(repair=True)
+    decoded_rows = [decode(result.tokens[r, : result.lengths[r]], mode=mode) for r in range(draws)]
+    meshes = [d.to_mesh(repair=True) for d in decoded_rows]
+    for s, path in enumerate(output_paths(args.out, args.num_samples)):
+        i, choice = s, ""
+        if args.best_of > 1:
+            rows = range(s, draws, args.num_samples)
+            c, distances = pick_nearest(points[:, :3], [meshes[r] for r in rows], seed=args.seed)
+            i = rows[c]
+            shown = ", ".join("none" if not np.isfinite(d) else f"{d:.4f}" for d in distances)
+            choice = f"; best of {args.best_of}: draw {c}, Chamfer to the input {shown}"
+        tokens, decoded, mesh = result.tokens[i, : result.lengths[i]], decoded_rows[i], meshes[i]
         quads = int((mesh.faces[:, 3] >= 0).sum()) if mesh.num_faces else 0
         islands = len(np.unique(mesh.face_island)) if mesh.num_faces else 0
+        draw = f" draw={i // args.num_samples}/{args.best_of}" if args.best_of > 1 else ""
         header = (
-            f"sato_jax generate: {args.input} mode={mode} seed={args.seed} sample={i} tokens={len(tokens)}"
+            f"sato_jax generate: {args.input} mode={mode} seed={args.seed} sample={s}{draw} "
+            f"tokens={len(tokens)}"
         )
         write_mesh(path, mesh, header, uvs=not args.no_texcoords)
         if path.suffix.lower() == ".obj" or not quads:
@@ -284,16 +310,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{path}: {shape}, "
             f"{mesh.num_vertices} vertices, {islands} islands ({texcoords}), {len(tokens)} tokens"
             f"{budget_note(result.ended[i], result.hit_budget[i], max_tokens)}, "
-            f"{decoded.tokens_discarded} discarded"
+            f"{decoded.tokens_discarded} discarded{choice}"
         )
     print(
-        f"generated {args.num_samples} sequence(s): {result.generated_tokens} tokens in {result.seconds:.2f} s "
-        f"= {rate:.1f} tokens/s (batch {args.num_samples}; prefill + compile {result.compile_seconds:.1f} s)"
+        f"generated {draws} sequence(s): {result.generated_tokens} tokens in {result.seconds:.2f} s "
+        f"= {rate:.1f} tokens/s (batch {draws}; prefill + compile {result.compile_seconds:.1f} s)"
     )
     hit = int(result.hit_budget.sum())
     if hit:
         print(
-            f"warning: {hit} of {args.num_samples} sequence(s) hit the token budget of {max_tokens} and may be "
+            f"warning: {hit} of {draws} sequence(s) hit the token budget of {max_tokens} and may be "
             "cut short; raise --max-tokens (or the config's sampling.max_tokens)"
         )
     return 0

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from benchmarks.generalize import coarse_chamfer, exact_chamfer
+from benchmarks.generalize import coarse_chamfer
+from sato_jax.data.points import chamfer_distance
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHORT_RUN = [
@@ -50,7 +51,7 @@ def test_coarse_chamfer_matches_kdtree_chamfer_to_1e3_and_ranks_the_query_itself
     ]
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-3)  # float32 expansion: coarse
     assert int(np.argmin(got)) == 11
-    assert exact_chamfer(bank[3].astype(np.float64), bank[3].astype(np.float64)) == 0.0
+    assert chamfer_distance(bank[3].astype(np.float64), bank[3].astype(np.float64)) == 0.0
 
 
 @pytest.mark.slow
@@ -69,6 +70,8 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         "--workers",
         "1",
         "--curve",
+        "--best-of",
+        "2",
     ]
     cmd += [
         "--grid",
@@ -91,9 +94,16 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     for row in heldout:
         assert row["decoded"] and row["pred_faces"] > 0, row
         assert 0.0 <= row["model_f1"] <= 1.0 and 0.0 <= row["retrieval_f1"] <= 1.0
+        # best of 2: the kept draw is the one nearer to the input cloud
+        assert len(row["draw_chamfers"]) == 2 and row["picked_draw"] in (0, 1)
+        chamfers = [np.inf if d is None else d for d in row["draw_chamfers"]]
+        assert chamfers[row["picked_draw"]] == min(chamfers)
+        if row["picked_draw"] == 0:
+            assert row["single_f1"] == row["model_f1"]
     assert [r["step"] for r in rows if r["name"] == "curve"] == [40, 80]
     summary = rows[-1]
     assert summary["name"] == "generalize_summary" and summary["decoded_fraction"] == 1.0
+    assert summary["best_of"] == 2 and summary["batch"] == 12 and summary["single_draw_median_f1"] is not None
     assert summary["final_step"] == 80 and summary["train_capped"] is False
     # The eval split is the held-out one: its loss must fall below where it started (the first eval,
     # at step 20). Measured at 9ef00b4: 7.66 → 7.36 over steps 20 → 80 (deterministic for the seed).

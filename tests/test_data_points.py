@@ -1,8 +1,9 @@
 """Area-weighted surface sampling: on the surface, unit normals, weighted by area, seeded."""
 
 import numpy as np
+import pytest
 
-from sato_jax.data.points import sample_surface
+from sato_jax.data.points import chamfer_distance, sample_surface
 from sato_jax.data.procedural import generate
 
 
@@ -48,3 +49,14 @@ def test_zero_area_mesh_gives_finite_points():
     v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], np.float64)
     pts, normals = sample_surface(v, np.array([[0, 1, 2, -1]]), 10, np.random.default_rng(0))
     assert np.all(np.isfinite(pts)) and np.allclose(np.linalg.norm(normals, axis=1), 1)
+
+
+def test_chamfer_distance_is_zero_on_itself_symmetric_and_grows_with_an_offset():
+    rng = np.random.default_rng(0)
+    a = rng.random((200, 3))
+    b = rng.random((150, 3))
+    assert chamfer_distance(a, a) == 0.0
+    assert chamfer_distance(a, b) == pytest.approx(chamfer_distance(b, a))
+    assert chamfer_distance(a, a + 0.01) < chamfer_distance(a, a + 0.1)
+    with pytest.raises(ValueError, match=r"non-empty \(N, 3\)"):
+        chamfer_distance(a, np.zeros((0, 3)))

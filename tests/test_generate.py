@@ -112,6 +112,34 @@ def test_cli_reads_npy_points_and_writes_glb(workdir, tmp_path, capsys):
     assert load_mesh(out).num_faces == faces > 0  # tri mode (the config's): one GLB triangle per face
 
 
+def test_best_of_keeps_the_draw_nearest_to_the_input_cloud_out_of_the_same_rows(
+    workdir, input_mesh, tmp_path, capsys
+):
+    from sato_jax.sampling.condition import load_condition_points
+    from sato_jax.sampling.rerank import pick_nearest
+
+    common = ["--checkpoint", str(workdir[0]), "--input", str(input_mesh), "--max-tokens", "60"]
+    common += ["--seed", "2", "--no-progress", "--fast-compile"]
+    # --num-samples 3 samples the very rows --best-of 3 draws from (row c = draw c; same batch).
+    assert generate_cli.main(common + ["--out", str(tmp_path / "all.obj"), "--num-samples", "3"]) == 0
+    capsys.readouterr()
+    assert generate_cli.main(common + ["--out", str(tmp_path / "best.obj"), "--best-of", "3"]) == 0
+    printed = capsys.readouterr().out
+    assert "generated 3 sequence(s)" in printed
+    draw = int(re.search(r"best of 3: draw (\d)", printed).group(1))
+    assert not (tmp_path / "best_0.obj").exists()  # one mesh written
+    points = load_condition_points(input_mesh, workdir[1].data.num_points, seed=2)
+    drawn = [load_mesh(tmp_path / f"all_{c}.obj") for c in range(3)]
+    drawn = [m if m.num_faces else None for m in drawn]
+    want, _ = pick_nearest(points[:, :3], drawn, seed=2)
+    assert draw == want
+    best = load_mesh(tmp_path / "best.obj")
+    np.testing.assert_array_equal(best.faces, drawn[draw].faces)
+    np.testing.assert_allclose(best.vertices, drawn[draw].vertices, atol=1e-6)
+    assert generate_cli.main(common + ["--out", str(tmp_path / "x.obj"), "--best-of", "0"]) == 2
+    assert "--best-of must be >= 1, got 0" in capsys.readouterr().err
+
+
 def test_glb_and_obj_writers_round_trip_through_the_loader(tmp_path):
     vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.5], [0, 1, 0.25]], np.float64)
     mesh = Mesh(vertices, np.array([[0, 1, 2, 3]]), np.array([0]))
@@ -173,6 +201,7 @@ def test_help_explains_every_flag(capsys):
         "--out",
         "--mode",
         "--num-samples",
+        "--best-of",
         "--temperature",
         "--top-p",
         "--top-k",
@@ -188,6 +217,7 @@ def test_help_explains_every_flag(capsys):
     flat = " ".join(text.split())
     assert "ceil(model.window / (k1...kd))" in flat and "discard-only" in flat
     assert "sampling.max_tokens" in flat and "data.filters.max_faces" in flat
+    assert "nearest to the input point cloud" in flat
 
 
 def test_window_flag_parses_to_per_depth_windows():

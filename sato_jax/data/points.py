@@ -47,3 +47,18 @@ def sample_surface(
     points = per_point[:, 0:3] + u[:, None] * per_point[:, 3:6] + v[:, None] * per_point[:, 6:9]
     order = rng.permutation(num_points)
     return np.take(points, order, axis=0), np.take(per_point[:, 9:12], order, axis=0)
+
+
+def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric Chamfer distance of two point sets: (mean_a min_b |a-b| + mean_b min_a |a-b|) / 2.
+
+    a: (N, 3), b: (M, 3) float, both non-empty. Exact (KD-trees, float64).
+    """
+    from scipy.spatial import cKDTree
+
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != 3 or b.shape[1] != 3 or not len(a) or not len(b):
+        raise ValueError(f"chamfer_distance needs two non-empty (N, 3) arrays, got {a.shape} and {b.shape}")
+    a_to_b = cKDTree(b).query(a, k=1)[0].mean()
+    b_to_a = cKDTree(a).query(b, k=1)[0].mean()
+    return float((a_to_b + b_to_a) / 2)

@@ -3,7 +3,8 @@
 ``Sampler(cfg.model).generate(params, points, ...)`` — the jitted batch sampler;
 ``CachedDecoder`` — prefill / pure ``decode_step`` over the static KV cache of every hourglass level;
 ``grammar`` — the token state machine used as a sampling mask; ``load_params_for_inference``;
-``SamplingConfig`` (``sato_jax.sampling.config``) — the config's ``sampling:`` section.
+``SamplingConfig`` (``sato_jax.sampling.config``) — the config's ``sampling:`` section;
+``pick_nearest`` (``sato_jax.sampling.rerank``) — best-of-K: the candidate nearest to the input cloud.
 
 The names below are imported lazily (PEP 562): the composed ``sato_jax.config`` imports the leaf
 ``sato_jax.sampling.config``, and ``sampling.checkpoint`` imports ``sato_jax.config`` in turn.
@@ -25,6 +26,7 @@ _EXPORTS = {
     "Generation": "sato_jax.sampling.sampler",
     "Sampler": "sato_jax.sampling.sampler",
     "sampling_params": "sato_jax.sampling.sampler",
+    "pick_nearest": "sato_jax.sampling.rerank",
 }
 
 __all__ = sorted(_EXPORTS)
