@@ -349,13 +349,15 @@ def main(argv: list[str] | None = None) -> int:
     from sato_jax.data.pipeline import rotate_z
     from sato_jax.data.sources import ParametricSource, make_source
     from sato_jax.eval.pictures import read_metrics_jsonl
+    from sato_jax.generate import quiet_checkpoint_io
     from sato_jax.mesh import Mesh, normalize_vertices, write_mesh
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import load_condition_points
     from sato_jax.training import checkpointing
 
     try:
-        cfg, params = load_params_for_inference(args.workdir)
+        with quiet_checkpoint_io():  # Orbax's warnings about optional metadata files, as generate does
+            cfg, params = load_params_for_inference(args.workdir)
     except InferenceCheckpointError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -468,7 +470,8 @@ def main(argv: list[str] | None = None) -> int:
             if step == steps[-1]:  # the newest checkpoint is the one scored above
                 curve_ours, curve_single, curve_decoded = ours_scores, single_scores, ours
             else:
-                _, step_params = load_params_for_inference(args.workdir, step=step)
+                with quiet_checkpoint_io():
+                    _, step_params = load_params_for_inference(args.workdir, step=step)
                 step_draws = decode_rows(generate_heldout(cfg, step_params, points, args), cfg.data.mode)
                 curve_decoded, step_picks, _ = choose_draws(step_draws, points, args)
                 curve_ours, curve_single = score_draws(
