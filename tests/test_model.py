@@ -257,7 +257,11 @@ def _pack(sequences, clouds, length, align, slots):
 
 
 @pytest.mark.parametrize(
-    "shortening,impl", [([3], "blockwise"), ([3], "dense"), ([2, 2], "blockwise")], ids=str
+    # Two depths with the dense kernel: the per-depth segment ids do not depend on the kernel, and
+    # test_model_attention checks both kernels' segment masks on their own.
+    "shortening,impl",
+    [([3], "blockwise"), ([3], "dense"), ([2, 2], "dense")],
+    ids=str,
 )
 def test_each_packed_segment_gets_the_logits_and_gradients_of_its_mesh_alone(shortening, impl):
     depth = len(shortening)
@@ -277,21 +281,21 @@ def test_each_packed_segment_gets_the_logits_and_gradients_of_its_mesh_alone(sho
     tokens, segment_ids, points, starts = _pack(sequences, clouds, 36, math.prod(shortening), slots=4)
     real = slice(0, vocab.VOCAB_SIZE)
 
-    packed = np.asarray(apply(params, tokens, points, segment_ids=segment_ids))
-    for seq, cloud, start in zip(sequences, clouds, starts):
-        alone = np.asarray(apply(params, seq[None], cloud[None]))
-        np.testing.assert_allclose(packed[0, start : start + len(seq), real], alone[0, :, real], atol=2e-5)
+    # One jitted value-and-grad per side gives the logits and the gradients in one compilation:
+    # eager dispatch of the hourglass, and separate forward compilations, made this test slow.
+    def packed_fn(p):
+        logits = apply(p, tokens, points, segment_ids=segment_ids)[0, :, real]
+        return sum(logits[s : s + len(q)].sum() for q, s in zip(sequences, starts)), logits
 
-    def packed_loss(p):
-        logits = apply(p, tokens, points, segment_ids=segment_ids)[..., real]
-        return sum(logits[0, s : s + len(q)].sum() for q, s in zip(sequences, starts))
+    def unpacked_fn(p):
+        alone = [apply(p, q[None], c[None])[0, :, real] for q, c in zip(sequences, clouds)]
+        return sum(a.sum() for a in alone), alone
 
-    def unpacked_loss(p):
-        return sum(apply(p, q[None], c[None])[..., real].sum() for q, c in zip(sequences, clouds))
-
-    for a, b in zip(
-        jax.tree.leaves(jax.grad(packed_loss)(params)), jax.tree.leaves(jax.grad(unpacked_loss)(params))
-    ):
+    (_, packed), packed_grads = jax.jit(jax.value_and_grad(packed_fn, has_aux=True))(params)
+    (_, alone), alone_grads = jax.jit(jax.value_and_grad(unpacked_fn, has_aux=True))(params)
+    for seq, start, logits in zip(sequences, starts, alone):
+        np.testing.assert_allclose(np.asarray(packed)[start : start + len(seq)], logits, atol=2e-5)
+    for a, b in zip(jax.tree.leaves(packed_grads), jax.tree.leaves(alone_grads)):
         np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-4)
 
 
