@@ -282,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     decoded_rows = [decode(result.tokens[r, : result.lengths[r]], mode=mode) for r in range(draws)]
     meshes = [d.to_mesh(repair=True) for d in decoded_rows]
     for s, path in enumerate(output_paths(args.out, args.num_samples)):
-        i, choice = s, ""
+        i, c, choice = s, 0, ""
         if args.best_of > 1:
             rows = range(s, draws, args.num_samples)
             c, distances = pick_nearest(points[:, :3], [meshes[r] for r in rows], seed=args.seed)
@@ -292,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         tokens, decoded, mesh = result.tokens[i, : result.lengths[i]], decoded_rows[i], meshes[i]
         quads = int((mesh.faces[:, 3] >= 0).sum()) if mesh.num_faces else 0
         islands = len(np.unique(mesh.face_island)) if mesh.num_faces else 0
-        draw = f" draw={i // args.num_samples}/{args.best_of}" if args.best_of > 1 else ""
+        draw = f" draw={c}/{args.best_of}" if args.best_of > 1 else ""
         header = (
             f"sato_jax generate: {args.input} mode={mode} seed={args.seed} sample={s}{draw} "
             f"tokens={len(tokens)}"

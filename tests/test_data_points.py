@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sato_jax.data.points import chamfer_distance, sample_surface
+from sato_jax.data.points import chamfer_distance, has_area, sample_surface
 from sato_jax.data.procedural import generate
 
 
@@ -60,3 +60,11 @@ def test_chamfer_distance_is_zero_on_itself_symmetric_and_grows_with_an_offset()
     assert chamfer_distance(a, a + 0.01) < chamfer_distance(a, a + 0.1)
     with pytest.raises(ValueError, match=r"non-empty \(N, 3\)"):
         chamfer_distance(a, np.zeros((0, 3)))
+
+
+def test_has_area_is_false_only_when_every_face_is_degenerate():
+    v, f = _two_triangles()
+    assert has_area(v, f)
+    flat = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], np.float64)  # collinear corners
+    assert not has_area(flat, np.array([[0, 1, 2, -1]]))
+    assert has_area(np.concatenate([flat, v]), np.array([[0, 1, 2, -1], [3, 4, 5, -1]]))

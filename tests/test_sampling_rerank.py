@@ -8,7 +8,7 @@ import pytest
 from sato_jax.data.points import sample_surface
 from sato_jax.data.procedural import generate as procedural_mesh
 from sato_jax.mesh import Mesh
-from sato_jax.sampling.rerank import cloud_chamfer, has_area, pick_nearest
+from sato_jax.sampling.rerank import cloud_chamfer, pick_nearest
 
 
 def _scaled(mesh: Mesh, factor: float) -> Mesh:
@@ -34,7 +34,6 @@ def test_when_every_candidate_failed_the_first_is_returned():
     cloud = mesh.vertices
     assert pick_nearest(cloud, [None, None])[0] == 0
     assert pick_nearest(cloud, [None])[0] == 0
-    assert not has_area(None) and has_area(mesh)
     assert np.isinf(cloud_chamfer(cloud, None, 10, np.random.default_rng(0)))
     with pytest.raises(ValueError, match="at least one candidate"):
         pick_nearest(cloud, [])

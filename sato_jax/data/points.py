@@ -49,6 +49,13 @@ def sample_surface(
     return np.take(points, order, axis=0), np.take(per_point[:, 9:12], order, axis=0)
 
 
+def has_area(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """True when at least one face (F, 3) or (F, 4) int of ``vertices`` (N, 3) has non-zero area."""
+    corners = np.asarray(vertices, dtype=np.float64)[triangulate_faces(faces)[0]]
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    return bool(np.any(np.linalg.norm(cross, axis=1) > 0))
+
+
 def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric Chamfer distance of two point sets: (mean_a min_b |a-b| + mean_b min_a |a-b|) / 2.
 

@@ -22,8 +22,8 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sato_jax.data.points import sample_surface
-from sato_jax.mesh import Mesh, normalize_vertices, triangulate_faces
+from sato_jax.data.points import has_area, sample_surface
+from sato_jax.mesh import Mesh, normalize_vertices
 
 DEFAULT_NUM_POINTS = 100_000
 DEFAULT_F1_THRESHOLD = 0.003
@@ -89,10 +89,7 @@ def normalized_surface_samples(
         raise ValueError("mesh has no faces")
     vertices, faces = referenced_submesh(mesh.vertices, mesh.faces)
     vertices = normalize_to_unit_box(vertices) if normalize else vertices
-    corners = vertices[triangulate_faces(faces)[0]]
-    if not np.any(
-        np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    ):
+    if not has_area(vertices, faces):
         raise ValueError("mesh has zero surface area (every face is degenerate)")
     return sample_surface(vertices, faces, num_points, rng)
 

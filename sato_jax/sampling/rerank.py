@@ -12,19 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from sato_jax.data.points import chamfer_distance, sample_surface
-from sato_jax.mesh import Mesh, triangulate_faces
+from sato_jax.data.points import chamfer_distance, has_area, sample_surface
+from sato_jax.mesh import Mesh
 
 DEFAULT_RERANK_SAMPLES = 8192
-
-
-def has_area(mesh: Mesh | None) -> bool:
-    """True when ``mesh`` has at least one face of non-zero area."""
-    if mesh is None or mesh.num_faces == 0:
-        return False
-    corners = np.asarray(mesh.vertices, dtype=np.float64)[triangulate_faces(mesh.faces)[0]]
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    return bool(np.any(np.linalg.norm(cross, axis=1) > 0))
 
 
 def cloud_chamfer(
@@ -32,7 +23,7 @@ def cloud_chamfer(
 ) -> float:
     """Chamfer distance of the cloud (P, 3) to ``num_samples`` area-uniform samples of ``mesh``
     (float; ``inf`` when the mesh is missing or has no area)."""
-    if not has_area(mesh):
+    if mesh is None or mesh.num_faces == 0 or not has_area(mesh.vertices, mesh.faces):
         return float("inf")
     surface = sample_surface(mesh.vertices, mesh.faces, num_samples, rng)[0]
     return chamfer_distance(cloud_xyz, surface)
