@@ -1,4 +1,11 @@
-"""Shared fixtures: the real test meshes of ../shared/meshes (or $SATO_SHARED_MESHES).
+"""Shared fixtures: the real test meshes of ../shared/meshes (or $SATO_SHARED_MESHES), and one JAX
+compilation cache for the whole test run.
+
+The cache: before JAX is imported, this sets ``JAX_COMPILATION_CACHE_DIR`` (a fresh temp dir, unless
+the caller set one) and a zero minimum compile time, in the environment, so every xdist worker (they
+inherit the controller's environment) and every CLI that a test starts as a subprocess reads and
+writes the same persistent cache: each program is compiled once per run. The process that made the
+directory removes it at the end.
 
 Outside CI their tests skip, saying how to get the meshes, when the folder is absent or holds no
 OBJ. With CI=true (as CI services set it) a missing folder fails the run at session start: a CI
@@ -7,8 +14,15 @@ run must not pass by skipping every real-mesh test.
 
 import os
 import pathlib
+import shutil
+import tempfile
 
 import pytest
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="sato_jax_test_jit_cache.")
+    os.environ["SATO_TEST_CACHE_OWNER"] = str(os.getpid())
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_MESHES = pathlib.Path(os.environ.get("SATO_SHARED_MESHES", REPO_ROOT.parent / "shared" / "meshes"))
@@ -30,6 +44,21 @@ def shared_mesh_params() -> list:
     """`shared_mesh_paths()` for a parametrize; when there are none, one skipped case that says why
     (pytest's own "empty parameter set" skip does not say how to get the meshes)."""
     return shared_mesh_paths() or [pytest.param(None, marks=pytest.mark.skip(reason=MISSING_MESHES))]
+
+
+def pytest_configure(config):
+    import sys
+
+    if "jax" in sys.modules:  # imported before this file (a plugin): its config read the env too early
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def pytest_unconfigure(config):
+    if os.environ.get("SATO_TEST_CACHE_OWNER") == str(os.getpid()):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 def pytest_sessionstart(session):

@@ -11,7 +11,7 @@ import sys
 import time
 
 import pytest
-from train_helpers import SMALL_RUN, cache_env, session_cache_dir
+from train_helpers import SMALL_RUN
 
 from sato_jax import train
 
@@ -100,11 +100,10 @@ def _wait_for_step(proc, workdir, step, timeout=300):
 
 
 @pytest.mark.slow
-def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp_path, tmp_path_factory):
+def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp_path):
     env = {
         **os.environ,
         "JAX_PLATFORMS": "cpu",
-        **cache_env(session_cache_dir(tmp_path_factory)),
         "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]),
     }
     run = dict(cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -8,7 +8,7 @@ import os
 import jax
 import numpy as np
 import pytest
-from train_helpers import SMALL_RUN, persistent_compilation_cache, session_cache_dir
+from train_helpers import SMALL_RUN
 
 from sato_jax.config import ConfigError, load_config
 from sato_jax.data.pipeline import make_dataset
@@ -18,13 +18,6 @@ from sato_jax.training.loss import masked_cross_entropy_sum
 from sato_jax.training.preemption import StopRequest
 
 OVERRIDES = SMALL_RUN
-
-
-@pytest.fixture(scope="module", autouse=True)
-def compilation_cache(tmp_path_factory):
-    """Runs of one config compile the same programs: share them through JAX's persistent cache."""
-    with persistent_compilation_cache(session_cache_dir(tmp_path_factory)):
-        yield
 
 
 def _cfg(*extra):
