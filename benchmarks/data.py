@@ -37,9 +37,8 @@ from sato_jax.config import load_config
 from sato_jax.data.config import FilterConfig
 from sato_jax.data.filters import filter_mesh
 from sato_jax.data.pipeline import crop_start, crop_window, make_dataset, rotate_z
-from sato_jax.data.points import sample_surface
 from sato_jax.data.records import mesh_to_record, record_to_mesh, shard_name, write_shard
-from sato_jax.mesh import Mesh, normalize_vertices
+from sato_jax.mesh import Mesh, normalize_vertices, sample_surface
 
 
 def bumpy_torus(num_tris: int, seed: int) -> Mesh:

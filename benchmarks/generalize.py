@@ -156,8 +156,7 @@ def retrieval_bank(source, seed: int):
     """[(source id, quarter turns)], (B, COARSE_POINTS, 3) float32 samples of every training mesh
     in each of its 4 quarter turns, normalized like the pipeline."""
     from sato_jax.data.pipeline import rotate_z
-    from sato_jax.data.points import sample_surface
-    from sato_jax.mesh import normalize_vertices
+    from sato_jax.mesh import normalize_vertices, sample_surface
 
     keys, samples = [], []
     rng = np.random.default_rng([seed, 7])
@@ -207,8 +206,7 @@ def coarse_chamfer(query: np.ndarray, bank: np.ndarray, run=None, chunk: int = 1
 def retrieve(cloud_xyz: np.ndarray, keys, bank, source, shortlist: int, seed: int, coarse_run=None):
     """(source id, quarter turns, exact Chamfer) of the bank entry nearest to ``cloud_xyz`` (P, 3)."""
     from sato_jax.data.pipeline import rotate_z
-    from sato_jax.data.points import chamfer_distance, sample_surface
-    from sato_jax.mesh import normalize_vertices
+    from sato_jax.mesh import chamfer_distance, normalize_vertices, sample_surface
 
     coarse = coarse_chamfer(cloud_xyz[:COARSE_POINTS], bank, coarse_run)
     best = None

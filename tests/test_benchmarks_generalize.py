@@ -18,7 +18,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from benchmarks.generalize import coarse_chamfer
-from sato_jax.data.points import chamfer_distance
+from sato_jax.mesh import chamfer_distance
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHORT_RUN = [

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sato_jax.data.points import sample_surface
 from sato_jax.data.procedural import generate as procedural_mesh
-from sato_jax.mesh import Mesh
+from sato_jax.mesh import Mesh, sample_surface
 from sato_jax.sampling.rerank import cloud_chamfer, pick_nearest
 
 

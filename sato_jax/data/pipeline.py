@@ -40,9 +40,8 @@ import numpy as np
 
 from sato_jax.data.config import DataConfig
 from sato_jax.data.filters import empty_counts, filter_mesh
-from sato_jax.data.points import sample_surface
 from sato_jax.data.sources import AllRejectedError, DataError, make_source
-from sato_jax.mesh import Mesh, normalize_vertices
+from sato_jax.mesh import Mesh, normalize_vertices, sample_surface
 from sato_jax.tokenizer import vocab
 
 log = logging.getLogger(__name__)

@@ -22,8 +22,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sato_jax.data.points import has_area, sample_surface
-from sato_jax.mesh import Mesh, normalize_vertices
+from sato_jax.mesh import Mesh, has_area, normalize_vertices, sample_surface
 
 DEFAULT_NUM_POINTS = 100_000
 DEFAULT_F1_THRESHOLD = 0.003

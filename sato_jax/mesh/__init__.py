@@ -9,8 +9,10 @@ trimesh are imported where used); every other sato_jax package may import from h
 - `triangulate`: `triangulate_faces` (fan from the first corner).
 - `normalize`:   `normalize_vertices` (bounding-box centre at the origin, longest side 1).
 - `topology`:    `face_components` (edge or vertex connectivity), `uv_islands`, half-edge helpers.
+- `geometry`:    `sample_surface` (area-weighted points with normals), `has_area`, `chamfer_distance`.
 """
 
+from sato_jax.mesh.geometry import chamfer_distance, has_area, sample_surface
 from sato_jax.mesh.io import MESH_SUFFIXES, OUTPUT_SUFFIXES, load_mesh, write_mesh
 from sato_jax.mesh.normalize import normalize_vertices
 from sato_jax.mesh.topology import face_components, uv_islands
@@ -22,9 +24,12 @@ __all__ = [
     "OUTPUT_SUFFIXES",
     "Mesh",
     "MeshLoadError",
+    "chamfer_distance",
     "face_components",
+    "has_area",
     "load_mesh",
     "normalize_vertices",
+    "sample_surface",
     "triangulate_faces",
     "uv_islands",
     "write_mesh",

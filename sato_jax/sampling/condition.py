@@ -11,8 +11,7 @@ import sys
 
 import numpy as np
 
-from sato_jax.data.points import sample_surface
-from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh, normalize_vertices
+from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh, normalize_vertices, sample_surface
 
 POINT_SUFFIXES = (".npy", ".ply")
 

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sato_jax.data.points import chamfer_distance, has_area, sample_surface
-from sato_jax.mesh import Mesh
+from sato_jax.mesh import Mesh, chamfer_distance, has_area, sample_surface
 
 DEFAULT_RERANK_SAMPLES = 8192
 

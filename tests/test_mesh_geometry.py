@@ -1,10 +1,11 @@
-"""Area-weighted surface sampling: on the surface, unit normals, weighted by area, seeded."""
+"""Mesh surface geometry: area-weighted sampling (on the surface, unit normals, seeded), the
+zero-area check and the Chamfer distance."""
 
 import numpy as np
 import pytest
 
-from sato_jax.data.points import chamfer_distance, has_area, sample_surface
 from sato_jax.data.procedural import generate
+from sato_jax.mesh.geometry import chamfer_distance, has_area, sample_surface
 
 
 def _two_triangles():

@@ -1,10 +1,19 @@
-"""Area-weighted surface point sampling with normals (vectorized, seeded)."""
+"""Surface geometry of a mesh: area-weighted point sampling with normals, the zero-area check, and
+the Chamfer distance of two point sets. Training examples, conditioning, best-of-K reranking and
+evaluation all sample and compare surfaces through these (NumPy; scipy only inside Chamfer)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from sato_jax.mesh import triangulate_faces
+from sato_jax.mesh.triangulate import triangulate_faces
+
+
+def _triangle_corners_and_cross(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan triangles of ``faces`` (F, 3) or (F, 4) int: (corners (T, 3, 3) float64, edge cross
+    products (T, 3) float64, whose norm is twice the triangle area and direction its normal)."""
+    corners = np.asarray(vertices, dtype=np.float64)[triangulate_faces(faces)[0]]
+    return corners, np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
 
 
 def sample_surface(
@@ -18,12 +27,10 @@ def sample_surface(
     vertices with +z normals rather than NaNs.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
-    tris, _ = triangulate_faces(faces)
-    corners = vertices[tris]  # (T, 3, 3)
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    corners, cross = _triangle_corners_and_cross(vertices, faces)
     double_area = np.linalg.norm(cross, axis=1)
     total = double_area.sum()
-    if len(tris) == 0 or not np.isfinite(total) or total <= 0:
+    if len(corners) == 0 or not np.isfinite(total) or total <= 0:
         idx = rng.integers(0, max(len(vertices), 1), size=num_points)
         pts = vertices[idx] if len(vertices) else np.zeros((num_points, 3))
         normals = np.tile([0.0, 0.0, 1.0], (num_points, 1))
@@ -34,7 +41,7 @@ def sample_surface(
     # queries. A final random permutation restores i.i.d. order (an encoder may take a prefix).
     spacings = np.cumsum(rng.exponential(size=num_points + 1))
     targets = spacings[:-1] * (cdf[-1] / spacings[-1])
-    face_idx = np.minimum(np.searchsorted(cdf, targets, side="right"), len(tris) - 1)
+    face_idx = np.minimum(np.searchsorted(cdf, targets, side="right"), len(corners) - 1)
     # Uniform barycentrics by folding the unit square.
     u, v = rng.random(num_points), rng.random(num_points)
     fold = u + v > 1.0
@@ -51,8 +58,7 @@ def sample_surface(
 
 def has_area(vertices: np.ndarray, faces: np.ndarray) -> bool:
     """True when at least one face (F, 3) or (F, 4) int of ``vertices`` (N, 3) has non-zero area."""
-    corners = np.asarray(vertices, dtype=np.float64)[triangulate_faces(faces)[0]]
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    _, cross = _triangle_corners_and_cross(vertices, faces)
     return bool(np.any(np.linalg.norm(cross, axis=1) > 0))
 
 
