@@ -107,17 +107,6 @@ def test_unknown_family_is_an_error_naming_it():
         generate("teapot", 0)
 
 
-def test_preview_cli_writes_a_png(tmp_path):
-    from PIL import Image
-
-    from sato_jax.data.procedural import main
-
-    out = tmp_path / "families.png"
-    main(["--preview", str(out), "--seed", "1"])
-    with Image.open(out) as img:
-        assert img.size[0] > 500 and img.size[1] > 400
-
-
 @pytest.mark.parametrize("family", FAMILIES)
 def test_family_round_trips_through_the_tokenizer_in_every_mode(family):
     from sato_jax.tokenizer import roundtrip_exact

@@ -26,16 +26,16 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from sato_jax.data.procedural import (
+from sato_jax.data.primitives import (
     Piece,
-    _box_sides,
-    _extrude_cells,
-    _fan,
-    _flip,
-    _grid,
-    _prism,
-    _ring,
+    box_sides,
+    extrude_cells,
+    flip_winding,
     mesh_from_pieces,
+    prism,
+    quad_grid,
+    ring_points,
+    triangle_fan,
 )
 from sato_jax.mesh import Mesh
 
@@ -64,37 +64,42 @@ _UNIT_RADIUS = 0.5
 
 def _box(p: Mapping[str, float]) -> list[Piece]:
     halves = np.array([1.0, p["ratio_y"], p["ratio_z"]]) / 2
-    return _box_sides([np.array([-h, h]) for h in halves], halves, 0)
+    return box_sides([np.array([-h, h]) for h in halves], halves, 0)
 
 
 def _prism_family(p: Mapping[str, float]) -> list[Piece]:
-    outline = _ring(np.full(int(p["sides"]), _UNIT_RADIUS), 0.0)[:, :2]
-    return _prism(outline, p["height"], 1, 0, 0)
+    outline = ring_points(np.full(int(p["sides"]), _UNIT_RADIUS), 0.0)[:, :2]
+    return prism(outline, p["height"], 1, 0, 0)
 
 
 def _pyramid(p: Mapping[str, float]) -> list[Piece]:
-    ring = _ring(np.full(int(p["sides"]), _UNIT_RADIUS), 0.0)
+    ring = ring_points(np.full(int(p["sides"]), _UNIT_RADIUS), 0.0)
     return [
-        (*_fan(ring, np.array([0.0, 0.0, p["height"]]), upward=True), 0),
-        (*_fan(ring, np.zeros(3), upward=False), 1),
+        (*triangle_fan(ring, np.array([0.0, 0.0, p["height"]]), upward=True), 0),
+        (*triangle_fan(ring, np.zeros(3), upward=False), 1),
     ]
 
 
 def _tube(p: Mapping[str, float]) -> list[Piece]:
-    unit = _ring(np.ones(int(p["sides"])), 0.0)
+    unit = ring_points(np.ones(int(p["sides"])), 0.0)
     outer, inner, height = _UNIT_RADIUS, _UNIT_RADIUS * p["inner_ratio"], p["height"]
     lift = lambda r, z: unit * r + np.array([0.0, 0.0, z])  # noqa: E731
-    v_out, f_out = _grid(np.stack([lift(outer, 0.0), lift(outer, height)]), wrap_u=True)
-    v_in, f_in = _grid(np.stack([lift(inner, 0.0), lift(inner, height)]), wrap_u=True)
-    v_top, f_top = _grid(np.stack([lift(outer, height), lift(inner, height)]), wrap_u=True)
-    v_bot, f_bot = _grid(np.stack([lift(outer, 0.0), lift(inner, 0.0)]), wrap_u=True)
-    return [(v_out, f_out, 0), (v_in, _flip(f_in), 1), (v_top, f_top, 2), (v_bot, _flip(f_bot), 3)]
+    v_out, f_out = quad_grid(np.stack([lift(outer, 0.0), lift(outer, height)]), wrap_u=True)
+    v_in, f_in = quad_grid(np.stack([lift(inner, 0.0), lift(inner, height)]), wrap_u=True)
+    v_top, f_top = quad_grid(np.stack([lift(outer, height), lift(inner, height)]), wrap_u=True)
+    v_bot, f_bot = quad_grid(np.stack([lift(outer, 0.0), lift(inner, 0.0)]), wrap_u=True)
+    return [
+        (v_out, f_out, 0),
+        (v_in, flip_winding(f_in), 1),
+        (v_top, f_top, 2),
+        (v_bot, flip_winding(f_bot), 3),
+    ]
 
 
 def _stairs(p: Mapping[str, float]) -> list[Piece]:
     steps = int(p["steps"])
     cells = np.arange(steps)[None, :] >= (steps - 1 - np.arange(steps))[:, None]
-    pieces = _extrude_cells(cells, 1.0 / steps, 1, p["depth"], 1)
+    pieces = extrude_cells(cells, 1.0 / steps, 1, p["depth"], 1)
     # Profile in (x, y), extruded along z; stand it up ((x, y, z) → (z, x, y)) and scale the rise.
     scale = np.array([1.0, 1.0, p["rise"]])
     return [(v[:, [2, 0, 1]] * scale, f, label) for v, f, label in pieces]
@@ -106,7 +111,7 @@ def _torus(p: Mapping[str, float]) -> list[Piece]:
     th, ph = np.meshgrid(2 * np.pi * np.arange(n_major) / n_major, 2 * np.pi * np.arange(n_minor) / n_minor)
     rad = major + minor * np.cos(ph)
     pts = np.stack([rad * np.cos(th), rad * np.sin(th), minor * np.sin(ph)], axis=-1)
-    v, f = _grid(pts, wrap_u=True, wrap_v=True)
+    v, f = quad_grid(pts, wrap_u=True, wrap_v=True)
     return [(v, f, 0)]
 
 
