@@ -1,17 +1,20 @@
 """The procedural families' preview picture: its documented command, and matplotlib only on demand."""
 
-import runpy
+import pathlib
 import subprocess
 import sys
 
 from PIL import Image
 
+ROOT = pathlib.Path(__file__).resolve().parents[1]  # python -m finds sato_jax from the repo root
 
-def test_python_m_procedural_preview_command_writes_a_png(tmp_path, monkeypatch):
+
+def test_python_m_procedural_preview_command_writes_a_png(tmp_path):
     out = tmp_path / "families.png"
-    # The documented command `python -m sato_jax.data.procedural --preview ...`, run in-process.
-    monkeypatch.setattr(sys, "argv", ["procedural", "--preview", str(out), "--seed", "1"])
-    runpy.run_module("sato_jax.data.procedural", run_name="__main__")
+    cmd = [sys.executable, "-m", "sato_jax.data.procedural", "--preview", str(out), "--seed", "1"]
+    result = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT, timeout=300)
+    assert result.stdout.strip() == str(out)
+    assert "RuntimeWarning" not in result.stderr  # procedural is not imported twice
     with Image.open(out) as img:
         assert img.size[0] > 500 and img.size[1] > 400
 
@@ -23,5 +26,7 @@ def test_dataset_modules_do_not_import_matplotlib():
         + "".join(f"import sato_jax.data.{m}\n" for m in modules)
         + "print(sorted(m for m in sys.modules if m.split('.')[0] in ('matplotlib', 'mpl_toolkits', 'PIL')))\n"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT, timeout=300
+    )
     assert result.stdout.strip() == "[]"

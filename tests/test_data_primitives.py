@@ -8,6 +8,8 @@ from sato_jax.data.primitives import (
     mesh_from_pieces,
     quad_grid,
     ring_points,
+    staircase,
+    torus_grid,
     triangle_fan,
 )
 
@@ -57,3 +59,19 @@ def test_mesh_from_pieces_splits_a_label_into_its_edge_connected_islands():
     np.testing.assert_array_equal(mesh.face_island, [0, 0, 1, 1])  # one label, two disjoint pieces
     tri = mesh_from_pieces([(*quad_grid(_unit_square_grid()), 0)], quad=False)
     assert tri.faces.shape == (4, 4) and np.all(tri.faces[:, 3] == -1)
+
+
+def test_staircase_spans_depth_along_x_and_rises_with_y_to_z_zero():
+    vertices = assemble_pieces(staircase(4, 1, 0.5, 1))[0]
+    np.testing.assert_allclose(vertices.min(0), [0.0, 0.0, -1.0])
+    np.testing.assert_allclose(vertices.max(0), [0.5, 1.0, 0.0])
+    top_at = lambda y: vertices[np.isclose(vertices[:, 1], y), 2].max()  # noqa: E731
+    assert top_at(0.0) < top_at(0.5) < top_at(1.0) == 0.0
+
+
+def test_torus_grid_face_k_lies_in_major_column_k_mod_n_major():
+    v, f = torus_grid(8, 5, 0.5, 0.1)
+    assert v.shape == (40, 3) and f.shape == (40, 4)
+    angle = np.arctan2(*v[f].mean(axis=1)[:, 1::-1].T)  # face centre's angle about +z
+    column = np.round(np.mod(angle - np.pi / 8, 2 * np.pi) / (2 * np.pi / 8)).astype(int) % 8
+    np.testing.assert_array_equal(column, np.arange(40) % 8)

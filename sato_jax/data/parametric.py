@@ -29,13 +29,13 @@ import numpy as np
 from sato_jax.data.primitives import (
     Piece,
     box_sides,
-    extrude_cells,
-    flip_winding,
     mesh_from_pieces,
     prism,
-    quad_grid,
     ring_points,
+    staircase,
+    torus_grid,
     triangle_fan,
+    tube,
 )
 from sato_jax.mesh import Mesh
 
@@ -81,38 +81,18 @@ def _pyramid(p: Mapping[str, float]) -> list[Piece]:
 
 
 def _tube(p: Mapping[str, float]) -> list[Piece]:
-    unit = ring_points(np.ones(int(p["sides"])), 0.0)
-    outer, inner, height = _UNIT_RADIUS, _UNIT_RADIUS * p["inner_ratio"], p["height"]
-    lift = lambda r, z: unit * r + np.array([0.0, 0.0, z])  # noqa: E731
-    v_out, f_out = quad_grid(np.stack([lift(outer, 0.0), lift(outer, height)]), wrap_u=True)
-    v_in, f_in = quad_grid(np.stack([lift(inner, 0.0), lift(inner, height)]), wrap_u=True)
-    v_top, f_top = quad_grid(np.stack([lift(outer, height), lift(inner, height)]), wrap_u=True)
-    v_bot, f_bot = quad_grid(np.stack([lift(outer, 0.0), lift(inner, 0.0)]), wrap_u=True)
-    return [
-        (v_out, f_out, 0),
-        (v_in, flip_winding(f_in), 1),
-        (v_top, f_top, 2),
-        (v_bot, flip_winding(f_bot), 3),
-    ]
+    return tube(int(p["sides"]), _UNIT_RADIUS, _UNIT_RADIUS * p["inner_ratio"], p["height"], 1, 1)
 
 
 def _stairs(p: Mapping[str, float]) -> list[Piece]:
-    steps = int(p["steps"])
-    cells = np.arange(steps)[None, :] >= (steps - 1 - np.arange(steps))[:, None]
-    pieces = extrude_cells(cells, 1.0 / steps, 1, p["depth"], 1)
-    # Profile in (x, y), extruded along z; stand it up ((x, y, z) → (z, x, y)) and scale the rise.
+    # The 1 x 1 profile with its rise scaled.
     scale = np.array([1.0, 1.0, p["rise"]])
-    return [(v[:, [2, 0, 1]] * scale, f, label) for v, f, label in pieces]
+    return [(v * scale, f, label) for v, f, label in staircase(int(p["steps"]), 1, p["depth"], 1)]
 
 
 def _torus(p: Mapping[str, float]) -> list[Piece]:
     n_major, n_minor = int(p["major_segments"]), int(p["minor_segments"])
-    major, minor = _UNIT_RADIUS, _UNIT_RADIUS * p["minor_ratio"]
-    th, ph = np.meshgrid(2 * np.pi * np.arange(n_major) / n_major, 2 * np.pi * np.arange(n_minor) / n_minor)
-    rad = major + minor * np.cos(ph)
-    pts = np.stack([rad * np.cos(th), rad * np.sin(th), minor * np.sin(ph)], axis=-1)
-    v, f = quad_grid(pts, wrap_u=True, wrap_v=True)
-    return [(v, f, 0)]
+    return [(*torus_grid(n_major, n_minor, _UNIT_RADIUS, _UNIT_RADIUS * p["minor_ratio"]), 0)]
 
 
 _SIDES = ParamSpec("sides", 5, 10, integer=True)

@@ -1,6 +1,6 @@
 """Geometric building blocks of the built-in meshes: quad grids, triangle fans, rings, caps, prisms,
-bevelled boxes and extruded cell profiles, each a list of pieces, and the one step that welds pieces
-into a :class:`Mesh` with UV islands. Shared by the procedural families
+tubes, tori, bevelled boxes, extruded cell profiles and staircases, each a list of pieces, and the
+one step that welds pieces into a :class:`Mesh` with UV islands. Shared by the procedural families
 (:mod:`sato_jax.data.procedural`) and the parametric ones (:mod:`sato_jax.data.parametric`).
 
 A piece is (vertices (n, 3) float64, faces (f, 4) int64 -1-padded, island label int). Every builder
@@ -96,6 +96,37 @@ def prism(outline: np.ndarray, height: float, n_height: int, cap_rings: int, lab
     ]
 
 
+def tube(n_around: int, outer: float, inner: float, height: float, n_height: int, n_rim: int) -> list[Piece]:
+    """A capped pipe about +z from z=0 to ``height``: outer wall (label 0), inner wall (1, facing the
+    axis), top rim (2), bottom rim (3); ``n_height`` rows up the walls, ``n_rim`` across the rims."""
+    z = np.linspace(0.0, height, n_height + 1)
+    unit = ring_points(np.ones(n_around), 0.0)
+    lift = lambda r, zz: unit * r + np.array([0.0, 0.0, zz])  # noqa: E731
+    v_out, f_out = quad_grid(np.stack([lift(outer, zz) for zz in z]), wrap_u=True)
+    v_in, f_in = quad_grid(np.stack([lift(inner, zz) for zz in z]), wrap_u=True)
+    r = np.linspace(outer, inner, n_rim + 1)
+    v_top, f_top = quad_grid(np.stack([lift(rr, height) for rr in r]), wrap_u=True)  # u ccw, v inward: +z
+    v_bot, f_bot = quad_grid(np.stack([lift(rr, 0.0) for rr in r]), wrap_u=True)
+    return [
+        (v_out, f_out, 0),
+        (v_in, flip_winding(f_in), 1),
+        (v_top, f_top, 2),
+        (v_bot, flip_winding(f_bot), 3),
+    ]
+
+
+def torus_grid(n_major: int, n_minor: int, major: float, minor: float) -> tuple[np.ndarray, np.ndarray]:
+    """A torus about +z as one wrapped quad grid, outward: columns follow the major angle (u), rows
+    the minor one (v); face k lies in column k % n_major. Returns (vertices (n_minor*n_major, 3),
+    faces (n_minor*n_major, 4) int64)."""
+    theta = 2 * np.pi * np.arange(n_major) / n_major
+    phi = 2 * np.pi * np.arange(n_minor) / n_minor
+    th, ph = np.meshgrid(theta, phi)  # rows: minor angle (v), cols: major angle (u)
+    rad = major + minor * np.cos(ph)
+    pts = np.stack([rad * np.cos(th), rad * np.sin(th), minor * np.sin(ph)], axis=-1)
+    return quad_grid(pts, wrap_u=True, wrap_v=True)  # d/du ccw × d/dv (up on the outside) → outward
+
+
 def axis_coords(half: float, bevel: float, n_bevel: int, n_flat: int) -> np.ndarray:
     """Grid coordinates along one box axis, denser inside the bevel zones at both ends."""
     if bevel <= 0 or n_bevel == 0:
@@ -163,6 +194,16 @@ def extrude_cells(cells: np.ndarray, cell: float, sub: int, depth: float, n_dept
             v, f = quad_grid(pts)
             pieces.append((v, f, label))
     return pieces
+
+
+def staircase(steps: int, sub: int, depth: float, n_depth: int) -> list[Piece]:
+    """A staircase of ``steps`` equal steps: ``depth`` along x in [0, depth], the 1 x 1 profile in
+    (y, z) with y in [0, 1], z in [-1, 0], rising with y. The profile is extruded by
+    :func:`extrude_cells` (``sub`` subdivisions per cell side, ``n_depth`` rows along the depth)."""
+    cells = np.arange(steps)[None, :] >= (steps - 1 - np.arange(steps))[:, None]  # staircase profile
+    pieces = extrude_cells(cells, 1.0 / steps, sub, depth, n_depth)
+    # Profile drawn in (x, y), extruded along z → stand it up: (x, y, z) → (z, x, y), a rotation.
+    return [(v[:, [2, 0, 1]], f, label) for v, f, label in pieces]
 
 
 # ----------------------------------------------------------------------------- pieces → Mesh

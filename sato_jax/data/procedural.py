@@ -34,7 +34,10 @@ from sato_jax.data.primitives import (
     quad_grid,
     ring_points,
     round_box,
+    staircase,
+    torus_grid,
     triangle_fan,
+    tube,
 )
 from sato_jax.mesh import Mesh
 
@@ -102,20 +105,7 @@ def _tube(rng: np.random.Generator) -> list[Piece]:
     outer = rng.uniform(0.3, 0.5)
     inner = outer * rng.uniform(0.5, 0.9)
     height = rng.uniform(0.3, 1.2)
-    z = np.linspace(0.0, height, n_height + 1)
-    unit = ring_points(np.ones(n_around), 0.0)
-    lift = lambda r, zz: unit * r + np.array([0.0, 0.0, zz])  # noqa: E731
-    v_out, f_out = quad_grid(np.stack([lift(outer, zz) for zz in z]), wrap_u=True)
-    v_in, f_in = quad_grid(np.stack([lift(inner, zz) for zz in z]), wrap_u=True)
-    r = np.linspace(outer, inner, n_rim + 1)
-    v_top, f_top = quad_grid(np.stack([lift(rr, height) for rr in r]), wrap_u=True)  # u ccw, v inward: +z
-    v_bot, f_bot = quad_grid(np.stack([lift(rr, 0.0) for rr in r]), wrap_u=True)
-    return [
-        (v_out, f_out, 0),
-        (v_in, flip_winding(f_in), 1),
-        (v_top, f_top, 2),
-        (v_bot, flip_winding(f_bot), 3),
-    ]
+    return tube(n_around, outer, inner, height, n_height, n_rim)
 
 
 def _torus(rng: np.random.Generator) -> list[Piece]:
@@ -124,12 +114,7 @@ def _torus(rng: np.random.Generator) -> list[Piece]:
     n_minor = int(rng.integers(6, 25))
     major = rng.uniform(0.3, 0.45)
     minor = major * rng.uniform(0.15, 0.5)
-    theta = 2 * np.pi * np.arange(n_major) / n_major
-    phi = 2 * np.pi * np.arange(n_minor) / n_minor
-    th, ph = np.meshgrid(theta, phi)  # rows: minor angle (v), cols: major angle (u)
-    rad = major + minor * np.cos(ph)
-    pts = np.stack([rad * np.cos(th), rad * np.sin(th), minor * np.sin(ph)], axis=-1)
-    v, f = quad_grid(pts, wrap_u=True, wrap_v=True)  # d/du ccw × d/dv (up on the outside) → outward
+    v, f = torus_grid(n_major, n_minor, major, minor)
     column = np.arange(len(f)) % n_major
     seg = column * segments // n_major
     return [(v, f[seg == s], s) for s in range(segments)]
@@ -183,12 +168,7 @@ def _extrusion(rng: np.random.Generator) -> list[Piece]:
 
 def _stairs(rng: np.random.Generator) -> list[Piece]:
     steps = int(rng.integers(3, 9))
-    cells = np.arange(steps)[None, :] >= (steps - 1 - np.arange(steps))[:, None]  # staircase profile
-    pieces = extrude_cells(
-        cells, 1.0 / steps, int(rng.integers(1, 4)), rng.uniform(0.4, 1.0), int(rng.integers(2, 7))
-    )
-    # Profile drawn in (x, y), extruded along z → stand it up: (x, y, z) → (z, x, y), a rotation.
-    return [(v[:, [2, 0, 1]], f, label) for v, f, label in pieces]
+    return staircase(steps, int(rng.integers(1, 4)), rng.uniform(0.4, 1.0), int(rng.integers(2, 7)))
 
 
 def _lathe(rng: np.random.Generator) -> list[Piece]:
