@@ -171,7 +171,7 @@ def jit_train_step(
     shardings: dict,
 ):
     """The jitted, state-donating train step with explicit shardings: what ``python -m sato_jax.train``
-    runs and ``python -m sato_jax.model.plan`` compiles. ``(state, batch) -> (state, metrics)``."""
+    runs and ``python -m sato_jax.plan`` compiles. ``(state, batch) -> (state, metrics)``."""
     return jax.jit(
         make_train_step(apply_fn, optimizer, lr_schedule, grad_accum, mesh),
         in_shardings=(shardings, batch_sharding(mesh)),

@@ -1,4 +1,4 @@
-"""``python -m sato_jax.model.plan --config CONFIG [--devices N] [--set K=V ...] [--json]``: the
+"""``python -m sato_jax.plan --config CONFIG [--devices N] [--set K=V ...] [--json]``: the
 per-device memory plan of the real sharded train step, compiled (never run) from abstract shapes.
 
 It builds exactly what ``python -m sato_jax.train`` builds — the config's device mesh, the model's
@@ -15,8 +15,8 @@ and ``train.init_from`` are not touched), and prints per device:
   the plan says so);
 * how params and optimizer state are split: bytes per device, sharded and replicated leaves.
 
-A command-line module inside ``model/``: it is the layering rule's stated exception (it imports the
-training package). It sets ``XLA_FLAGS`` before JAX is imported, so run it as its own process.
+A top-level command-line module (it builds on the training package, so it sits above it in the
+layering). It sets ``XLA_FLAGS`` before JAX is imported, so run it as its own process.
 """
 
 from __future__ import annotations
@@ -198,7 +198,7 @@ def format_plan(out: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m sato_jax.model.plan",
+        prog="python -m sato_jax.plan",
         description="Per-device memory plan of the real sharded train step, compiled (never run) on N forced "
         "CPU devices from abstract shapes.",
         epilog="Exit status: 0 planned, 2 bad config or arguments (e.g. a mesh that does not fit N devices).",

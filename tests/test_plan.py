@@ -1,4 +1,4 @@
-"""``python -m sato_jax.model.plan``: the per-device memory plan of the real sharded train step."""
+"""``python -m sato_jax.plan``: the per-device memory plan of the real sharded train step."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def _plan(*args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])}
     env.pop("XLA_FLAGS", None)
-    return subprocess.run([sys.executable, "-m", "sato_jax.model.plan", *args], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "sato_jax.plan", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
 
 
