@@ -19,8 +19,9 @@ import yaml
 from sato_jax.config_schema import ConfigError, from_dict, to_dict
 from sato_jax.data.config import DataConfig
 from sato_jax.model.config import ModelConfig
+from sato_jax.model.mesh_axes import MeshConfig
 from sato_jax.sampling.config import SamplingConfig
-from sato_jax.training.config import CheckpointConfig, MeshConfig, TrainConfig
+from sato_jax.training.config import CheckpointConfig, TrainConfig
 
 __all__ = ["Config", "ConfigError", "load_config", "config_from_dict", "to_dict", "dump_config"]
 

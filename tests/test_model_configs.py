@@ -41,6 +41,17 @@ def test_summary_reports_a_bad_override_as_an_error(capsys):
     assert "no_such_key" in capsys.readouterr().err
 
 
+def test_summary_sharding_rejects_a_mesh_the_trainer_rejects(capsys):
+    # 2 * 2 * 1 = 4 devices, not 8: the trainer's device mesh refuses it, so the summary must too.
+    mesh = ["--set", "mesh.data=2", "--set", "mesh.fsdp=2", "--set", "mesh.tensor=1"]
+    assert summary.main(["--config", str(CONFIGS / "tiny.yaml"), "--sharding", "--devices", "8", *mesh]) == 2
+    err = capsys.readouterr().err
+    assert (
+        err.startswith("error: mesh: data*fsdp*tensor = 4 but there are 8 devices") and "Traceback" not in err
+    )
+    assert summary.main(["--config", str(CONFIGS / "tiny.yaml"), "--sharding", "--devices", "4", *mesh]) == 0
+
+
 def test_tiny_config_has_at_most_5m_params_and_small_sits_between():
     tiny = summary.parameter_summary(load_config(str(CONFIGS / "tiny.yaml")).model)
     small = summary.parameter_summary(load_config(str(CONFIGS / "small.yaml")).model)

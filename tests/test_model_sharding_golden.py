@@ -15,7 +15,8 @@ import os
 import pytest
 
 from sato_jax.config import load_config
-from sato_jax.model.summary import param_sharding_table, resolve_mesh_shape
+from sato_jax.model.mesh_axes import MESH_AXES, resolve_mesh_shape
+from sato_jax.model.summary import param_sharding_table
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GOLDEN = os.path.join(ROOT, "tests", "golden", "stage1_tri_sharding_8dev.json")
@@ -29,7 +30,7 @@ def test_paper_config_shardings_match_the_golden_file():
     with open(GOLDEN) as f:
         golden = json.load(f)
     cfg = load_config(os.path.join(ROOT, golden["config"]), golden["overrides"])
-    mesh = resolve_mesh_shape(cfg.mesh, golden["devices"])
+    mesh = dict(zip(MESH_AXES, resolve_mesh_shape(cfg.mesh, golden["devices"])))
     assert mesh == golden["mesh"] == {"data": 1, "fsdp": 8, "tensor": 1}
     table = param_sharding_table(cfg.model, mesh)
     missing = sorted(set(golden["params"]) - set(table))

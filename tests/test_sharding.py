@@ -19,10 +19,6 @@ import time
 import numpy as np
 import pytest
 
-from sato_jax.config_schema import ConfigError
-from sato_jax.training.config import MeshConfig
-from sato_jax.training.device_mesh import resolve_mesh_shape
-
 MESHES = {"1dev": (1, 1, 1), "2x2x2": (2, 2, 2), "data8": (8, 1, 1)}
 MODEL_OVERRIDES = [
     "model.width=32",
@@ -216,25 +212,6 @@ def test_params_and_adam_moments_are_sharded_as_the_rules_say(sharded_results):
     assert {"fsdp", "tensor"} <= set(mixed["split_axes"]), mixed["split_axes"]
     assert mixed["adam_moments_sharded"], "Adam moments must follow their params' sharding"
     assert sharded_results["data8"]["split_axes"] == [], "data=8 replicates the params"
-
-
-@pytest.mark.parametrize(
-    "sizes, devices, want",
-    [
-        ((-1, 1, 1), 8, (8, 1, 1)),
-        ((2, -1, 2), 8, (2, 2, 2)),
-        ((1, 1, -1), 4, (1, 1, 4)),
-        ((2, 2, 2), 8, (2, 2, 2)),
-    ],
-)
-def test_mesh_shape_minus_one_takes_the_remaining_devices(sizes, devices, want):
-    assert resolve_mesh_shape(MeshConfig(*sizes), devices) == want
-
-
-@pytest.mark.parametrize("sizes, devices", [((3, -1, 1), 8), ((2, 2, 1), 8), ((2, 2, 4), 8)])
-def test_mesh_shape_that_cannot_fill_the_devices_is_a_config_error(sizes, devices):
-    with pytest.raises(ConfigError, match="mesh"):
-        resolve_mesh_shape(MeshConfig(*sizes), devices)
 
 
 if __name__ == "__main__" and "--worker" in sys.argv:

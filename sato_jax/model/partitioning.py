@@ -2,9 +2,10 @@
 
 Every parameter and main activation of the model carries *logical* axis names
 (``batch``, ``length``, ``embed``, ``heads``, ``kv``, ``mlp``, ``vocab``, ...). This
-module maps them to the physical mesh axes ``data``, ``fsdp`` and ``tensor`` (MaxText
-style): the batch is split over ``data`` × ``fsdp``, weights are sharded over ``fsdp`` on
-their ``embed`` dimension (ZeRO-3 style) and over ``tensor`` on heads / MLP / vocab.
+module maps them to the physical mesh axes ``data``, ``fsdp`` and ``tensor`` (``MESH_AXES``
+of ``model/mesh_axes.py``; MaxText style): the batch is split over ``data`` × ``fsdp``, weights
+are sharded over ``fsdp`` on their ``embed`` dimension (ZeRO-3 style) and over ``tensor`` on
+heads / MLP / vocab.
 
 Rules are in priority order and a mesh axis is used at most once per array (Flax's
 ``logical_to_mesh_axes`` semantics): an activation ``(batch, length, embed)`` gets
@@ -19,8 +20,6 @@ from typing import Any
 import flax.linen as nn
 import jax
 from jax.sharding import NamedSharding, PartitionSpec
-
-MESH_AXES = ("data", "fsdp", "tensor")
 
 # (logical name, mesh axis or axes or None), highest priority first.
 LOGICAL_AXIS_RULES: tuple[tuple[str, Any], ...] = (

@@ -25,8 +25,9 @@ import jax
 
 from sato_jax.config import ConfigError, add_config_arguments, load_config_for_cli
 from sato_jax.model.config import ModelConfig
+from sato_jax.model.mesh_axes import MESH_AXES, resolve_mesh_shape
 from sato_jax.model.model import param_logical_axes, param_shapes
-from sato_jax.model.partitioning import MESH_AXES, logical_to_mesh_spec
+from sato_jax.model.partitioning import logical_to_mesh_spec
 
 
 def _group_name(path: tuple) -> str:
@@ -66,15 +67,6 @@ def parameter_summary(cfg: ModelConfig) -> dict:
         "encoder_layers": cfg.encoder.num_layers + 1,
         "num_latents": cfg.encoder.num_latents,
     }
-
-
-def resolve_mesh_shape(mesh_cfg, devices: int) -> dict[str, int]:
-    """``{data, fsdp, tensor}`` sizes of the config's mesh on ``devices`` devices (one axis may be -1)."""
-    sizes = {axis: int(getattr(mesh_cfg, axis)) for axis in MESH_AXES}
-    fixed = math.prod(v for v in sizes.values() if v != -1)
-    if devices % fixed:
-        raise ConfigError(f"mesh {sizes} does not fit {devices} devices")
-    return {axis: (devices // fixed if v == -1 else v) for axis, v in sizes.items()}
 
 
 def param_sharding_table(cfg: ModelConfig, mesh_shape: dict[str, int]) -> dict[str, dict]:
@@ -168,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.sharding or args.write_sharding:
         try:
-            mesh_shape = resolve_mesh_shape(cfg.mesh, args.devices)
+            mesh_shape = dict(zip(MESH_AXES, resolve_mesh_shape(cfg.mesh, args.devices)))
             table = param_sharding_table(cfg.model, mesh_shape)
         except ConfigError as err:
             print(f"error: {err}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Train / checkpoint / mesh sections of the config (SPEC §5)."""
+"""Train / checkpoint sections of the config (SPEC §5); the mesh section is ``model/mesh_axes.py``'s."""
 
 from __future__ import annotations
 
@@ -60,19 +60,3 @@ class CheckpointConfig:
             raise ValueError(
                 f"checkpoint.every >= 0 and checkpoint.keep >= 1 required, got {self.every}, {self.keep}"
             )
-
-
-@dataclasses.dataclass
-class MeshConfig:
-    """Device-mesh axis sizes; -1 takes the remaining devices (at most one axis)."""
-
-    data: int = -1
-    fsdp: int = 1
-    tensor: int = 1
-
-    def validate(self):
-        sizes = (self.data, self.fsdp, self.tensor)
-        if sum(s == -1 for s in sizes) > 1:
-            raise ValueError(f"at most one mesh axis may be -1, got {sizes}")
-        if any(s == 0 or s < -1 for s in sizes):
-            raise ValueError(f"mesh axis sizes must be positive or -1, got {sizes}")

@@ -8,30 +8,9 @@ import jax
 import numpy as np
 from jax.experimental import mesh_utils
 
-from sato_jax.config_schema import ConfigError
-from sato_jax.training.config import MeshConfig
+from sato_jax.model.mesh_axes import MESH_AXES, MeshConfig, resolve_mesh_shape
 
-MESH_AXES = ("data", "fsdp", "tensor")
 BATCH_AXES = ("data", "fsdp")  # the global batch is split over both (FSDP is data parallel too)
-
-
-def resolve_mesh_shape(mesh_cfg: MeshConfig, num_devices: int) -> tuple[int, int, int]:
-    """Axis sizes ``(data, fsdp, tensor)`` whose product is ``num_devices``; one -1 takes the rest."""
-    sizes = [mesh_cfg.data, mesh_cfg.fsdp, mesh_cfg.tensor]
-    known = int(np.prod([s for s in sizes if s != -1]))
-    if -1 in sizes:
-        if num_devices % known:
-            raise ConfigError(
-                f"mesh: {dict(zip(MESH_AXES, sizes))} cannot fill {num_devices} devices "
-                f"({num_devices} is not divisible by {known})"
-            )
-        sizes[sizes.index(-1)] = num_devices // known
-    if int(np.prod(sizes)) != num_devices:
-        raise ConfigError(
-            f"mesh: data*fsdp*tensor = {int(np.prod(sizes))} but there are {num_devices} devices "
-            f"(set one of mesh.data/mesh.fsdp/mesh.tensor to -1 to take the rest)"
-        )
-    return tuple(sizes)
 
 
 def build_device_mesh(mesh_cfg: MeshConfig, devices: Sequence[jax.Device] | None = None) -> jax.sharding.Mesh:
