@@ -29,7 +29,8 @@ import re
 import sys
 import tempfile
 
-from sato_jax.config import ConfigError, add_config_arguments, load_config_for_cli
+from sato_jax.config import ConfigError, load_config_for_cli
+from sato_jax.config_files import add_config_arguments
 
 _VALUE = re.compile(
     r"^\s*value: <\d+ (?P<name>[^ >]+) @\d+> \(size=(?P<size>\d+),offset=\d+\): (?P<shape>\S+)"

@@ -18,7 +18,7 @@ import argparse
 import os
 import sys
 
-from sato_jax.config import add_config_arguments
+from sato_jax.config_files import add_config_arguments
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -52,6 +52,15 @@ def test_summary_sharding_rejects_a_mesh_the_trainer_rejects(capsys):
     assert summary.main(["--config", str(CONFIGS / "tiny.yaml"), "--sharding", "--devices", "4", *mesh]) == 0
 
 
+def test_summary_reads_a_full_config_but_not_its_other_sections(capsys):
+    # Only model and mesh are built: a typo in the train section is tolerated, one in mesh is named.
+    config = ["--config", str(CONFIGS / "stage1_tri.yaml"), "--json"]
+    assert summary.main([*config, "--set", "train.stepz=1"]) == 0
+    assert json.loads(capsys.readouterr().out)["width"] == 1024
+    assert summary.main([*config, "--sharding", "--set", "mesh.fsdb=2"]) == 2
+    assert "unknown config key 'mesh.fsdb'" in capsys.readouterr().err
+
+
 def test_tiny_config_has_at_most_5m_params_and_small_sits_between():
     tiny = summary.parameter_summary(load_config(str(CONFIGS / "tiny.yaml")).model)
     small = summary.parameter_summary(load_config(str(CONFIGS / "small.yaml")).model)

@@ -118,6 +118,17 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert "no such mesh directory" in capsys.readouterr().err
 
 
+def test_a_full_config_file_sets_the_filters_and_a_bad_data_key_is_one_error(mesh_dir, tmp_path, capsys):
+    # Only the data section is built: a full stage config (with a train-section typo) loads.
+    config = ["--config", "configs/stage1_tri.yaml", "--set", "train.stepz=1"]
+    assert main(_args(mesh_dir, tmp_path / "o", *config, "--set", "data.filters.max_faces=2999")) == 0
+    assert json.loads((tmp_path / "o" / "report.json").read_text())["filters"]["max_faces"] == 2999
+    capsys.readouterr()
+    assert main(_args(mesh_dir, tmp_path / "bad", *config, "--set", "data.filters.min_facez=1")) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("error: ") and "unknown config key 'data.filters.min_facez'" in line
+
+
 def test_help_documents_every_flag():
     cmd = [sys.executable, "-m", "sato_jax.data.preprocess", "--help"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=60)

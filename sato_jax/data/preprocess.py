@@ -25,6 +25,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from sato_jax.config_files import add_config_arguments, load_sections
+from sato_jax.config_schema import ConfigError
 from sato_jax.data.config import DataConfig
 from sato_jax.data.filters import add_counts, empty_counts, face_count, filter_mesh
 from sato_jax.data.records import mesh_to_record, shard_name, write_shard
@@ -201,15 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="process only this shard (0-based; e.g. $SLURM_ARRAY_TASK_ID); default: all shards",
     )
     p.add_argument("--workers", type=int, default=1, help="worker processes loading and filtering meshes")
-    p.add_argument(
-        "--config", default=None, help="YAML config whose data.filters / data.uv set the thresholds"
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override, e.g. data.filters.min_faces=100",
+    add_config_arguments(
+        p,
+        config_help="YAML config whose data.filters / data.uv set the thresholds (default: the schema's)",
+        example="data.filters.min_faces=100",
+        required=False,
     )
     p.add_argument("--force", action="store_true", help="redo shards that already have a report")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -219,10 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from sato_jax.config import ConfigError, load_config
-
     try:
-        cfg = load_config(args.config, overrides=args.set).data
+        cfg = load_sections(args.config, args.overrides, {"data": DataConfig})["data"]
     except ConfigError as err:
         return _fail(str(err))
     if args.num_shards < 1:

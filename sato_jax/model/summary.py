@@ -23,11 +23,15 @@ import sys
 
 import jax
 
-from sato_jax.config import ConfigError, add_config_arguments, load_config_for_cli
+from sato_jax.config_files import add_config_arguments, load_sections, or_print_error
+from sato_jax.config_schema import ConfigError
 from sato_jax.model.config import ModelConfig
-from sato_jax.model.mesh_axes import MESH_AXES, resolve_mesh_shape
+from sato_jax.model.mesh_axes import MESH_AXES, MeshConfig, resolve_mesh_shape
 from sato_jax.model.model import param_logical_axes, param_shapes
 from sato_jax.model.partitioning import logical_to_mesh_spec
+
+# The config sections this CLI reads (the others of a full config file are tolerated).
+SECTIONS = {"model": ModelConfig, "mesh": MeshConfig}
 
 
 def _group_name(path: tuple) -> str:
@@ -155,13 +159,14 @@ def main(argv: list[str] | None = None) -> int:
         help="write the sharding table as JSON to FILE (e.g. to rewrite tests/golden/stage1_tri_sharding_8dev.json)",
     )
     args = parser.parse_args(argv)
-    cfg = load_config_for_cli(args)
-    if cfg is None:
+    sections = or_print_error(lambda: load_sections(args.config, args.overrides, SECTIONS))
+    if sections is None:
         return 2
+    model_cfg = sections["model"]
     if args.sharding or args.write_sharding:
         try:
-            mesh_shape = dict(zip(MESH_AXES, resolve_mesh_shape(cfg.mesh, args.devices)))
-            table = param_sharding_table(cfg.model, mesh_shape)
+            mesh_shape = dict(zip(MESH_AXES, resolve_mesh_shape(sections["mesh"], args.devices)))
+            table = param_sharding_table(model_cfg, mesh_shape)
         except ConfigError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
@@ -181,14 +186,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:<{width}}  {str(tuple(row['shape'])):<20} {str(tuple(row['spec'])):<28} "
                       f"per device {tuple(row['shard_shape'])}")  # fmt: skip
         return 0
-    summary = parameter_summary(cfg.model)
+    summary = parameter_summary(model_cfg)
     if args.json:
         print(json.dumps({"config": args.config, **summary}))
     else:
         print(
-            f"{args.config}: levels {cfg.model.levels}, shortening {cfg.model.shortening}, width {cfg.model.width}"
+            f"{args.config}: levels {model_cfg.levels}, shortening {model_cfg.shortening}, width {model_cfg.width}"
         )
-        print(format_table(summary, cfg.model))
+        print(format_table(summary, model_cfg))
     return 0
 
 
