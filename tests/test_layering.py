@@ -7,25 +7,19 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "sato_jax"
 
-# Lowest first; anything not listed (train, generate, evaluate, render, ...) is the top level.
-LAYERS = ["config_schema", "mesh", "tokenizer", "data", "model", "config", "training", "sampling", "eval"]
+# Lowest first; anything not listed (train, generate, evaluate, render, plan, ...) is the top level.
+# No exceptions: a command-line module inside a package is checked by its package's layer.
+LAYERS = [
+    "config_schema", "config_files", "mesh", "tokenizer", "data", "model", "config", "training", "sampling", "eval",
+]  # fmt: skip
 TOP = len(LAYERS)
-# The one exception: command-line entry modules inside a package count as top level (they may
-# import anything, e.g. the composed sato_jax.config), so no other module may import them.
-CLI_MODULES = {
-    "sato_jax.data.preprocess",
-    "sato_jax.model.summary",
-    "sato_jax.model.plan",
-    "sato_jax.tokenizer.cli",
-    "sato_jax.tokenizer.__main__",
-}
 
 
 def layer(module: str) -> int:
     """Layer index of a sato_jax module. A per-package `<pkg>.config` is a leaf that the composed
     `sato_jax.config` may import from any level: it sits no higher than `config`."""
     parts = module.split(".")[1:]
-    if module in CLI_MODULES or not parts or parts[0] not in LAYERS:
+    if not parts or parts[0] not in LAYERS:
         return TOP
     level = LAYERS.index(parts[0])
     if parts[1:2] == ["config"]:
@@ -85,7 +79,9 @@ def test_no_module_imports_from_a_higher_layer():
         name: (str(path.relative_to(ROOT.parent)), path.read_text(), path.name == "__init__.py")
         for name, path in module_names().items()
     }
-    assert {"sato_jax.mesh", "sato_jax.tokenizer.quantize", "sato_jax.data.pipeline"} <= set(sources)
+    checked = {"sato_jax.mesh", "sato_jax.tokenizer.quantize", "sato_jax.data.pipeline", "sato_jax.data.preprocess",
+               "sato_jax.model.summary", "sato_jax.tokenizer.cli", "sato_jax.config_files", "sato_jax.plan"}  # fmt: skip
+    assert checked <= set(sources)
     assert upward_imports(sources) == []
 
 
@@ -98,15 +94,22 @@ def test_checker_catches_a_planted_upward_import():
         "sato_jax.tokenizer.fake": (
             "import numpy\nfrom sato_jax.mesh import Mesh\n\n\ndef f():\n    from ..data import pipeline\n"
         ),
-        "sato_jax.mesh.fake": "from sato_jax import tokenizer\n",
-        "sato_jax.data.fake": "import sato_jax.data.preprocess\n",
+        "sato_jax.mesh.fake": "from sato_jax import tokenizer\nfrom sato_jax.config_files import load_sections\n",
+        "sato_jax.data.fake": "import sato_jax.plan\n",
+        # A CLI inside a package is no exception: reaching up for the composed config is caught.
+        "sato_jax.data.preprocess": "def main():\n    from sato_jax.config import load_config\n",
+        "sato_jax.config_files": "from sato_jax.config_schema import coerce\nfrom sato_jax.mesh import Mesh\n",
         "sato_jax.training.config": "from sato_jax.training import loop\n",
         "sato_jax.config": "from sato_jax.training.config import TrainConfig\n",
         "sato_jax.training.loop": "from sato_jax.data.pipeline import make_dataset\n",
+        "sato_jax.plan": "from sato_jax.config import load_config\nfrom sato_jax.training import loop\n",
     }
     sources = {name: (f"{name}.py", text, name in packages) for name, text in planted.items()}
     assert upward_imports(sources) == [
-        "sato_jax.data.fake.py:1: sato_jax.data.fake (data) imports sato_jax.data.preprocess (top level), "
+        "sato_jax.config_files.py:2: sato_jax.config_files (config_files) imports sato_jax.mesh (mesh), "
+        "a higher layer",
+        "sato_jax.data.fake.py:1: sato_jax.data.fake (data) imports sato_jax.plan (top level), a higher layer",
+        "sato_jax.data.preprocess.py:2: sato_jax.data.preprocess (data) imports sato_jax.config (config), "
         "a higher layer",
         "sato_jax.mesh.fake.py:1: sato_jax.mesh.fake (mesh) imports sato_jax.tokenizer (tokenizer), "
         "a higher layer",
