@@ -23,10 +23,15 @@ import sys
 
 import jax
 
-from sato_jax.config import ConfigError, add_config_arguments, load_config_for_cli
+from sato_jax.config_files import add_config_arguments, load_sections, or_print_error
+from sato_jax.config_schema import ConfigError
 from sato_jax.model.config import ModelConfig
+from sato_jax.model.mesh_axes import MESH_AXES, MeshConfig, resolve_mesh_shape
 from sato_jax.model.model import param_logical_axes, param_shapes
-from sato_jax.model.partitioning import MESH_AXES, logical_to_mesh_spec
+from sato_jax.model.partitioning import logical_to_mesh_spec
+
+# The config sections this CLI reads (the others of a full config file are tolerated).
+SECTIONS = {"model": ModelConfig, "mesh": MeshConfig}
 
 
 def _group_name(path: tuple) -> str:
@@ -66,15 +71,6 @@ def parameter_summary(cfg: ModelConfig) -> dict:
         "encoder_layers": cfg.encoder.num_layers + 1,
         "num_latents": cfg.encoder.num_latents,
     }
-
-
-def resolve_mesh_shape(mesh_cfg, devices: int) -> dict[str, int]:
-    """``{data, fsdp, tensor}`` sizes of the config's mesh on ``devices`` devices (one axis may be -1)."""
-    sizes = {axis: int(getattr(mesh_cfg, axis)) for axis in MESH_AXES}
-    fixed = math.prod(v for v in sizes.values() if v != -1)
-    if devices % fixed:
-        raise ConfigError(f"mesh {sizes} does not fit {devices} devices")
-    return {axis: (devices // fixed if v == -1 else v) for axis, v in sizes.items()}
 
 
 def param_sharding_table(cfg: ModelConfig, mesh_shape: dict[str, int]) -> dict[str, dict]:
@@ -163,13 +159,14 @@ def main(argv: list[str] | None = None) -> int:
         help="write the sharding table as JSON to FILE (e.g. to rewrite tests/golden/stage1_tri_sharding_8dev.json)",
     )
     args = parser.parse_args(argv)
-    cfg = load_config_for_cli(args)
-    if cfg is None:
+    sections = or_print_error(lambda: load_sections(args.config, args.overrides, SECTIONS))
+    if sections is None:
         return 2
+    model_cfg = sections["model"]
     if args.sharding or args.write_sharding:
         try:
-            mesh_shape = resolve_mesh_shape(cfg.mesh, args.devices)
-            table = param_sharding_table(cfg.model, mesh_shape)
+            mesh_shape = dict(zip(MESH_AXES, resolve_mesh_shape(sections["mesh"], args.devices)))
+            table = param_sharding_table(model_cfg, mesh_shape)
         except ConfigError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
@@ -189,14 +186,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:<{width}}  {str(tuple(row['shape'])):<20} {str(tuple(row['spec'])):<28} "
                       f"per device {tuple(row['shard_shape'])}")  # fmt: skip
         return 0
-    summary = parameter_summary(cfg.model)
+    summary = parameter_summary(model_cfg)
     if args.json:
         print(json.dumps({"config": args.config, **summary}))
     else:
         print(
-            f"{args.config}: levels {cfg.model.levels}, shortening {cfg.model.shortening}, width {cfg.model.width}"
+            f"{args.config}: levels {model_cfg.levels}, shortening {model_cfg.shortening}, width {model_cfg.width}"
         )
-        print(format_table(summary, cfg.model))
+        print(format_table(summary, model_cfg))
     return 0
 
 
