@@ -152,7 +152,7 @@ def main(argv=None) -> None:
         )
         n_batches = max(1, args.examples // args.batch_size)
         walls, cpus = [], []
-        with make_dataset(cfg, process_index=0, process_count=1) as it:
+        with make_dataset(cfg.data, process_index=0, process_count=1) as it:
             next(it)  # warm-up: worker start, first reads
             for _ in range(args.repeats):
                 w0, c0 = time.perf_counter(), time.process_time()

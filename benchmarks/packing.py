@@ -18,6 +18,7 @@ For the unpacked pipeline and each ``data.pack_slots`` value, on the config's ow
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 import jax
@@ -53,7 +54,14 @@ def _variant_config(args, slots: int | None):
 
 
 def _read_batches(cfg, count: int) -> list[dict]:
-    with make_dataset(cfg, split="train", process_index=0, process_count=1) as it:
+    with make_dataset(
+        cfg.data,
+        split="train",
+        global_batch_size=cfg.train.batch_size,
+        pack_align=math.prod(cfg.model.shortening),  # as the trainer packs them
+        process_index=0,
+        process_count=1,
+    ) as it:
         return [next(it) for _ in range(count)]
 
 

@@ -35,7 +35,7 @@ def check_example_ids(workdir, config: str, overrides: list[str], process_count:
     every training example exactly once. Returns {"train": ids, "fed": per-process flat lists}."""
     cfg = load_config(os.path.join(ROOT, config), overrides)
     train = [int(i) for i in split_ids(len(make_source(cfg.data)), cfg.data.eval_fraction)["train"]]
-    batch = resolve_batch_size(cfg, process_count)
+    batch = resolve_batch_size(cfg.data.batch_size, cfg.train.batch_size, process_count)
     per_step = read_example_ids(workdir, process_count)
     fed = []
     for i, rows in enumerate(per_step):

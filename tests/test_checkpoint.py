@@ -102,11 +102,15 @@ def test_data_pipeline_iterator_resumes_at_the_saved_batch(tmp_path):
         ["data.window=32", "data.num_points=8", "data.procedural.num_meshes=8", "train.batch_size=2"],
     )
     manager = checkpointing.make_checkpoint_manager(str(tmp_path), CheckpointConfig(async_save=False))
-    it = make_dataset(cfg, split="train", process_index=0, process_count=1)
+    it = make_dataset(
+        cfg.data, split="train", global_batch_size=cfg.train.batch_size, process_index=0, process_count=1
+    )
     next(it)
     checkpointing.save_checkpoint(manager, 1, _state(1), it)
     expected = next(it)
-    fresh = make_dataset(cfg, split="train", process_index=0, process_count=1)
+    fresh = make_dataset(
+        cfg.data, split="train", global_batch_size=cfg.train.batch_size, process_index=0, process_count=1
+    )
     checkpointing.restore_checkpoint(manager, _abstract(_state(1)), fresh)
     got = next(fresh)
     for key in expected:

@@ -32,6 +32,11 @@ def _cfg(*extra):
     return load_config(None, overrides=[*PACKED, *extra])
 
 
+def _dataset(cfg, split="train"):
+    """The pipeline of process 0 of 1, packed rows aligned to the model's prod(shortening) = 3."""
+    return make_dataset(cfg.data, split=split, pack_align=3, process_index=0, process_count=1)
+
+
 def _batches(it, n):
     return [next(it) for _ in range(n)]
 
@@ -103,8 +108,8 @@ def test_example_length_counts_pairs_up_to_the_last_target():
 
 
 def test_packed_batches_hold_every_example_of_the_unpacked_stream_intact_and_in_order():
-    packed = make_dataset(_cfg(), process_index=0, process_count=1)
-    plain = make_dataset(_cfg("data.pack=false", "data.batch_size=1"), process_index=0, process_count=1)
+    packed = _dataset(_cfg())
+    plain = _dataset(_cfg("data.pack=false", "data.batch_size=1"))
     batches = _batches(packed, 6)
     for batch in batches:
         assert batch["points"].shape == (3, 3, 64, 6) and batch["example_id"].shape == (3, 3)
@@ -131,11 +136,11 @@ def test_packed_batches_hold_every_example_of_the_unpacked_stream_intact_and_in_
 
 
 def test_restoring_a_packed_state_yields_exactly_the_batches_that_followed():
-    it = make_dataset(_cfg(), process_index=0, process_count=1)
+    it = _dataset(_cfg())
     _batches(it, 5)  # 40 training meshes, ~8 per batch: crosses an epoch, with an example pending
     state = it.get_state()
     following = _batches(it, 3)
-    fresh = make_dataset(_cfg(), process_index=0, process_count=1)
+    fresh = _dataset(_cfg())
     fresh.set_state(state)
     again = _batches(fresh, 3)
     for a, b in zip(following, again):
@@ -146,7 +151,7 @@ def test_restoring_a_packed_state_yields_exactly_the_batches_that_followed():
 
 
 def test_the_eval_split_stays_unpacked():
-    it = make_dataset(_cfg(), split="eval", process_index=0, process_count=1)
+    it = _dataset(_cfg(), split="eval")
     batch = next(it)
     assert "segment_ids" not in batch and batch["points"].shape == (3, 64, 6)
 

@@ -134,10 +134,10 @@ def test_parametric_source_keeps_its_own_split_train_then_heldout():
 
 
 def test_pipeline_eval_split_draws_only_heldout_meshes():
-    it = make_dataset(_cfg("train.eval_every=1"), split="eval", process_index=0, process_count=1)
+    it = make_dataset(_cfg("train.eval_every=1").data, split="eval", process_index=0, process_count=1)
     ids = np.concatenate([next(it)["example_id"] for _ in range(2)])
     assert sorted(ids.tolist()) == list(range(12, 18))
-    train_it = make_dataset(_cfg(), split="train", process_index=0, process_count=1)
+    train_it = make_dataset(_cfg().data, split="train", process_index=0, process_count=1)
     train_ids = np.concatenate([next(train_it)["example_id"] for _ in range(4)])
     assert set(train_ids.tolist()) <= set(range(12))
 

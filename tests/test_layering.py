@@ -80,6 +80,40 @@ def upward_imports(sources: dict[str, tuple[str, str, bool]]) -> list[str]:
     return errors
 
 
+def import_cycles(sources: dict[str, tuple[str, str, bool]]) -> list[list[str]]:
+    """Every set of modules that import each other in a loop (lazy imports included), each sorted:
+    the strongly connected components of more than one module of the import graph (Tarjan)."""
+    known = set(sources)
+    graph = {
+        module: sorted({t for _, t in imports(text, module, is_package, known) if t in known and t != module})
+        for module, (_, text, is_package) in sources.items()
+    }
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles = []
+
+    def visit(module: str) -> None:
+        index[module] = low[module] = len(index)
+        stack.append(module)
+        for target in graph[module]:
+            if target not in index:
+                visit(target)
+                low[module] = min(low[module], low[target])
+            elif target in stack:
+                low[module] = min(low[module], index[target])
+        if low[module] == index[module]:  # module is the root of a component: pop it
+            component = stack[stack.index(module) :]
+            del stack[stack.index(module) :]
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for module in sorted(graph):
+        if module not in index:
+            visit(module)
+    return sorted(cycles)
+
+
 def test_no_module_imports_from_a_higher_layer():
     sources = {
         name: (str(path.relative_to(ROOT.parent)), path.read_text(), path.name == "__init__.py")
@@ -115,3 +149,22 @@ def test_checker_catches_a_planted_upward_import():
         "sato_jax.training.config.py:1: sato_jax.training.config (config) imports sato_jax.training.loop "
         "(training), a higher layer",
     ]
+
+
+def test_no_modules_import_each_other_in_a_loop():
+    sources = {
+        name: (str(path.relative_to(ROOT.parent)), path.read_text(), path.name == "__init__.py")
+        for name, path in module_names().items()
+    }
+    assert import_cycles(sources) == []
+
+
+def test_cycle_checker_catches_a_planted_lazy_import_loop():
+    planted = {
+        "sato_jax.data.a": "from sato_jax.data.b import f\n",
+        "sato_jax.data.b": "def f():\n    from sato_jax.data import c\n",
+        "sato_jax.data.c": "import sato_jax.data.a\n",
+        "sato_jax.data.d": "from sato_jax.data.a import f\n",  # imports the loop, is not in it
+    }
+    sources = {name: (f"{name}.py", text, False) for name, text in planted.items()}
+    assert import_cycles(sources) == [["sato_jax.data.a", "sato_jax.data.b", "sato_jax.data.c"]]

@@ -21,6 +21,7 @@ from sato_jax.data.pipeline import (
     split_ids,
 )
 from sato_jax.data.procedural import generate
+from sato_jax.data.sources import DataError
 from sato_jax.mesh import Mesh, normalize_vertices, triangulate_faces
 from sato_jax.tokenizer import encode, vocab
 
@@ -60,7 +61,7 @@ def _write_obj(path, mesh):
 
 # ----------------------------------------------------------------------------- contract & determinism
 def test_batches_have_the_contract_shapes_and_dtypes():
-    batch = next(make_dataset(_cfg(), process_index=0, process_count=1))
+    batch = next(make_dataset(_cfg().data, process_index=0, process_count=1))
     assert set(batch) == {"inputs", "targets", "loss_mask", "points", "example_id"}
     assert batch["inputs"].shape == batch["targets"].shape == batch["loss_mask"].shape == (3, 64)
     assert batch["inputs"].dtype == batch["targets"].dtype == np.int32
@@ -70,23 +71,41 @@ def test_batches_have_the_contract_shapes_and_dtypes():
 
 
 def test_same_seed_gives_identical_batches_and_another_seed_does_not():
-    a = _batches(make_dataset(_cfg(), process_index=0, process_count=1), 4)
-    b = _batches(make_dataset(_cfg(), process_index=0, process_count=1), 4)
+    a = _batches(make_dataset(_cfg().data, process_index=0, process_count=1), 4)
+    b = _batches(make_dataset(_cfg().data, process_index=0, process_count=1), 4)
     _assert_same(a, b)
-    c = _batches(make_dataset(_cfg("data.seed=1"), process_index=0, process_count=1), 4)
+    c = _batches(make_dataset(_cfg("data.seed=1").data, process_index=0, process_count=1), 4)
     assert any(not np.array_equal(x["inputs"], y["inputs"]) for x, y in zip(a, c))
 
 
 def test_process_index_and_count_default_to_jax():
-    with make_dataset(_cfg()) as default, make_dataset(_cfg(), process_index=0, process_count=1) as explicit:
+    with (
+        make_dataset(_cfg().data) as default,
+        make_dataset(_cfg().data, process_index=0, process_count=1) as explicit,
+    ):
         _assert_same(_batches(default, 2), _batches(explicit, 2))
 
 
 def test_batch_size_defaults_to_global_batch_over_processes_and_must_divide():
     cfg = load_config(None, overrides=[*TINY, "data.batch_size=null", "train.batch_size=4"])
-    assert next(make_dataset(cfg, process_index=1, process_count=2))["inputs"].shape[0] == 2
+    it = make_dataset(cfg.data, global_batch_size=cfg.train.batch_size, process_index=1, process_count=2)
+    assert next(it)["inputs"].shape[0] == 2
     with pytest.raises(ValueError, match="not divisible by process_count=3"):
-        make_dataset(cfg, process_index=0, process_count=3)
+        make_dataset(cfg.data, global_batch_size=cfg.train.batch_size, process_index=0, process_count=3)
+
+
+def test_eval_every_with_an_empty_eval_split_is_refused_when_the_train_split_is_built():
+    data = _cfg("data.eval_fraction=0").data
+    make_dataset(data, process_index=0, process_count=1).close()  # eval off: fine
+    with pytest.raises(DataError, match=r"train.eval_every=2 but the eval split is empty \(24 source items"):
+        make_dataset(data, eval_every=2, process_index=0, process_count=1)
+
+
+def test_a_packed_train_split_needs_the_pack_alignment():
+    data = _cfg("data.pack=true").data
+    with pytest.raises(ValueError, match="data.pack needs pack_align"):
+        make_dataset(data, process_index=0, process_count=1)
+    make_dataset(data, split="eval", process_index=0, process_count=1).close()  # eval is never packed
 
 
 # ----------------------------------------------------------------------------- sharding
@@ -108,24 +127,24 @@ def test_process_shards_are_disjoint_cover_the_split_and_reshuffle_each_epoch():
 
 def test_eval_split_is_finite_and_every_process_gets_the_same_number_of_batches():
     cfg = _cfg("data.procedural.num_meshes=13")  # 4 eval items over 3 processes → 2 per process, padded
-    runs = [list(make_dataset(cfg, split="eval", process_index=p, process_count=3)) for p in range(3)]
+    runs = [list(make_dataset(cfg.data, split="eval", process_index=p, process_count=3)) for p in range(3)]
     assert [len(r) for r in runs] == [1, 1, 1]
     real_rows = sum(int(b["loss_mask"].any(axis=1).sum()) for r in runs for b in r)
     assert real_rows == len(split_ids(13, 0.25)["eval"])
     for r in runs:
         pad = ~r[0]["loss_mask"].any(axis=1)
         assert np.all(r[0]["inputs"][pad] == vocab.PAD)
-    again = list(make_dataset(cfg, split="eval", process_index=0, process_count=3))
+    again = list(make_dataset(cfg.data, split="eval", process_index=0, process_count=3))
     _assert_same(runs[0], again)
 
 
 # ----------------------------------------------------------------------------- checkpointable state
 def test_restoring_a_saved_state_yields_exactly_the_batches_that_followed():
-    it = make_dataset(_cfg(), process_index=0, process_count=1)
+    it = make_dataset(_cfg().data, process_index=0, process_count=1)
     _batches(it, 9)  # crosses the first epoch boundary (18 training meshes / 3 per batch = 6 batches)
     state = it.get_state()
     following = _batches(it, 4)
-    fresh = make_dataset(_cfg(), process_index=0, process_count=1)
+    fresh = make_dataset(_cfg().data, process_index=0, process_count=1)
     fresh.set_state(state)
     _assert_same(following, _batches(fresh, 4))
     assert fresh.counts == it.counts
@@ -135,13 +154,13 @@ def test_iterator_state_round_trips_through_orbax_with_grain_checkpoint_handlers
     import grain
     import orbax.checkpoint as ocp
 
-    it = make_dataset(_cfg(), process_index=0, process_count=1)
+    it = make_dataset(_cfg().data, process_index=0, process_count=1)
     _batches(it, 2)
     with ocp.CheckpointManager(str(tmp_path)) as mngr:
         mngr.save(1, args=ocp.args.Composite(data=grain.checkpoint.CheckpointSave(it)))
         mngr.wait_until_finished()
         following = _batches(it, 2)
-        fresh = make_dataset(_cfg(), process_index=0, process_count=1)
+        fresh = make_dataset(_cfg().data, process_index=0, process_count=1)
         mngr.restore(1, args=ocp.args.Composite(data=grain.checkpoint.CheckpointRestore(fresh)))
     _assert_same(following, _batches(fresh, 2))
 
@@ -265,7 +284,7 @@ def test_directory_pipeline_counts_bad_files_by_reason_and_keeps_going(tmp_path)
     small.faces = small.faces[:40]
     _write_obj(tmp_path / "small.obj", small)
     cfg = _cfg("data.source=directory", f"data.path={tmp_path}", "data.eval_fraction=0")
-    it = make_dataset(cfg, process_index=0, process_count=1)
+    it = make_dataset(cfg.data, process_index=0, process_count=1)
     batches = _batches(it, 4)
     assert all(b["loss_mask"].any(axis=1).all() for b in batches)
     counts = it.counts
@@ -280,7 +299,7 @@ def test_a_source_where_every_mesh_is_rejected_raises_a_clear_error_instead_of_h
         (tmp_path / f"bad{i}.obj").write_text("not a mesh\n")
     cfg = _cfg("data.source=directory", f"data.path={tmp_path}", "data.eval_fraction=0")
     with pytest.raises(RuntimeError, match="rejected"):
-        next(make_dataset(cfg, process_index=0, process_count=1))
+        next(make_dataset(cfg.data, process_index=0, process_count=1))
 
 
 # ----------------------------------------------------------------------------- worker processes
@@ -298,11 +317,11 @@ def test_worker_processes_give_the_same_batches_as_in_process_loading(tmp_path):
                 out = []
                 for w in (0, 2):
                     cfg = load_config(None, overrides={TINY!r} + [f"data.worker_count={{w}}"])
-                    it = make_dataset(cfg, process_index=0, process_count=1)
+                    it = make_dataset(cfg.data, process_index=0, process_count=1)
                     out.append([next(it) for _ in range(7)])  # 21 examples: past the 18-mesh epoch
                     state = it.get_state()
                     nxt = next(it)
-                    fresh = make_dataset(cfg, process_index=0, process_count=1)
+                    fresh = make_dataset(cfg.data, process_index=0, process_count=1)
                     fresh.set_state(state)
                     got = next(fresh)
                     it.close()

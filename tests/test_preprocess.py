@@ -78,7 +78,7 @@ def test_preprocess_writes_shards_and_a_report_counting_rejects_by_reason(mesh_d
             *RELAXED,
         ],
     )
-    with make_dataset(cfg, process_index=0, process_count=1) as it:
+    with make_dataset(cfg.data, process_index=0, process_count=1) as it:
         batch = next(it)
     assert batch["inputs"].shape == (2, 32) and it.counts["accepted"] == 2
 
@@ -186,7 +186,7 @@ def test_directory_pipeline_reads_glb_islands_in_uv_mode(tmp_path):
             *UV_RELAXED,
         ],
     )
-    with make_dataset(cfg, process_index=0, process_count=1) as it:
+    with make_dataset(cfg.data, process_index=0, process_count=1) as it:
         batch = next(it)
         assert batch["inputs"].shape == (2, 64)
         assert it.counts["accepted"] >= 2 and it.counts.get("no_uv_islands", 0) == 0

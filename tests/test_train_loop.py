@@ -11,7 +11,6 @@ import pytest
 from train_helpers import SMALL_RUN, persistent_compilation_cache, session_cache_dir
 
 from sato_jax.config import ConfigError, load_config
-from sato_jax.data.pipeline import make_dataset
 from sato_jax.training import checkpointing
 from sato_jax.training.loop import TrainingDiverged, run_training, sato_dataset, sato_model_parts
 from sato_jax.training.loss import masked_cross_entropy_sum
@@ -124,7 +123,7 @@ def test_init_from_starts_from_the_source_params(uninterrupted, tmp_path):
         abstract,
     )
     params = checkpointing.load_params(str(source), abstract)
-    batch = next(make_dataset(cfg, split="train"))
+    batch = next(sato_dataset(cfg, "train"))  # the trainer's own pipeline
     with jax.set_mesh(mesh):
         logits = jax.jit(parts.apply)(params, batch["inputs"], batch["points"])
     loss_sum, count = masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])

@@ -14,9 +14,9 @@ Row layout (one row; ``align`` = the model's ``prod(shortening)``)::
 
 Every example starts at a multiple of ``align`` and its alignment pad keeps its segment id, so the
 hourglass's pooling groups never mix two meshes (``sato_jax.model.hourglass``); pad positions carry
-PAD with ``loss_mask`` False. Batch: {inputs, targets int32 [B, W], loss_mask bool [B, W],
+PAD with ``loss_mask`` False. The batch is ``sato_jax.data.batch.batch_spec(..., pack=True)``:
 segment_ids int32 [B, W] (0 = row padding, s + 1 = slot s), points float32 [B, S, P, 6] (slot s's
-cloud; zeros when empty), example_id int32 [B, S] (−1 = empty slot)}.
+cloud; zeros when empty), example_id int32 [B, S] (−1 = empty slot).
 
 Checkpoint state: the example that did not fit is not stored; the state is the one taken just
 before it was read, so a restored iterator reads it again (the pipeline's examples are pure
@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from sato_jax.data.pipeline import MeshBatchIterator
-from sato_jax.tokenizer import vocab
+from sato_jax.data.batch import batch_spec, padding_batch
+from sato_jax.data.example_stream import ExampleStream, StreamBatchIterator
 
 
 def example_length(example: dict[str, np.ndarray]) -> int:
@@ -44,12 +44,7 @@ class PackedRows:
 
     def __init__(self, rows: int, window: int, slots: int, num_points: int, align: int):
         self.rows, self.window, self.slots, self.align = rows, window, slots, align
-        self.inputs = np.full((rows, window), vocab.PAD, np.int32)
-        self.targets = np.full((rows, window), vocab.PAD, np.int32)
-        self.loss_mask = np.zeros((rows, window), bool)
-        self.segment_ids = np.zeros((rows, window), np.int32)
-        self.points = np.zeros((rows, slots, num_points, 6), np.float32)
-        self.example_id = np.full((rows, slots), -1, np.int32)
+        self._arrays = padding_batch(batch_spec(rows, window, num_points, pack=True, pack_slots=slots))
         self.cursor = np.zeros(rows, np.int64)  # each row's next free position
         self.used = np.zeros(rows, np.int64)  # each row's slots taken
 
@@ -66,48 +61,45 @@ class PackedRows:
             return False
         row = int(np.argmax(room))
         start, end, slot = int(self.cursor[row]), int(self.cursor[row]) + length, int(self.used[row])
-        self.inputs[row, start:end] = example["inputs"][:length]
-        self.targets[row, start:end] = example["targets"][:length]
-        self.loss_mask[row, start:end] = example["loss_mask"][:length]
+        out = self._arrays
+        for key in ("inputs", "targets", "loss_mask"):
+            out[key][row, start:end] = example[key][:length]
         aligned = min(-(-end // self.align) * self.align, self.window)
-        self.segment_ids[row, start:aligned] = slot + 1
-        self.points[row, slot] = example["points"]
-        self.example_id[row, slot] = example["example_id"]
+        out["segment_ids"][row, start:aligned] = slot + 1
+        out["points"][row, slot] = example["points"]
+        out["example_id"][row, slot] = example["example_id"]
         self.cursor[row], self.used[row] = aligned, slot + 1
         return True
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {
-            "inputs": self.inputs,
-            "targets": self.targets,
-            "loss_mask": self.loss_mask,
-            "segment_ids": self.segment_ids,
-            "points": self.points,
-            "example_id": self.example_id,
-        }
+        """The batch (``batch_spec(rows, window, num_points, pack=True, pack_slots=slots)``)."""
+        return dict(self._arrays)
 
 
-class PackedBatchIterator(MeshBatchIterator):
-    """Packs the training stream's examples into rows (module docstring); rejects are dropped.
+class PackedBatchIterator(StreamBatchIterator):
+    """Packs the training stream's examples into rows (module docstring).
 
-    Same counts, reject limit and close() as :class:`MeshBatchIterator`, whose row reader it uses.
+    ``stream`` must drop its rejects (``pad_rejects=False``): a padding row would take a slot.
+    Counts and close() are the stream's; the state is the stream's, taken before a pending example.
     """
 
-    def __init__(self, parent, *, slots: int, align: int, **kwargs):
-        super().__init__(parent, pad_rejects=False, **kwargs)
-        self._slots, self._align = slots, align
+    def __init__(
+        self, stream: ExampleStream, *, batch_size: int, window: int, num_points: int, slots: int, align: int
+    ):
+        super().__init__(stream)
+        self._shape = dict(rows=batch_size, window=window, slots=slots, num_points=num_points, align=align)
         self._pending: dict[str, Any] | None = None  # read, did not fit the last batch
         self._state_before_pending: dict[str, Any] | None = None
 
     def __next__(self) -> dict[str, np.ndarray]:
-        rows = PackedRows(self._batch_size, self._window, self._slots, self._num_points, self._align)
+        rows = PackedRows(**self._shape)
         if self._pending is not None:
             rows.add(self._pending)  # an empty batch always takes it
             self._pending = self._state_before_pending = None
         while True:
             state = super().get_state()
             try:
-                example = self._next_row()
+                example = next(self.stream)
             except StopIteration:
                 if rows.empty:
                     raise

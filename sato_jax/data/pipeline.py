@@ -1,13 +1,17 @@
 """The Grain input pipeline: meshes → filtered, rotated, tokenized, point-sampled token windows.
 
-``make_dataset(cfg, split=...)`` builds, per JAX process::
+``make_dataset(data_cfg, split=..., global_batch_size=..., pack_align=..., eval_every=...)`` builds,
+per JAX process::
 
     MapDataset.range(N_split)[process_index::process_count]    # disjoint shards, union = split
       .shuffle(seed).repeat()                                  # train: infinite, reshuffled per epoch
       .map_with_index(ExampleFn)                               # load → filter → rotate → encode → sample → crop
       .to_iter_dataset(ReadOptions) [.mp_prefetch(workers)]
-    → MeshBatchIterator                                        # drops / pads rejects, stacks batches
+    → ExampleStream                                            # drops / pads rejects, counts them
+    → MeshBatchIterator                                        # stacks batches
       (PackedBatchIterator with data.pack, train split)        # several meshes per row (data/packing.py)
+
+Batches follow ``sato_jax.data.batch.batch_spec`` (keys, shapes, dtypes; ``example_id`` host only).
 
 Per-example randomness comes from ``np.random.SeedSequence([seed, split, epoch, example_id])``
 only, so batches do not depend on worker count, prefetching or process layout.
@@ -24,36 +28,30 @@ Every process yields the same number of batches (``ceil(ceil(N_eval / P) / B)``)
 missing rows, and rejected meshes, are all-PAD rows with ``loss_mask`` False, so
 multi-process evaluation stays in lock-step.
 
-Over ~300 lines on purpose: the per-example function, the batching iterator and its Grain
-checkpoint state are one pipeline whose determinism argument is easiest to check in one place.
+Over ~300 lines on purpose: the per-example function, the id stages and their assembly are one
+pipeline whose determinism argument is easiest to check in one place (the example stream, its
+reject counts and checkpoint state: ``data/example_stream.py``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 from typing import Any
 
 import grain
 import numpy as np
 
+from sato_jax.data.batch import batch_spec, padding_row
 from sato_jax.data.config import DataConfig
-from sato_jax.data.filters import empty_counts, filter_mesh
+from sato_jax.data.example_stream import ExampleStream, StreamBatchIterator
+from sato_jax.data.filters import filter_mesh
+from sato_jax.data.packing import PackedBatchIterator
 from sato_jax.data.points import sample_surface
-from sato_jax.data.sources import AllRejectedError, DataError, make_source
+from sato_jax.data.sources import DataError, make_source
 from sato_jax.mesh import Mesh, normalize_vertices
 from sato_jax.tokenizer import vocab
 
-log = logging.getLogger(__name__)
-
-BATCH_KEYS = (
-    "inputs",
-    "targets",
-    "loss_mask",
-    "points",
-    "example_id",
-)  # example_id: source index, -1 = padding
 _SPLIT_SALT = {"train": 0, "eval": 1}
 _SPLIT_SEED = 0x5A70  # the train/eval split ignores data.seed, so reshuffling keeps the eval set
 
@@ -140,18 +138,6 @@ def make_example(
     return example, ExampleInfo(quarter_turns=k, start=start, tokens=tokens)
 
 
-def padding_example(window: int, num_points: int) -> dict[str, np.ndarray]:
-    """An all-PAD row: loss_mask False everywhere, zero points."""
-    pad = np.full(window, vocab.PAD, np.int32)
-    return {
-        "inputs": pad,
-        "targets": pad.copy(),
-        "loss_mask": np.zeros(window, bool),
-        "points": np.zeros((num_points, 6), np.float32),
-        "example_id": np.int32(-1),
-    }
-
-
 # ----------------------------------------------------------------------------- grain stages
 def split_ids(num_items: int, eval_fraction: float) -> dict[str, np.ndarray]:
     """Source indices of the train / eval splits: a fixed-seed permutation, eval = its first part.
@@ -198,106 +184,46 @@ class ExampleFn:
         return {**example, "example_id": np.int32(example_id)}
 
 
-class MeshBatchIterator(grain.DatasetIterator):
-    """Stacks examples into batches; drops rejects (train) or turns them into padding (eval).
+class MeshBatchIterator(StreamBatchIterator):
+    """Stacks the stream's examples into batches of ``batch_spec(batch_size, window, num_points)``.
 
-    ``counts``: examples accepted / rejected by reason since the start (checkpointed with the
-    state). Call ``close()`` (or use it as a context manager) to stop worker processes.
-    Yields {inputs, targets int32 [B, W], loss_mask bool [B, W], points float32 [B, P, 6],
-    example_id int32 [B] (each row's source index; -1 for a padding row)}.
+    The last eval batch is topped up with padding rows. Counts, state and close() are the stream's
+    (:class:`sato_jax.data.example_stream.StreamBatchIterator`).
     """
 
-    def __init__(
-        self,
-        parent: grain.DatasetIterator,
-        *,
-        batch_size: int,
-        window: int,
-        num_points: int,
-        pad_rejects: bool,
-        max_consecutive_rejects: int,
-    ):
-        super().__init__(parent)
-        self._batch_size, self._pad_rejects = batch_size, pad_rejects
-        self._window, self._num_points = window, num_points
-        self._max_consecutive = max_consecutive_rejects
-        self._padding = padding_example(window, num_points)
-        self._counts = empty_counts()
-        self._consecutive = 0
-
-    @property
-    def counts(self) -> dict[str, int]:
-        return dict(self._counts)
-
-    def _next_row(self) -> dict[str, np.ndarray]:
-        """The next accepted example, or a padding row (eval padding / rejects); counts rejects.
-
-        Raises StopIteration when the parent is exhausted, AllRejectedError past the reject limit.
-        """
-        while True:
-            item = next(self._parent)
-            if "padding" in item:
-                return self._padding
-            if "reject" not in item:
-                self._consecutive = 0
-                self._counts["accepted"] += 1
-                return item
-            if "warning" in item:
-                log.warning("%s", item["warning"])
-            self._counts[item["reject"]] = self._counts.get(item["reject"], 0) + 1
-            if self._pad_rejects:
-                return self._padding
-            self._consecutive += 1
-            if self._consecutive >= self._max_consecutive:
-                raise AllRejectedError(
-                    f"data: {self._consecutive} examples in a row were rejected; is every mesh of the "
-                    f"source filtered out? counts so far: { {k: v for k, v in self._counts.items() if v} }"
-                )
+    def __init__(self, stream: ExampleStream, *, batch_size: int, window: int, num_points: int):
+        super().__init__(stream)
+        self._batch_size = batch_size
+        self._keys = tuple(batch_spec(batch_size, window, num_points))
+        self._padding = padding_row(window, num_points)
 
     def __next__(self) -> dict[str, np.ndarray]:
         rows: list[dict[str, np.ndarray]] = []
         exhausted = False
         while len(rows) < self._batch_size:
             try:
-                rows.append(self._next_row())
+                rows.append(next(self.stream))
             except StopIteration:
                 exhausted = True
                 break
         if exhausted and not rows:
             raise StopIteration
         rows.extend([self._padding] * (self._batch_size - len(rows)))  # only the last eval batch
-        return {key: np.stack([row[key] for row in rows]) for key in BATCH_KEYS}
-
-    def __enter__(self) -> MeshBatchIterator:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        # Stops prefetch threads / worker processes now rather than at interpreter shutdown.
-        self.close()
-
-    def get_state(self) -> dict[str, Any]:
-        return {
-            "parent": self._parent.get_state(),
-            "counts": dict(self._counts),
-            "consecutive": self._consecutive,
-        }
-
-    def set_state(self, state: dict[str, Any]) -> None:
-        self._parent.set_state(state["parent"])
-        self._counts = {**empty_counts(), **{k: int(v) for k, v in state["counts"].items()}}
-        self._consecutive = int(state["consecutive"])
+        return {key: np.stack([row[key] for row in rows]) for key in self._keys}
 
 
-def resolve_batch_size(cfg, process_count: int) -> int:
-    """Per-process batch: data.batch_size, else train.batch_size / process_count (must divide)."""
-    if cfg.data.batch_size is not None:
-        return cfg.data.batch_size
-    if cfg.train.batch_size % process_count:
+def resolve_batch_size(data_batch_size: int | None, global_batch_size: int | None, process_count: int) -> int:
+    """Per-process batch: ``data.batch_size``, else ``train.batch_size`` / process_count (must divide)."""
+    if data_batch_size is not None:
+        return data_batch_size
+    if global_batch_size is None:
+        raise ValueError("data.batch_size is unset and no global batch size (train.batch_size) was given")
+    if global_batch_size % process_count:
         raise ValueError(
-            f"train.batch_size={cfg.train.batch_size} is not divisible by process_count={process_count}; "
+            f"train.batch_size={global_batch_size} is not divisible by process_count={process_count}; "
             "set data.batch_size (per process) or change train.batch_size"
         )
-    return cfg.train.batch_size // process_count
+    return global_batch_size // process_count
 
 
 def example_id_dataset(
@@ -333,16 +259,39 @@ def _allow_grain_workers() -> None:
 
 
 def make_dataset(
-    cfg, *, split: str = "train", process_index: int | None = None, process_count: int | None = None
-) -> MeshBatchIterator:
+    data: DataConfig,
+    *,
+    split: str = "train",
+    global_batch_size: int | None = None,
+    pack_align: int | None = None,
+    eval_every: int = 0,
+    process_index: int | None = None,
+    process_count: int | None = None,
+) -> StreamBatchIterator:
     """The data iterator of one JAX process (see the module docstring for the exact contract).
 
-    cfg: the full :class:`sato_jax.config.Config`. split: "train" (infinite, reshuffled every
-    epoch) or "eval" (finite, one pass, padded to equal batch counts across processes).
+    data: the data config. split: "train" (infinite, reshuffled every epoch) or "eval" (finite, one
+    pass, padded to equal batch counts across processes). What the pipeline needs from outside the
+    data config is passed in:
+
+    - ``global_batch_size`` (``train.batch_size``): rows per step over all processes, split evenly
+      when ``data.batch_size`` (per process) is unset;
+    - ``pack_align`` (the model's ``prod(shortening)``): where packed examples may start; required
+      for the packed (``data.pack``) train split;
+    - ``eval_every`` (``train.eval_every``): > 0 makes an empty eval split an error now, when the
+      train split is built, rather than at the first eval.
+
     process_index / process_count default to ``jax.process_index() / jax.process_count()``.
+    Returns a :class:`MeshBatchIterator`, or a :class:`~sato_jax.data.packing.PackedBatchIterator`
+    for the packed train split.
     """
     if split not in _SPLIT_SALT:
         raise ValueError(f"split must be 'train' or 'eval', got {split!r}")
+    packed = data.pack and split == "train"
+    if packed and pack_align is None:
+        raise ValueError(
+            "data.pack needs pack_align: the model's prod(shortening), where packed examples start"
+        )
     if process_index is None or process_count is None:
         import jax
 
@@ -350,8 +299,7 @@ def make_dataset(
         process_count = jax.process_count() if process_count is None else process_count
     if not 0 <= process_index < process_count:
         raise ValueError(f"need 0 <= process_index < process_count, got {process_index}, {process_count}")
-    data: DataConfig = cfg.data
-    batch_size = resolve_batch_size(cfg, process_count)
+    batch_size = resolve_batch_size(data.batch_size, global_batch_size, process_count)
     source = make_source(data)
     # A source with its own split (parametric: held-out strata) keeps it; others are permuted.
     own_split = hasattr(source, "splits")
@@ -360,7 +308,6 @@ def make_dataset(
     how = "the source's own split" if own_split else f"eval_fraction={data.eval_fraction}"
     if len(ids) == 0:
         raise DataError(f"data: the {split} split is empty ({len(source)} source items, {how})")
-    eval_every = getattr(getattr(cfg, "train", None), "eval_every", 0)
     if split == "train" and eval_every and len(splits["eval"]) == 0:  # found now, not at the first eval
         raise DataError(
             f"data: train.eval_every={eval_every} but the eval split is empty ({len(source)} source items, "
@@ -380,20 +327,13 @@ def make_dataset(
                 num_workers=data.worker_count, per_worker_buffer_size=data.worker_buffer_size
             )
         )
-    common = dict(
-        batch_size=batch_size,
-        window=data.window,
-        num_points=data.num_points,
+    stream = ExampleStream(
+        iter(it_ds),
+        padding=padding_row(data.window, data.num_points),
+        pad_rejects=split == "eval",
         max_consecutive_rejects=data.max_consecutive_rejects or shard_len,
     )
-    if data.pack and split == "train":
-        from sato_jax.data.packing import PackedBatchIterator  # packing builds on this module
-
-        return PackedBatchIterator(iter(it_ds), slots=data.pack_slots, align=pack_alignment(cfg), **common)
-    return MeshBatchIterator(iter(it_ds), pad_rejects=split == "eval", **common)
-
-
-def pack_alignment(cfg) -> int:
-    """Where packed examples may start: multiples of the model's ``prod(shortening)`` (1 without a model)."""
-    model = getattr(cfg, "model", None)
-    return math.prod(getattr(model, "shortening", ()))
+    shape = dict(batch_size=batch_size, window=data.window, num_points=data.num_points)
+    if packed:
+        return PackedBatchIterator(stream, slots=data.pack_slots, align=pack_align, **shape)
+    return MeshBatchIterator(stream, **shape)

@@ -93,6 +93,7 @@ def plan(cfg, top: int) -> dict:
     import jax
     import numpy as np
 
+    from sato_jax.data.batch import batch_spec
     from sato_jax.training.device_mesh import build_device_mesh
     from sato_jax.training.loop import check_batch_layout, sato_model_parts
     from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
@@ -105,20 +106,12 @@ def plan(cfg, top: int) -> dict:
     optimizer = make_optimizer(cfg.train)
     batch, window, points = cfg.train.batch_size, cfg.data.window, cfg.data.num_points
     data_sharding = batch_sharding(mesh)
+    spec = batch_spec(batch, window, points, pack=cfg.data.pack, pack_slots=cfg.data.pack_slots)
     abstract_batch = {
-        "inputs": jax.ShapeDtypeStruct((batch, window), np.int32, sharding=data_sharding),
-        "targets": jax.ShapeDtypeStruct((batch, window), np.int32, sharding=data_sharding),
-        "loss_mask": jax.ShapeDtypeStruct((batch, window), np.bool_, sharding=data_sharding),
-        "points": jax.ShapeDtypeStruct((batch, points, 6), np.float32, sharding=data_sharding),
+        key: jax.ShapeDtypeStruct(array.shape, array.dtype, sharding=data_sharding)
+        for key, array in spec.items()
+        if not array.host_only
     }
-    if cfg.data.pack:  # packed rows (sato_jax.data.packing): one cloud per slot, segment ids
-        slots = cfg.data.pack_slots
-        abstract_batch["points"] = jax.ShapeDtypeStruct(
-            (batch, slots, points, 6), np.float32, sharding=data_sharding
-        )
-        abstract_batch["segment_ids"] = jax.ShapeDtypeStruct(
-            (batch, window), np.int32, sharding=data_sharding
-        )
     with jax.set_mesh(mesh), parts.context():
         init_state_fn = make_init_state(parts.init, optimizer, window, points)
         abstract_state, shardings = abstract_sharded_state(

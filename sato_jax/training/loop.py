@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import math
 import os
 import time
 from collections.abc import Callable
@@ -26,6 +27,7 @@ import tqdm
 from jax.experimental import multihost_utils
 
 from sato_jax.config import Config, ConfigError, dump_config
+from sato_jax.data.batch import device_keys, is_packed
 from sato_jax.training import checkpointing
 from sato_jax.training.device_mesh import build_device_mesh, data_parallel_size
 from sato_jax.training.example_ids import ExampleIdLog
@@ -35,9 +37,6 @@ from sato_jax.training.preemption import StopRequest
 from sato_jax.training.sharding import batch_sharding, global_batch, init_sharded_state, replicated
 from sato_jax.training.train_step import jit_train_step, make_eval_step, make_init_state
 from sato_jax.training.workdir_lock import WorkdirLock
-
-BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
-PACKED_KEYS = ("segment_ids",)  # packed batches (data.pack) only
 
 
 class TrainingDiverged(RuntimeError):
@@ -78,7 +77,13 @@ def sato_dataset(cfg: Config, split: str):
     """The Grain pipeline of ``sato_jax.data.pipeline`` for this process."""
     from sato_jax.data import pipeline
 
-    return pipeline.make_dataset(cfg, split=split)
+    return pipeline.make_dataset(
+        cfg.data,
+        split=split,
+        global_batch_size=cfg.train.batch_size,
+        pack_align=math.prod(cfg.model.shortening),  # packed meshes start on the hourglass's pooling grid
+        eval_every=cfg.train.eval_every,
+    )
 
 
 @dataclasses.dataclass
@@ -122,10 +127,10 @@ def _next_batch(iterator, split: str, record: Callable | None = None, keep_all: 
         raise RuntimeError(f"the {split} data iterator ran out of batches") from None
     if record is not None:
         record(batch)  # sees the whole batch (example_id included) before the model's keys are picked
-    missing = [k for k in BATCH_KEYS if k not in batch]
+    keys = device_keys(pack=is_packed(batch))  # the eval split is never packed
+    missing = [k for k in keys if k not in batch]
     if missing:
         raise KeyError(f"{split} batch lacks {missing}; it has {sorted(batch)}")
-    keys = BATCH_KEYS + tuple(k for k in PACKED_KEYS if k in batch)
     return dict(batch) if keep_all else {k: batch[k] for k in keys}
 
 

@@ -9,10 +9,10 @@ Train state is a plain dict pytree (saved by Orbax as is)::
 Nothing in a step is random (no dropout; the data pipeline draws rotations, points and crops from
 its own seed), so the state holds no RNG key.
 
-A batch is a dict of arrays: ``inputs``/``targets`` int32 [B, L], ``loss_mask`` [B, L],
-``points`` float32 [B, P, 6] (xyz, normal). Packed batches (``data.pack``) add ``segment_ids``
-int32 [B, L] and carry one cloud per segment slot, ``points`` [B, S, P, 6]
-(``sato_jax.data.packing``); the model gets ``segment_ids=`` then.
+A batch is a dict of arrays, the device keys of ``sato_jax.data.batch.batch_spec`` (the one
+statement of the contract: keys, shapes, dtypes, packed or not; the host-only ``example_id`` never
+gets here). Packed batches (``data.pack``) carry ``segment_ids`` and one cloud per slot; the model
+gets ``segment_ids=`` then.
 """
 
 from __future__ import annotations
