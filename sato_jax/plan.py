@@ -223,6 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     ])  # fmt: skip
     import jax  # the backend starts here and reads XLA_FLAGS (importing jax does not start it)
 
+    # A persistent-cache hit would skip the compiler and with it the buffer-assignment dump (and
+    # the compile time would be a cache read): the plan always compiles.
+    jax.config.update("jax_enable_compilation_cache", False)
     if jax.device_count() != devices or jax.default_backend() != "cpu":
         print(f"error: found {jax.device_count()} {jax.default_backend()} devices, not {devices} CPU devices: "
               "JAX's backend was started before the plan set XLA_FLAGS (run the plan as its own process)",
