@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 
-from sato_jax.training.metrics_log import MetricsLog, truncate_after
+import numpy as np
+
+from sato_jax.training.metrics_log import MetricsLog, strict_record, truncate_after
 
 
 def test_each_record_reaches_disk_before_close(tmp_path):
@@ -42,3 +45,47 @@ def test_a_resumed_log_continues_after_the_checkpoint_step(tmp_path):
     assert [json.loads(line) for line in open(tmp_path / "metrics.jsonl")] == [
         {"step": 1, "loss": 1.0}, {"step": 2, "loss": 2.0}, {"step": 3, "loss": 0.5},
     ]  # fmt: skip
+
+
+class _RecordingWriter:
+    """Stands in for tensorboardX's SummaryWriter: keeps what ``add_scalar`` was given."""
+
+    def __init__(self):
+        self.scalars = []
+
+    def add_scalar(self, key, value, step):
+        self.scalars.append((key, value, step))
+
+    def flush(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def _strict_loads(line: str):
+    def refuse(constant):
+        raise ValueError(f"bare {constant} in JSON")
+
+    return json.loads(line, parse_constant=refuse)
+
+
+def test_a_non_finite_value_is_written_as_null_and_named_and_not_sent_to_tensorboard(tmp_path):
+    log = MetricsLog(str(tmp_path), enabled=True, tensorboard=False)
+    log._tb = tensorboard = _RecordingWriter()
+    log.write({"step": 3, "eval_loss": float("nan")})
+    log.write({"step": 4, "loss": np.float32(1.5), "grad_norm": np.float32("inf"), "lr": 1e-3})
+    log.close()
+    lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
+    assert [_strict_loads(line) for line in lines] == [
+        {"step": 3, "eval_loss": None, "non_finite": ["eval_loss"]},
+        {"step": 4, "loss": 1.5, "grad_norm": None, "lr": 1e-3, "non_finite": ["grad_norm"]},
+    ]
+    assert tensorboard.scalars == [("loss", 1.5, 4), ("lr", 1e-3, 4)]  # the finite scalars, as before
+
+
+def test_strict_record_extends_an_existing_non_finite_list_and_leaves_finite_records_alone():
+    assert strict_record({"step": 1, "non_finite": ["x"], "y": -math.inf}) == {
+        "step": 1, "non_finite": ["x", "y"], "y": None,
+    }  # fmt: skip
+    assert strict_record({"step": 1, "loss": np.float64(2.0)}) == {"step": 1, "loss": 2.0}

@@ -10,13 +10,26 @@ from typing import Any
 import tqdm
 
 
-def _plain(value: Any) -> Any:
-    """JSON-able Python scalar; non-finite floats stay readable (NaN/Infinity are valid JSON5, not JSON)."""
-    if hasattr(value, "item"):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    return value
+def strict_record(record: dict) -> dict:
+    """``record`` as plain Python scalars fit for strict JSON (``allow_nan=False``).
+
+    NumPy / JAX scalars become Python numbers. A NaN or ±inf float becomes ``None`` (JSON ``null``,
+    so a numeric field keeps its type) and its key is listed in ``"non_finite"``, as
+    ``benchmarks/jsonl.py`` writes benchmark lines: ``{"step": 3, "eval_loss": null,
+    "non_finite": ["eval_loss"]}``. The field is absent when every value is finite.
+    """
+    out: dict[str, Any] = {}
+    non_finite: list[str] = []
+    for key, value in record.items():
+        if hasattr(value, "item"):
+            value = value.item()
+        if isinstance(value, float) and not math.isfinite(value):
+            value = None
+            non_finite.append(key)
+        out[key] = value
+    if non_finite:
+        out["non_finite"] = [*out.get("non_finite", []), *non_finite]
+    return out
 
 
 class MetricsLog:
@@ -48,11 +61,13 @@ class MetricsLog:
             self._tb = SummaryWriter(os.path.join(workdir, "tensorboard"), purge_step=purge)
 
     def write(self, record: dict) -> None:
-        """``record`` must hold ``step``; other numeric entries become TensorBoard scalars."""
+        """``record`` must hold ``step``; it is written by :func:`strict_record` (a non-finite value
+        as null), and its finite numeric entries become TensorBoard scalars (a non-finite one is
+        not sent to TensorBoard)."""
         if not self.enabled:
             return
-        record = {k: _plain(v) for k, v in record.items()}
-        self._jsonl.write(json.dumps(record) + "\n")
+        record = strict_record(record)
+        self._jsonl.write(json.dumps(record, allow_nan=False) + "\n")
         self._jsonl.flush()
         if self._tb is not None:
             for key, value in record.items():
