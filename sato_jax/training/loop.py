@@ -4,10 +4,20 @@
 from ``sato_jax.model.create`` and ``sato_jax.data.pipeline.make_dataset``; both are injectable
 (``model_factory``, ``dataset_factory``) so the loop can be exercised with other components.
 
-Over ~300 lines on purpose: one run's lifecycle (data first, then the workdir lock, restore with
-fallback, init_from, the step loop with logging / eval / checkpoints / preemption) reads top to
-bottom here; the pieces with their own job (checkpointing, metrics log, lock, sharding, steps)
-live in their own modules.
+A run, top to bottom (MaxText-style setup, then loop):
+
+1. :func:`run_training`: the mesh, the batch layout check and the train data (before anything is
+   written), then the workdir lock;
+2. :func:`~sato_jax.training.setup.setup_train_loop`: checkpoint manager, config.yaml, model, train state (fresh, restored
+   with fallback to an older checkpoint, or ``train.init_from``), metrics log, jitted steps;
+   it yields a :class:`TrainContext` and the train state;
+3. :func:`train_loop`: draw a batch, run the step, check it is finite, then the hooks of
+   ``sato_jax.training.hooks`` (logging, eval, preemption check, checkpoints), each due every N
+   steps. A new hook (MFU / goodput logging, a profile trace) is a :class:`~sato_jax.training.hooks.Hook`
+   added to the list :func:`_train_with_standard_hooks` builds: see that module's docstring.
+
+The state a step changes (params, optimizer state, step) is passed in and returned; what a hook
+accumulates (eval losses, the last checkpoint) lives on the hook; nothing is module-level.
 """
 
 from __future__ import annotations
@@ -17,23 +27,26 @@ import dataclasses
 import functools
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax
-import numpy as np
 import tqdm
-from jax.experimental import multihost_utils
 
-from sato_jax.config import Config, ConfigError, dump_config
-from sato_jax.training import checkpointing
+from sato_jax.config import Config, ConfigError
 from sato_jax.training.device_mesh import build_device_mesh, data_parallel_size
-from sato_jax.training.example_ids import ExampleIdLog
-from sato_jax.training.metrics_log import MetricsLog, make_progress_bar
-from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
+from sato_jax.training.hooks import (
+    CheckpointHook,
+    EvalHook,
+    Hook,
+    LogHook,
+    PreemptionHook,
+    StepInfo,
+    run_hooks,
+)
 from sato_jax.training.preemption import StopRequest
-from sato_jax.training.sharding import batch_sharding, global_batch, init_sharded_state, replicated
-from sato_jax.training.train_step import jit_train_step, make_eval_step, make_init_state
+from sato_jax.training.setup import ModelParts, TrainContext, setup_train_loop
+from sato_jax.training.sharding import global_batch
 from sato_jax.training.workdir_lock import WorkdirLock
 
 BATCH_KEYS = ("inputs", "targets", "loss_mask", "points")
@@ -42,22 +55,6 @@ PACKED_KEYS = ("segment_ids",)  # packed batches (data.pack) only
 
 class TrainingDiverged(RuntimeError):
     """Loss or gradient norm became NaN/Inf; the run stopped without saving the bad state."""
-
-
-@dataclasses.dataclass
-class ModelParts:
-    """What the loop needs from a model: pure init/apply and the params' NamedShardings.
-
-    ``init(rng, tokens [B,L] int32, points [B,P,6] f32) -> params``;
-    ``apply(params, tokens, points) -> logits [B,L,V] f32``;
-    ``param_shardings(abstract_params) -> tree of NamedSharding``;
-    ``context()``: entered around tracing/compiling/running (e.g. logical-axis rules).
-    """
-
-    init: Callable
-    apply: Callable
-    param_shardings: Callable[[Any], Any]
-    context: Callable[[], contextlib.AbstractContextManager] = contextlib.nullcontext
 
 
 def sato_model_parts(model_cfg, mesh: jax.sharding.Mesh) -> ModelParts:
@@ -115,13 +112,13 @@ def _close_iterator(iterator) -> None:
         close()
 
 
-def _next_batch(iterator, split: str, record: Callable | None = None, keep_all: bool = False) -> dict:
+def _next_batch(iterator, split: str, on_draw: Callable | None = None, keep_all: bool = False) -> dict:
     try:
         batch = next(iterator)
     except StopIteration:
         raise RuntimeError(f"the {split} data iterator ran out of batches") from None
-    if record is not None:
-        record(batch)  # sees the whole batch (example_id included) before the model's keys are picked
+    if on_draw is not None:
+        on_draw(batch)  # sees the whole batch (example_id included) before the model's keys are picked
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
         raise KeyError(f"{split} batch lacks {missing}; it has {sorted(batch)}")
@@ -129,45 +126,9 @@ def _next_batch(iterator, split: str, record: Callable | None = None, keep_all: 
     return dict(batch) if keep_all else {k: batch[k] for k in keys}
 
 
-def _restore_newest_intact(manager, abstract_state: dict, train_iter, say, prefix: str) -> tuple[dict, int]:
-    """Restore the newest checkpoint that restores; each one skipped is said with its reason.
-
-    A checkpoint can be complete (renamed by Orbax) and still unreadable: a disk error, a file
-    truncated or overwritten later. Raises CheckpointNotFoundError when none restores.
-    """
-    reasons, skipped = [], []
-    for step in sorted(manager.all_steps(), reverse=True):
-        try:
-            restored = checkpointing.restore_checkpoint(manager, abstract_state, train_iter, step)
-        except Exception as err:  # noqa: BLE001 - Orbax / TensorStore raise many types for broken files
-            reason = " ".join(f"{type(err).__name__}: {err}".split())[:300]
-            reasons.append(f"step {step}: {reason}")
-            skipped.append(step)
-            say(f"{prefix}warning: skipping checkpoint step {step} (it does not restore: {reason})")
-            continue
-        # The resumed run saves these steps again: move the broken ones aside (kept for inspection).
-        if jax.process_index() == 0:
-            for bad in skipped:
-                say(f"{prefix}moved the broken checkpoint to {checkpointing.set_aside(manager, bad)}")
-        if skipped and jax.process_count() > 1:
-            multihost_utils.sync_global_devices("set aside broken checkpoints")
-            manager.reload()
-        return restored
-    raise checkpointing.CheckpointNotFoundError(
-        f"--resume: no checkpoint in {manager.directory} restores ({'; '.join(reasons)})"
-    )
-
-
 def _say(line: str) -> None:
     """A log line on stdout that does not break a tqdm bar; every process prints its own."""
     tqdm.tqdm.write(line)
-
-
-def _any_process(flag: bool) -> bool:
-    """True on every process if it is True on any (a preemption signal may reach only some hosts)."""
-    if jax.process_count() == 1:
-        return flag
-    return bool(np.any(multihost_utils.process_allgather(np.asarray(flag, np.int32))))
 
 
 def run_training(
@@ -211,187 +172,138 @@ def run_training(
             os.makedirs(workdir, exist_ok=True)
         # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
         with WorkdirLock(workdir, warn=say) if writer else contextlib.nullcontext():
-            options = _RunOptions(resume, stop, progress, tensorboard, say, model_factory, dataset_factory)
-            return _train_in_workdir(cfg, workdir, mesh, train_iter, first_batch, options)
+            with setup_train_loop(
+                cfg,
+                workdir,
+                mesh,
+                train_iter,
+                resume=resume,
+                progress=progress,
+                tensorboard=tensorboard,
+                say=say,
+                model_factory=model_factory,
+                dataset_factory=dataset_factory,
+            ) as (ctx, state):
+                # A restored run's first batch comes from the restored iterator position.
+                return _train_with_standard_hooks(ctx, state, stop, None if ctx.restored else first_batch)
     finally:
         _close_iterator(train_iter)  # after the manager closed (its async saves read the iterator)
 
 
-class _RunOptions(NamedTuple):
-    """The caller's choices :func:`run_training` hands on to the locked part of the run."""
-
-    resume: bool
-    stop: StopRequest
-    progress: bool
-    tensorboard: bool
-    say: Callable[[str], None]
-    model_factory: Callable
-    dataset_factory: Callable
-
-
-def _train_in_workdir(
-    cfg: Config, workdir: str, mesh, train_iter, first_batch, options: _RunOptions
+def _train_with_standard_hooks(
+    ctx: TrainContext, state: dict, stop: StopRequest, first_batch
 ) -> TrainSummary:
-    """The body of :func:`run_training`, run while the workdir lock is held; ``first_batch``: the
-    train batch already drawn (on a fresh run), used as step 1's."""
-    resume, stop, progress, tensorboard, say, model_factory, dataset_factory = options
-    writer = jax.process_index() == 0
-    checkpoint_dir = cfg.checkpoint.dir or os.path.join(workdir, "checkpoints")
-    manager = checkpointing.make_checkpoint_manager(checkpoint_dir, cfg.checkpoint)
-    latest = manager.latest_step()
-    if latest is not None and not resume:
-        manager.close()
-        raise ConfigError(
-            f"{workdir} already has checkpoints (newest: step {latest}); pass --resume to continue it "
-            f"or choose another --workdir"
-        )
-    if writer:
-        dump_config(cfg, os.path.join(workdir, "config.yaml"))
+    """:func:`train_loop` with the standard hooks, in their order (see ``sato_jax.training.hooks``)."""
+    cfg = ctx.cfg
+    evaluation = EvalHook(functools.partial(evaluate, ctx), ctx.metrics_log, ctx.say, cfg.train.eval_every)
+    checkpoints = CheckpointHook(
+        ctx.manager, ctx.train_iter, ctx.say, cfg.checkpoint.every, initial=ctx.start_step or None
+    )
+    hooks = [
+        LogHook(ctx.metrics_log, ctx.bar, ctx.say, cfg.train.log_every, ctx.start_step),
+        evaluation,
+        PreemptionHook(stop),
+        checkpoints,  # after the preemption check: a stop saves this step
+    ]
+    _, run = train_loop(ctx, state, hooks, first_batch)
+    return TrainSummary(
+        start_step=ctx.start_step,
+        final_step=run.final_step,
+        stopped_by=run.stopped_by,
+        losses=run.losses,
+        eval_losses=evaluation.losses,
+        last_checkpoint=checkpoints.last_step,
+    )
 
-    parts = model_factory(cfg.model, mesh)
-    optimizer = make_optimizer(cfg.train)
-    schedule = make_lr_schedule(cfg.train)
-    data_sharding = batch_sharding(mesh)
-    rep = replicated(mesh)
-    prefix = "" if writer else f"[process {jax.process_index()}] "
 
+class LoopResult(NamedTuple):
+    """What :func:`train_loop` ran: ``losses``: step → loss of each step it ran."""
+
+    final_step: int
+    stopped_by: str | None  # None (finished), or the stop reason a hook gave
+    losses: dict[int, float]
+
+
+def train_loop(
+    ctx: TrainContext, state: dict, hooks: Sequence[Hook], first_batch: dict | None = None
+) -> tuple[dict, LoopResult]:
+    """Run steps ``ctx.start_step + 1 ..`` ``train.steps`` from ``state``; returns the last state and
+    what ran.
+
+    After each step the due ``hooks`` run in order (:func:`sato_jax.training.hooks.run_hooks`); a
+    hook's stop reason ends the loop after that step. ``first_batch``: step 1's batch, already
+    drawn whole (a fresh run draws it before the workdir exists). A non-finite loss or gradient
+    norm raises :class:`TrainingDiverged` before anything of that step is saved or logged. On
+    return the last checkpoint save has finished.
+    """
     with contextlib.ExitStack() as stack:
-        stack.enter_context(jax.set_mesh(mesh))
-        stack.enter_context(parts.context())
-        stack.callback(manager.close)
-        ids_log = ExampleIdLog(workdir, jax.process_index()) if cfg.train.record_example_ids else None
-        if ids_log is not None:
-            stack.callback(ids_log.close)
-
-        init_state_fn = make_init_state(parts.init, optimizer, cfg.data.window, cfg.data.num_points)
-        state, shardings, abstract_state = init_sharded_state(
-            init_state_fn, parts.param_shardings, optimizer, mesh, cfg.train.seed
-        )
-        start_step = 0
-        if resume and latest is not None:
-            del state  # free the fresh init before restoring into the same shardings
-            state, start_step = _restore_newest_intact(manager, abstract_state, train_iter, say, prefix)
-            first_batch = None  # drawn before the restore: the restored iterator position replaces it
-            say(f"{prefix}resumed from {manager.directory} at step {start_step}")
-        elif resume:
-            say(f"{prefix}--resume: no checkpoint in {manager.directory} yet, starting at step 0")
-        log = MetricsLog(
-            workdir, enabled=writer, tensorboard=tensorboard, resumed_at=start_step if resume else None
-        )
-        stack.callback(log.close)
-        if start_step == 0 and cfg.train.init_from:
-            try:
-                source = str(checkpointing.params_state_dir(cfg.train.init_from).parent)
-                state["params"] = checkpointing.load_params(source, abstract_state["params"])
-            except (
-                checkpointing.CheckpointNotFoundError,
-                checkpointing.CheckpointMismatchError,
-                checkpointing.CheckpointUnreadableError,
-            ) as err:
-                raise type(err)(f"train.init_from: {err}") from None
-            say(f"{prefix}initialized params from {source} (train.init_from: {cfg.train.init_from})")
-
-        train_step = jit_train_step(parts.apply, optimizer, schedule, cfg.train.grad_accum, mesh, shardings)
-        eval_step = jax.jit(
-            make_eval_step(parts.apply), in_shardings=(shardings["params"], data_sharding), out_shardings=rep
-        )
-
-        def run_eval(step: int) -> float:
-            eval_iter = dataset_factory(cfg, "eval")
-            loss_sum = count = 0.0
-            try:
-                for _ in range(cfg.train.eval_batches):
-                    try:
-                        batch = global_batch(_next_batch(eval_iter, "eval"), data_sharding)
-                    except RuntimeError:
-                        break  # a small held-out split: evaluate what there is
-                    s, c = jax.device_get(eval_step(state["params"], batch))
-                    loss_sum, count = loss_sum + float(s), count + float(c)
-            finally:
-                _close_iterator(eval_iter)  # stops its prefetch thread and worker processes
-            return loss_sum / max(count, 1.0)
-
-        total = cfg.train.steps
-        summary = TrainSummary(start_step, start_step, None, {}, {}, start_step if start_step else None)
-        bar = make_progress_bar(total, start_step, enabled=progress and writer)
-        stack.callback(bar.close)
-        compiled = None
-        interval_start, interval_steps, interval_losses = time.perf_counter(), 0, []
-        step = start_step
+        for hook in hooks:
+            stack.callback(hook.close)
+        step, total = ctx.start_step, ctx.cfg.train.steps
+        losses: dict[int, float] = {}
+        compiled, stopped_by = None, None
+        interval_start = time.perf_counter()
         while step < total:
-            record = functools.partial(ids_log.write, step + 1) if ids_log is not None else None
-            if first_batch is not None:  # drawn whole (example_id included) before the workdir existed
-                source, first_batch = iter([first_batch]), None
-            else:
-                source = train_iter
-            batch = global_batch(_next_batch(source, "train", record), data_sharding)
+            batch = _train_batch(ctx, step, first_batch)
+            first_batch = None
             if compiled is None:
                 t0 = time.perf_counter()
-                compiled = train_step.lower(state, batch).compile()
-                say(f"{prefix}compiled the train step in {time.perf_counter() - t0:.1f} s")
-                interval_start = time.perf_counter()
+                compiled = ctx.train_step.lower(state, batch).compile()
+                ctx.say(f"compiled the train step in {time.perf_counter() - t0:.1f} s")
+                interval_start = time.perf_counter()  # compiling is not training throughput
             state, metrics = compiled(state, batch)
             metrics = jax.device_get(metrics)
             if not metrics["finite"]:
-                manager.wait_until_finished()
-                last_good = manager.latest_step()
-                where = (
-                    f"The last good checkpoint is step {last_good} in {manager.directory}"
-                    if last_good is not None
-                    else "No checkpoint had been saved yet"
-                )
-                raise TrainingDiverged(
-                    f"step {step + 1}: loss={float(metrics['loss'])} grad_norm={float(metrics['grad_norm'])} "
-                    f"is not finite; stopped without saving. {where}"
-                )
+                raise _diverged(ctx.manager, step + 1, metrics)
             step += 1
-            loss = float(metrics["loss"])
-            summary.losses[step] = loss
-            summary.final_step = step
-            interval_steps += 1
-            interval_losses.append(loss)
-            bar.update(1)
-
-            if step % cfg.train.log_every == 0 or step == total or step == start_step + 1:
-                elapsed = time.perf_counter() - interval_start
-                tokens = interval_steps * batch["inputs"].size
-                record = {
-                    "step": step,
-                    "loss": loss,
-                    "loss_mean": float(np.mean(interval_losses)),
-                    "grad_norm": float(metrics["grad_norm"]),
-                    "lr": float(metrics["lr"]),
-                    "tokens_per_s": tokens / max(elapsed, 1e-9),
-                    "target_tokens": float(metrics["tokens"]),
-                    "step_time_s": elapsed / interval_steps,
-                }
-                log.write(record)
-                bar.set_postfix(loss=f"{loss:.4f}", tok_s=f"{record['tokens_per_s']:.0f}")
-                say(
-                    f"{prefix}step {step}/{total} loss {loss:.6f} grad_norm {record['grad_norm']:.4f} "
-                    f"lr {record['lr']:.3g} tokens/s {record['tokens_per_s']:.0f}"
-                )
-                interval_start, interval_steps, interval_losses = time.perf_counter(), 0, []
-
-            paused = False
-            if cfg.train.eval_every and (step % cfg.train.eval_every == 0 or step == total):
-                eval_loss = run_eval(step)
-                summary.eval_losses[step] = eval_loss
-                log.write({"step": step, "eval_loss": eval_loss})
-                say(f"{prefix}step {step} eval_loss {eval_loss:.6f}")
-                paused = True
-
-            stopping = _any_process(stop.requested)
-            periodic = cfg.checkpoint.every and step % cfg.checkpoint.every == 0
-            if periodic or step == total or stopping:
-                checkpointing.save_checkpoint(manager, step, state, train_iter)
-                summary.last_checkpoint = step
-                paused = True
-            if stopping:
-                summary.stopped_by = stop.signal_name or "another process"
-                say(f"{prefix}stopped by {summary.stopped_by} after step {step}; checkpoint saved")
+            losses[step] = float(metrics["loss"])
+            ctx.bar.update(1)
+            info = StepInfo(step, total, state, metrics, batch["inputs"].size, losses, interval_start)
+            info = run_hooks(hooks, info)
+            interval_start = info.interval_start
+            if info.stop_reason is not None:
+                stopped_by = info.stop_reason
                 break
-            if paused:  # eval and checkpoint time are not training throughput
-                interval_start = time.perf_counter()
-        manager.wait_until_finished()
-    return summary
+        ctx.manager.wait_until_finished()
+    return state, LoopResult(final_step=step, stopped_by=stopped_by, losses=losses)
+
+
+def _train_batch(ctx: TrainContext, step: int, first_batch: dict | None) -> dict:
+    """Step ``step + 1``'s global batch: ``first_batch`` when given, else the train iterator's next;
+    its example ids go to ``ctx.ids_log`` (when kept) from the whole batch as drawn."""
+    on_draw = functools.partial(ctx.ids_log.write, step + 1) if ctx.ids_log is not None else None
+    source = iter([first_batch]) if first_batch is not None else ctx.train_iter
+    return global_batch(_next_batch(source, "train", on_draw), ctx.data_sharding)
+
+
+def _diverged(manager, step: int, metrics) -> TrainingDiverged:
+    """The error for a non-finite step ``step``, naming the last good checkpoint (saves finished first)."""
+    manager.wait_until_finished()
+    last_good = manager.latest_step()
+    where = (
+        f"The last good checkpoint is step {last_good} in {manager.directory}"
+        if last_good is not None
+        else "No checkpoint had been saved yet"
+    )
+    return TrainingDiverged(
+        f"step {step}: loss={float(metrics['loss'])} grad_norm={float(metrics['grad_norm'])} "
+        f"is not finite; stopped without saving. {where}"
+    )
+
+
+def evaluate(ctx: TrainContext, params) -> float:
+    """Mean held-out loss of ``params`` over up to ``train.eval_batches`` batches of a fresh eval
+    iterator (a small split: what there is); the iterator is closed afterwards."""
+    eval_iter = ctx.dataset_factory(ctx.cfg, "eval")
+    loss_sum = count = 0.0
+    try:
+        for _ in range(ctx.cfg.train.eval_batches):
+            try:
+                batch = global_batch(_next_batch(eval_iter, "eval"), ctx.data_sharding)
+            except RuntimeError:
+                break  # a small held-out split: evaluate what there is
+            s, c = jax.device_get(ctx.eval_step(params, batch))
+            loss_sum, count = loss_sum + float(s), count + float(c)
+    finally:
+        _close_iterator(eval_iter)  # stops its prefetch thread and worker processes
+    return loss_sum / max(count, 1.0)
