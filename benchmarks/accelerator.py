@@ -8,7 +8,8 @@ named in ``"non_finite"``):
 
 * ``{"name": "accelerator", "backend", "device_kind", "devices", "peak_bf16_flops_per_s",
   "peak_source" | "peak_reason"}`` — the card and its dense bf16 peak from a table of known
-  parts (H100 / H200 SXM 989 TFLOP/s, H100 PCIe 756, A100 312, TPU v5e 197, v5p 459, v4 275);
+  parts (``sato_jax.training.device_peaks``: H100 / H200 SXM 989 TFLOP/s, H100 PCIe 756, B200
+  2,250, A100 312, TPU v4 275, v5e 197, v5p 459, v6e 918);
   unknown parts (and CPUs) get ``null`` and a reason;
 * ``{"name": "accelerator_train_step", "config", "batch", "window", "num_points", "step_time_s"
   (median of ``--steps`` ≥ 3 after one untimed run, with min / max), "tokens_per_s",
@@ -37,19 +38,8 @@ import time
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, time_runs
+from sato_jax.training.device_peaks import device_peak
 
-# Dense bf16 peaks (no sparsity), FLOP/s, matched against jax's device_kind (first match wins).
-KNOWN_PEAKS = (
-    ("H100 PCIe", 756e12, "NVIDIA H100 PCIe, dense bf16"),
-    ("H100", 989e12, "NVIDIA H100 SXM, dense bf16"),
-    ("H200", 989e12, "NVIDIA H200, dense bf16"),
-    ("A100", 312e12, "NVIDIA A100, dense bf16"),
-    ("TPU v5 lite", 197e12, "TPU v5e, bf16"),
-    ("TPU v5e", 197e12, "TPU v5e, bf16"),
-    ("TPU v5p", 459e12, "TPU v5p, bf16"),
-    ("TPU v5", 459e12, "TPU v5p, bf16"),
-    ("TPU v4", 275e12, "TPU v4, bf16"),
-)
 TINY = {"config": "tiny", "window": 64, "points": 64, "sample_tokens": 32}
 
 
@@ -57,9 +47,9 @@ def peak_for(backend: str, device_kind: str) -> dict:
     """{"peak_bf16_flops_per_s", "peak_source"} or a null peak with "peak_reason"."""
     if backend == "cpu":
         return {"peak_bf16_flops_per_s": None, "peak_reason": "no bf16 peak is tabled for CPUs"}
-    for key, peak, source in KNOWN_PEAKS:
-        if key.lower() in device_kind.lower():
-            return {"peak_bf16_flops_per_s": peak, "peak_source": source}
+    row = device_peak(device_kind)
+    if row is not None:
+        return {"peak_bf16_flops_per_s": row.bf16_flops_per_s, "peak_source": row.source}
     return {
         "peak_bf16_flops_per_s": None,
         "peak_reason": f"device kind {device_kind!r} is not in the peak table",

@@ -1,0 +1,76 @@
+"""The one table of accelerator peaks: dense bf16 FLOP/s, HBM capacity and bandwidth per chip.
+
+``device_peak(device_kind)`` matches JAX's ``Device.device_kind`` against the table (first match
+wins, so the more specific names come first) and returns a :class:`DevicePeak` or None. The MFU
+that the trainer logs, the compile plan's roofline and the benchmarks all read this table.
+
+Figures are per chip as JAX enumerates devices, except TPU v4, whose chip has two TensorCores that
+libtpu enumerates as two devices in some topologies (``per_device_divisor``). Dense (no sparsity)
+bf16 peaks; HBM in GiB as the vendor states it (GB in the datasheets → GiB here where the vendor
+means 2^30, else decimal GB converted). Sources are the vendors' product pages / datasheets,
+named per row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+GB = 1e9
+GIB = 2**30
+
+
+@dataclasses.dataclass(frozen=True)
+class DevicePeak:
+    """One accelerator's per-chip peaks. ``match``: a substring of ``device_kind`` (case-insensitive)."""
+
+    match: str
+    name: str
+    bf16_flops_per_s: float
+    hbm_bytes: float
+    hbm_bytes_per_s: float
+    source: str
+    per_device_divisor: int = 1  # devices per chip as JAX may enumerate them (v4: 2 TensorCores)
+
+
+DEVICE_PEAKS: tuple[DevicePeak, ...] = (
+    DevicePeak("H100 PCIe", "NVIDIA H100 PCIe", 756e12, 80 * GB, 2.0e12,
+               "NVIDIA H100 Tensor Core GPU datasheet (PCIe: 756 TFLOPS bf16 dense, 80 GB, 2.0 TB/s)"),
+    DevicePeak("H100", "NVIDIA H100 SXM", 989e12, 80 * GB, 3.35e12,
+               "NVIDIA H100 Tensor Core GPU datasheet (SXM: 989 TFLOPS bf16 dense, 80 GB, 3.35 TB/s)"),
+    DevicePeak("H200", "NVIDIA H200 SXM", 989e12, 141 * GB, 4.8e12,
+               "NVIDIA H200 Tensor Core GPU product page (989 TFLOPS bf16 dense, 141 GB, 4.8 TB/s)"),
+    DevicePeak("B200", "NVIDIA B200 (HGX)", 2.25e15, 180 * GB, 7.7e12,
+               "NVIDIA HGX B200 specifications, per GPU (2.25 PFLOPS bf16 dense, 180 GB, 7.7 TB/s)"),
+    DevicePeak("A100-SXM4-40GB", "NVIDIA A100 40GB SXM", 312e12, 40 * GB, 1.555e12,
+               "NVIDIA A100 Tensor Core GPU datasheet (312 TFLOPS bf16 dense, 40 GB HBM2, 1,555 GB/s)"),
+    DevicePeak("A100-PCIE-40GB", "NVIDIA A100 40GB PCIe", 312e12, 40 * GB, 1.555e12,
+               "NVIDIA A100 Tensor Core GPU datasheet (312 TFLOPS bf16 dense, 40 GB HBM2, 1,555 GB/s)"),
+    DevicePeak("A100 80GB PCIe", "NVIDIA A100 80GB PCIe", 312e12, 80 * GB, 1.935e12,
+               "NVIDIA A100 Tensor Core GPU datasheet (312 TFLOPS bf16 dense, 80 GB HBM2e, 1,935 GB/s)"),
+    DevicePeak("A100", "NVIDIA A100 80GB SXM", 312e12, 80 * GB, 2.039e12,
+               "NVIDIA A100 Tensor Core GPU datasheet (312 TFLOPS bf16 dense, 80 GB HBM2e, 2,039 GB/s)"),
+    DevicePeak("TPU v6 lite", "TPU v6e (Trillium)", 918e12, 32 * GIB, 1.64e12,
+               "Google Cloud TPU v6e documentation (918 TFLOPS bf16, 32 GiB HBM, 1,640 GB/s per chip)"),
+    DevicePeak("TPU v6e", "TPU v6e (Trillium)", 918e12, 32 * GIB, 1.64e12,
+               "Google Cloud TPU v6e documentation (918 TFLOPS bf16, 32 GiB HBM, 1,640 GB/s per chip)"),
+    DevicePeak("TPU v5 lite", "TPU v5e", 197e12, 16 * GIB, 819e9,
+               "Google Cloud TPU v5e documentation (197 TFLOPS bf16, 16 GiB HBM2, 819 GB/s per chip)"),
+    DevicePeak("TPU v5e", "TPU v5e", 197e12, 16 * GIB, 819e9,
+               "Google Cloud TPU v5e documentation (197 TFLOPS bf16, 16 GiB HBM2, 819 GB/s per chip)"),
+    DevicePeak("TPU v5p", "TPU v5p", 459e12, 95 * GIB, 2.765e12,
+               "Google Cloud TPU v5p documentation (459 TFLOPS bf16, 95 GiB HBM2e, 2,765 GB/s per chip)"),
+    DevicePeak("TPU v5", "TPU v5p", 459e12, 95 * GIB, 2.765e12,
+               "Google Cloud TPU v5p documentation (459 TFLOPS bf16, 95 GiB HBM2e, 2,765 GB/s per chip)"),
+    DevicePeak("TPU v4", "TPU v4", 275e12, 32 * GIB, 1.2e12,
+               "Google Cloud TPU v4 documentation (275 TFLOPS bf16, 32 GiB HBM2, 1,200 GB/s per chip)",
+               per_device_divisor=2),
+)  # fmt: skip
+
+
+def device_peak(device_kind: str) -> DevicePeak | None:
+    """The table's row for a JAX ``device_kind`` (first match wins), or None (CPUs, unknown parts)."""
+    kind = device_kind.lower()
+    for row in DEVICE_PEAKS:
+        if row.match.lower() in kind:
+            return row
+    return None

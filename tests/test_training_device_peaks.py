@@ -1,0 +1,40 @@
+"""The accelerator peak table: device kinds as JAX names them → the right row."""
+
+from __future__ import annotations
+
+import pytest
+
+from sato_jax.training.device_peaks import DEVICE_PEAKS, device_peak
+
+
+@pytest.mark.parametrize(
+    ("device_kind", "name"),
+    [
+        ("NVIDIA H100 80GB HBM3", "NVIDIA H100 SXM"),
+        ("NVIDIA H100 PCIe", "NVIDIA H100 PCIe"),
+        ("NVIDIA H200", "NVIDIA H200 SXM"),
+        ("NVIDIA B200", "NVIDIA B200 (HGX)"),
+        ("NVIDIA A100-SXM4-40GB", "NVIDIA A100 40GB SXM"),
+        ("NVIDIA A100-SXM4-80GB", "NVIDIA A100 80GB SXM"),
+        ("NVIDIA A100-PCIE-40GB", "NVIDIA A100 40GB PCIe"),
+        ("NVIDIA A100 80GB PCIe", "NVIDIA A100 80GB PCIe"),
+        ("TPU v4", "TPU v4"),
+        ("TPU v5 lite", "TPU v5e"),
+        ("TPU v5", "TPU v5p"),
+        ("TPU v5p", "TPU v5p"),
+        ("TPU v6 lite", "TPU v6e (Trillium)"),
+    ],
+)
+def test_each_device_kind_finds_its_own_row_not_a_shorter_prefix(device_kind, name):
+    assert device_peak(device_kind).name == name
+
+
+def test_unknown_parts_and_cpus_have_no_row():
+    assert device_peak("cpu") is None
+    assert device_peak("Some Future Accelerator") is None
+
+
+def test_every_row_has_positive_peaks_and_a_source():
+    for row in DEVICE_PEAKS:
+        assert row.bf16_flops_per_s > 1e13 and row.hbm_bytes > 1e10 and row.hbm_bytes_per_s > 1e11, row
+        assert row.source and row.per_device_divisor >= 1
