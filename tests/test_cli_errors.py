@@ -19,6 +19,7 @@ from sato_jax.tokenizer import cli as tokenizer_cli
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRI = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+_TOO_FEW = "face needs at least 3 corners, got 2"  # the reader's reason for `f 1 2`
 
 
 def _strict(line: str):
@@ -146,6 +147,36 @@ def test_preprocess_counts_malformed_faces_it_skipped(tmp_path, capsys):
     assert shard["skipped_faces_files"] == [
         {"path": "m.obj", "faces": 1, "first": "line 6: face needs at least 3 corners, got 2"}
     ]
+
+
+def test_generate_input_says_the_malformed_faces_it_sampled_without_on_stderr(tmp_path, capsys):
+    path = tmp_path / "m.obj"
+    path.write_text(TRI + "f 1 2 3\nf 1 2\nf 1 3 9\nf 1 3 4\n")  # 2 malformed: 2 corners, vertex 9
+    points = load_condition_points(path, 200, seed=0)  # generate --input's reader, its stderr warn
+    err = capsys.readouterr().err.splitlines()
+    assert points.shape == (200, 6) and np.allclose(points[:, 5], 1)  # both kept faces lie in z = 0
+    assert err == [f"warning: {path}: skipped 2 malformed face record(s) (first: line 6: {_TOO_FEW})"]
+    (tmp_path / "ok.obj").write_text(TRI + "f 1 2 3 4\n")
+    load_condition_points(tmp_path / "ok.obj", 50)
+    assert capsys.readouterr().err == ""  # nothing skipped: nothing said
+
+
+def test_evaluate_says_the_malformed_faces_each_side_was_read_without(tmp_path, capsys):
+    from sato_jax import evaluate
+
+    (tmp_path / "gt.obj").write_text(TRI + "f 1 2 3 4\nf 1 2\n")
+    (tmp_path / "pred.obj").write_text(TRI + "f 1 2 3 4\n")
+    argv = ["--pred", str(tmp_path / "pred.obj"), "--gt", str(tmp_path / "gt.obj"), "--points", "500"]
+    assert evaluate.main([*argv, "--json"]) == 0
+    captured = capsys.readouterr()
+    warned = [line for line in captured.err.splitlines() if "malformed" in line]
+    assert warned == [
+        f"warning: {tmp_path / 'gt.obj'}: skipped 1 malformed face record(s) (first: line 6: {_TOO_FEW})"
+    ]
+    assert _strict(captured.out.splitlines()[0])["error"] is None
+    assert evaluate.main([*argv, "--json", "--uv"]) == 0  # --uv: the record's warnings hold it too
+    record = _strict(capsys.readouterr().out.splitlines()[0])
+    assert [w for w in record["warnings"] if "malformed" in w] == [warned[0].removeprefix("warning: ")]
 
 
 # ----------------------------------------------------------------------------- tokenizer CLI rows

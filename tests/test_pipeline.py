@@ -275,6 +275,21 @@ def test_directory_pipeline_counts_bad_files_by_reason_and_keeps_going(tmp_path)
     assert counts["too_few_faces"] >= 1
 
 
+def test_faces_the_obj_reader_skipped_are_logged_naming_the_file_and_the_count(tmp_path, caplog):
+    _write_obj(tmp_path / "good.obj", generate("torus", 0))
+    with open(tmp_path / "good.obj", "a") as f:
+        f.write("f 1 2\nf 1 2 99999\n")  # two malformed records: too few corners, no such vertex
+    _write_obj(tmp_path / "clean.obj", generate("gear", 1))
+    cfg = _cfg("data.source=directory", f"data.path={tmp_path}", "data.eval_fraction=0")
+    with caplog.at_level("WARNING", logger="sato_jax.data.pipeline"):
+        it = make_dataset(cfg, process_index=0, process_count=1)
+        _batches(it, 2)  # 6 examples: both meshes read, the damaged one accepted
+    said = [r.getMessage() for r in caplog.records if "malformed" in r.getMessage()]
+    assert it.counts["accepted"] >= 2 and said
+    assert all("good.obj: skipped 2 malformed face record(s) (first: line" in m for m in said), said
+    assert not any("clean.obj" in m for m in said)
+
+
 def test_a_source_where_every_mesh_is_rejected_raises_a_clear_error_instead_of_hanging(tmp_path):
     for i in range(3):
         (tmp_path / f"bad{i}.obj").write_text("not a mesh\n")

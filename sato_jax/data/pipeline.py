@@ -24,6 +24,10 @@ Every process yields the same number of batches (``ceil(ceil(N_eval / P) / B)``)
 missing rows, and rejected meshes, are all-PAD rows with ``loss_mask`` False, so
 multi-process evaluation stays in lock-step.
 
+Nothing is dropped silently: an unreadable mesh, and a mesh file whose malformed OBJ face records
+the reader skipped (the mesh is used without them), are each said by a ``log.warning`` naming the
+file (with the count of skipped records) every time they are read.
+
 Over ~300 lines on purpose: the per-example function, the batching iterator and its Grain
 checkpoint state are one pipeline whose determinism argument is easiest to check in one place.
 """
@@ -42,7 +46,7 @@ from sato_jax.data.config import DataConfig
 from sato_jax.data.filters import empty_counts, filter_mesh
 from sato_jax.data.points import sample_surface
 from sato_jax.data.sources import AllRejectedError, DataError, make_source
-from sato_jax.mesh import Mesh, normalize_vertices
+from sato_jax.mesh import Mesh, normalize_vertices, skipped_faces_note
 from sato_jax.tokenizer import vocab
 
 log = logging.getLogger(__name__)
@@ -184,9 +188,14 @@ class ExampleFn:
             # Said by the consuming iterator, in order (a prefetch thread still loading after the
             # iterator closed would otherwise log after the run's last line).
             return {"reject": "unreadable", "warning": f"data: skipping an unreadable mesh: {err}"}
+        # Face records the OBJ reader skipped: said with the example (the iterator logs it).
+        said = {}
+        if mesh.skipped_faces:  # name() only then: some sources compute it
+            note = skipped_faces_note(self.source.name(example_id), mesh.skipped_faces, mesh.first_skip)
+            said = {"warning": f"data: {note}"}
         result = filter_mesh(mesh, cfg.filters, uv=cfg.uv)
         if not result.accepted:
-            return {"reject": result.reason}
+            return {"reject": result.reason, **said}
         seed_seq = np.random.SeedSequence([cfg.seed, _SPLIT_SALT[self.split], epoch, example_id])
         try:
             example, _ = make_example(
@@ -195,7 +204,7 @@ class ExampleFn:
         except Exception as err:  # counted, never fatal: one odd mesh must not stop training
             name = self.source.name(example_id)
             return {"reject": "process_error", "warning": f"data: processing {name} failed: {err!r}"}
-        return {**example, "example_id": np.int32(example_id)}
+        return {**example, "example_id": np.int32(example_id), **said}
 
 
 class MeshBatchIterator(grain.DatasetIterator):
@@ -238,12 +247,12 @@ class MeshBatchIterator(grain.DatasetIterator):
             item = next(self._parent)
             if "padding" in item:
                 return self._padding
+            if "warning" in item:  # a reject's reason, or faces an accepted mesh's reader skipped
+                log.warning("%s", item["warning"])
             if "reject" not in item:
                 self._consecutive = 0
                 self._counts["accepted"] += 1
                 return item
-            if "warning" in item:
-                log.warning("%s", item["warning"])
             self._counts[item["reject"]] = self._counts.get(item["reject"], 0) + 1
             if self._pad_rejects:
                 return self._padding

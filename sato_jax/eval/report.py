@@ -20,7 +20,7 @@ import numpy as np
 from sato_jax.eval.distortion import METRIC_NAMES
 from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS, mesh_metrics
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion, write_uv_obj
-from sato_jax.mesh import Mesh, MeshLoadError, load_mesh
+from sato_jax.mesh import Mesh, MeshLoadError, load_mesh, skipped_faces_note
 from sato_jax.mesh.obj import obj_group_islands
 
 GEOMETRY_KEYS = ("nc", "cd", "hd", "f1")
@@ -100,6 +100,11 @@ def empty_record(pred: pathlib.Path | None, gt: pathlib.Path, options: EvalOptio
 
 def _load_side(path: pathlib.Path, islands: str, options: EvalOptions, record: dict, side: str) -> Mesh:
     mesh, source, warning = load_with_islands(path, islands)
+    skipped = skipped_faces_note(path, mesh.skipped_faces, mesh.first_skip)
+    if skipped:  # the metrics see the mesh without those faces: say so, with or without --uv
+        print(f"warning: {skipped}", file=sys.stderr)
+        if options.uv:
+            record["warnings"].append(skipped)
     if options.uv:
         record[f"{side}_island_source"] = source
         if warning:

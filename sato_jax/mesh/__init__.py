@@ -2,7 +2,7 @@
 triangulation, SPEC §2.1 normalization and face connectivity. NumPy only at import time (scipy and
 trimesh are imported where used); every other sato_jax package may import from here.
 
-- `types`:       `Mesh`, `MeshLoadError`.
+- `types`:       `Mesh`, `MeshLoadError`, `skipped_faces_note` (the line that says skipped faces).
 - `obj`:         the one OBJ parser (`read_obj`: positions, quads, per-corner vt, g/o groups) and
                  the readers built on it (`read_obj_uv`, `obj_group_islands`).
 - `io`:          `load_mesh` / `write_mesh` by suffix (`MESH_SUFFIXES`, `OUTPUT_SUFFIXES`).
@@ -15,7 +15,7 @@ from sato_jax.mesh.io import MESH_SUFFIXES, OUTPUT_SUFFIXES, load_mesh, write_me
 from sato_jax.mesh.normalize import normalize_vertices
 from sato_jax.mesh.topology import face_components, uv_islands
 from sato_jax.mesh.triangulate import triangulate_faces
-from sato_jax.mesh.types import Mesh, MeshLoadError
+from sato_jax.mesh.types import Mesh, MeshLoadError, skipped_faces_note
 
 __all__ = [
     "MESH_SUFFIXES",
@@ -25,6 +25,7 @@ __all__ = [
     "face_components",
     "load_mesh",
     "normalize_vertices",
+    "skipped_faces_note",
     "triangulate_faces",
     "uv_islands",
     "write_mesh",

@@ -18,6 +18,15 @@ class MeshLoadError(ValueError):
         super().__init__(f"{self.path}: {reason}")
 
 
+def skipped_faces_note(path, skipped_faces: int, first_skip: str) -> str | None:
+    """The one line every reader of mesh files says when the OBJ reader skipped malformed face
+    records (`Mesh.skipped_faces` / `Mesh.first_skip`): "PATH: skipped N malformed face record(s)
+    (first: line L: reason)"; None when none was skipped. Callers add their prefix ("warning: ")."""
+    if not skipped_faces:
+        return None
+    return f"{path}: skipped {skipped_faces} malformed face record(s) (first: {first_skip})"
+
+
 @dataclasses.dataclass
 class Mesh:
     """A polygon mesh with up to 4 corners per face.

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 
 from sato_jax.data.points import sample_surface
-from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh, normalize_vertices
+from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh, normalize_vertices, skipped_faces_note
 
 POINT_SUFFIXES = (".npy", ".ply")
 
@@ -142,7 +142,8 @@ def load_condition_points(path, num_points: int, seed: int = 0, warn=_stderr) ->
 
     A mesh (.obj/.glb/.gltf/.ply with faces/.stl/.off) is sampled area-weighted with normals
     (seeded); a cloud (.npy [P, 6], binary or ASCII PLY with nx/ny/nz) is normalized and, if
-    larger, subsampled. A PLY cloud without normals gets `estimate_normals`, said by one
+    larger, subsampled. A PLY cloud without normals gets `estimate_normals`, and an OBJ whose
+    malformed face records the reader skipped is sampled without them, each said by one
     ``warn(line)`` (default: stderr). Raises ConditionInputError naming the file for anything unusable.
     """
     path = pathlib.Path(path)
@@ -166,6 +167,9 @@ def load_condition_points(path, num_points: int, seed: int = 0, warn=_stderr) ->
         mesh = load_mesh(path)
     except MeshLoadError as err:
         raise ConditionInputError(str(err)) from None
+    skipped = skipped_faces_note(path, mesh.skipped_faces, mesh.first_skip)
+    if skipped:
+        warn(f"warning: {skipped}")
     vertices = normalize_vertices(mesh.vertices)
     xyz, normals = sample_surface(vertices, mesh.faces, num_points, rng)
     return np.concatenate([xyz, normals], axis=1).astype(np.float32)

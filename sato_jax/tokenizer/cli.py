@@ -12,7 +12,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh
+from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh, skipped_faces_note
 from sato_jax.tokenizer.encode import encode_with_report
 from sato_jax.tokenizer.stats import mesh_stats, roundtrip_exact
 
@@ -170,11 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _warnings(row: dict) -> list[str]:
     """What the row says that a reader of the table might miss, one line each."""
     lines = []
-    if row["faces_skipped"]:
-        lines.append(
-            f"warning: {row['path']}: skipped {row['faces_skipped']} malformed face record(s) "
-            f"(first: {row['_first_skip']})"
-        )
+    skipped = skipped_faces_note(row["path"], row["faces_skipped"], row["_first_skip"])
+    if skipped:
+        lines.append(f"warning: {skipped}")
     if row["uv_source"] == "none":
         lines.append(
             f"warning: {row['path']}: --uv, but the mesh has no UVs (no vt indices): tokenized without islands"
