@@ -330,3 +330,20 @@ def test_packed_apply_refuses_bad_points_and_segment_ids(base_model):
         apply(params, tokens, points[:, None], segment_ids=segment_ids[:, :3])
     with pytest.raises(ValueError, match=r"segment_ids must lie in \[0, 1\]"):
         apply(params, tokens, points[:, None], segment_ids=segment_ids * 2)
+
+
+def test_packed_apply_refuses_a_segment_that_starts_inside_a_pooling_group(base_model):
+    _, params, apply, _ = base_model  # shortening [3]: segments must start at 0, 3, 6, ...
+    tokens, points = random_inputs(2, 9)
+    points = np.stack([points, points], axis=1)  # [B, 2 slots, P, 6]
+    aligned = np.array([[1, 1, 1, 2, 2, 2, 2, 2, 0], [0, 0, 0, 1, 1, 1, 0, 0, 0]], np.int32)
+    assert apply(params, tokens, points, segment_ids=aligned).shape[:2] == (2, 9)
+    misaligned = aligned.copy()
+    misaligned[1] = [0, 0, 0, 0, 1, 1, 1, 2, 2]  # row 1: segment 1 starts at 4 (and 2 at 7)
+    with pytest.raises(
+        ValueError, match="multiple of prod\\(shortening\\) = 3; segment 1 of row 1 starts at position 4"
+    ):
+        apply(params, tokens, points, segment_ids=misaligned)
+    # Under an outer jit the ids are tracers: no value check (as for the token range).
+    jitted = jax.jit(lambda s: apply(params, tokens, points, segment_ids=s))
+    assert jitted(jnp.asarray(misaligned)).shape[:2] == (2, 9)

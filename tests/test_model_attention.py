@@ -6,7 +6,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sato_jax.model.attention import SelfAttention, attend, dense_attention
+from sato_jax.model.attention import (
+    AttentionKernel,
+    SelfAttention,
+    attend,
+    blockwise_attention,
+    dense_attention,
+)
 from sato_jax.model.kv_cache import init_kv_cache
 
 
@@ -93,3 +99,47 @@ def test_segmented_attention_equals_attention_within_each_segment_for_both_kerne
             own = slice(2 * seg - 2, 2 * seg)
             alone = attend(q[:, part], keys[:, own], values[:, own], causal=False)
             np.testing.assert_allclose(cross[:, part], alone, atol=1e-5)
+
+
+def test_a_query_that_sees_no_key_gets_zero_and_zero_gradient_from_every_kernel():
+    """Dense and blockwise agree on rows without a visible key: 0 out (not the mean of every value,
+    other segments' included), zero and finite gradients, every other row unchanged."""
+    q, d_out = _rand((2, 12, 2, 8), 8), _rand((2, 12, 2, 8), 14)
+    keys, values = _rand((2, 6, 2, 8), 12), _rand((2, 6, 2, 8), 13)
+    q_seg = jnp.asarray([[1, 1, 1, 1, 1, 2, 2, 2, 3, 3, 3, 0]])  # segment 0 has no key
+    k_seg = jnp.asarray([[1, 1, 2, 2, 3, 3]])
+    q_pos = jnp.broadcast_to(jnp.arange(12) + 6, (2, 12))
+    k_pos = jnp.stack([jnp.arange(6), jnp.full((6,), -1)])  # row 1: an empty cache, nothing to see
+    cases = {  # name: (attend's keyword arguments, the rows [batch, query] that see no key)
+        "cross, segments": (dict(causal=False, q_segments=q_seg, k_segments=k_seg), (slice(None), 11)),
+        "positions": (dict(q_positions=q_pos, k_positions=k_pos), (1, slice(None))),
+    }
+    for name, (kwargs, blind) in cases.items():
+        runs = []
+        for kernel in ("dense", AttentionKernel("blockwise", block_q=4, block_kv=4)):
+            out, vjp = jax.vjp(
+                lambda q, k, v, kernel=kernel, kwargs=kwargs: attend(
+                    q, k, v, implementation=kernel, **kwargs
+                ),
+                q,
+                keys,
+                values,
+            )
+            grads = vjp(d_out)
+            np.testing.assert_array_equal(np.asarray(out)[blind], 0, err_msg=name)
+            np.testing.assert_array_equal(np.asarray(grads[0])[blind], 0, err_msg=name)
+            assert all(np.isfinite(np.asarray(g)).all() for g in grads), name
+            assert np.abs(np.asarray(out)).sum() > 0, name  # the other rows are not zeroed
+            runs.append((out, *grads))
+        for dense, blockwise in zip(*runs):
+            np.testing.assert_allclose(dense, blockwise, atol=1e-5, err_msg=name)
+    # The position-free kernels: a window of 0 keys hides every key from every query.
+    self_q, self_k, self_v = _rand((1, 9, 2, 8), 1), _rand((1, 9, 2, 8), 2), _rand((1, 9, 2, 8), 3)
+    for kernel in (
+        lambda q, k, v: dense_attention(q, k, v, True, 0),
+        lambda q, k, v: blockwise_attention(q, k, v, sliding_window=0, block_q=4, block_kv=4),
+    ):
+        out, vjp = jax.vjp(kernel, self_q, self_k, self_v)
+        np.testing.assert_array_equal(out, 0)
+        for grad in vjp(_rand((1, 9, 2, 8), 4)):
+            np.testing.assert_array_equal(grad, 0)

@@ -119,6 +119,28 @@ def test_blockwise_position_masked_equals_the_dense_masked_path(window):
         assert _max_err(got, want) < 1e-5
 
 
+@pytest.mark.parametrize("window", [1, 3, 6])
+def test_sliding_window_with_segment_ids_dense_equals_blockwise_and_each_segment_alone(window):
+    # Packed rows under a sliding window: the band and the segment mask together, both kernels.
+    t = 22
+    segments = jnp.asarray([[1] * 9 + [2] * 7 + [3] * 5 + [0]])
+    q, k, v = _rand((1, t, 2, 8), 20), _rand((1, t, 2, 8), 21), _rand((1, t, 2, 8), 22)
+    d_out = _rand((1, t, 2, 8), 23)
+
+    def run(kernel):
+        return lambda q, k, v: attend(
+            q, k, v, sliding_window=window, implementation=kernel, q_segments=segments, k_segments=segments
+        )
+
+    (out, ref), grads = _vjp_pair(run(AttentionKernel("blockwise", 4, 4)), run("dense"), (q, k, v), d_out)
+    assert _max_err(out, ref) < 1e-5
+    for got, want in grads:
+        assert _max_err(got, want) < 1e-5
+    for part in (slice(0, 9), slice(9, 16), slice(16, 21)):
+        alone = dense_attention(q[:, part], k[:, part], v[:, part], True, window)
+        assert _max_err(out[:, part], alone) < 1e-5
+
+
 def test_blockwise_never_materialises_the_scores():
     t, bq, bkv = 2048, 128, 256
     q = jax.ShapeDtypeStruct((1, t, 2, 16), jnp.float32)

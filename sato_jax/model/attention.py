@@ -112,7 +112,9 @@ def attend(
     ``q_segments`` [B, T] / ``k_segments`` [B or 1, S] int32 (packed rows, ``data.pack``): a key is
     visible only to queries of its own segment, on top of the causal / window rule (``causal``
     without positions: positions 0..T−1; ``causal=False``: segments only). Segmented attention runs
-    the position-masked path (blockwise unless the kernel is "dense").
+    the position-masked path (blockwise unless the kernel is "dense"). A query that sees no key
+    (a segment without keys, a cache with none visible) gets 0 from every kernel, with zero
+    gradient.
     """
     kernel = as_kernel(implementation)
     impl = resolve_impl(kernel.impl, q.dtype)
@@ -172,7 +174,11 @@ def attend(
         )
     segments = () if q_segments is None else (q_segments[:, None, :, None], k_segments[:, None, None, :])
     mask = visible(q_positions[:, None, :, None], k_positions[:, None, None, :], sliding_window, *segments)
-    return jax.nn.dot_product_attention(q, k, v, mask=mask).astype(q.dtype)
+    out = jax.nn.dot_product_attention(q, k, v, mask=mask)
+    # A query that sees no key (its segment has none): 0, as every kernel gives, not the XLA
+    # path's mean of all values (its masked scores are finite, so their softmax is uniform).
+    seen = jnp.moveaxis(jnp.any(mask, axis=-1), 1, -1)[..., None]  # [B, 1, T] → [B, T, 1, 1]
+    return jnp.where(seen, out, jnp.zeros((), out.dtype)).astype(q.dtype)
 
 
 def _stacked_head_kernels(module: nn.Module, name: str, count: int, in_width: int, head_dim: int):

@@ -20,9 +20,12 @@ def _dense_probs(q: jax.Array, k: jax.Array, causal: bool, sliding_window: int |
     scores = jnp.einsum("bhtd,bhsd->bhts", q, k, preferred_element_type=jnp.float32)
     scores = scores * (q.shape[-1] ** -0.5)
     mask = score_mask(q.shape[2], k.shape[2], causal, sliding_window)
-    if mask is not None:
-        scores = jnp.where(mask, scores, -jnp.inf)
-    return jax.nn.softmax(scores, axis=-1)
+    if mask is None:
+        return jax.nn.softmax(scores, axis=-1)
+    probs = jax.nn.softmax(jnp.where(mask, scores, -jnp.inf), axis=-1)
+    # A row that sees no key (NaN from the all −inf softmax): probabilities 0, so output and
+    # gradients are 0 there, as in the blockwise kernel.
+    return jnp.where(jnp.any(mask, axis=-1, keepdims=True), probs, 0.0)
 
 
 def _dense_forward(q, k, v, causal, sliding_window):

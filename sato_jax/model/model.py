@@ -99,8 +99,9 @@ def _check_points(points: Any, batch: int | None = None) -> None:
         raise ValueError(f"points batch {shape[0]} != tokens batch {batch}")
 
 
-def _check_packed(tokens: Any, points: Any, segment_ids: Any) -> None:
-    """Packed rows: points [B, S, P, 6] and segment_ids [B, L] int in [0, S]."""
+def _check_packed(tokens: Any, points: Any, segment_ids: Any, align: int) -> None:
+    """Packed rows: points [B, S, P, 6] and segment_ids [B, L] int in [0, S], every segment
+    starting at a multiple of ``align`` = prod(shortening) (value checks only when concrete)."""
     shape, seg_shape = jnp.shape(points), jnp.shape(segment_ids)
     if len(shape) != 4 or shape[-1] != 6 or shape[0] != jnp.shape(tokens)[0]:
         raise ValueError(
@@ -118,6 +119,17 @@ def _check_packed(tokens: Any, points: Any, segment_ids: Any) -> None:
         raise ValueError(
             f"segment_ids must lie in [0, {shape[1]}] (0 = padding, s + 1 = slot s of {shape[1]}), "
             f"got values in [{values.min()}, {values.max()}]"
+        )
+    # A segment starting inside a pooling group would share that group's inner token with the
+    # previous one, and the upsampling would carry it back into both: refuse it by position.
+    previous = np.pad(values, ((0, 0), (1, 0)))[:, :-1]
+    starts = (values != 0) & (values != previous)
+    misaligned = np.argwhere(starts & (np.arange(values.shape[1]) % align != 0))
+    if len(misaligned):
+        row, pos = (int(i) for i in misaligned[0])
+        raise ValueError(
+            f"segment_ids: every segment must start at a multiple of prod(shortening) = {align}; "
+            f"segment {int(values[row, pos])} of row {row} starts at position {pos}"
         )
 
 
@@ -180,7 +192,7 @@ def build(cfg: ModelConfig) -> ModelFunctions:
         if segment_ids is None:
             _check_points(points, jnp.shape(tokens)[0])
         else:
-            _check_packed(tokens, points, segment_ids)
+            _check_packed(tokens, points, segment_ids, math.prod(cfg.shortening))
             segment_ids = jnp.asarray(segment_ids, jnp.int32)
         _check_token_range(tokens, cfg.vocab_size)
         return _apply(
