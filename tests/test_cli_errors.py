@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from sato_jax.data import preprocess
+from sato_jax.mesh import normalize_vertices
 from sato_jax.sampling.condition import load_condition_points
 from sato_jax.tokenizer import cli as tokenizer_cli
 
@@ -57,13 +58,25 @@ def _sphere(n=2000, seed=0):
 
 
 # ----------------------------------------------------------------------------- generate --input PLY
-def test_binary_and_ascii_ply_clouds_with_normals_give_the_same_condition_points(tmp_path):
-    xyz = _sphere(500)
-    binary = load_condition_points(_write_ply(tmp_path / "b.ply", xyz, xyz), 300, seed=1)
-    ascii_ = load_condition_points(_write_ply(tmp_path / "a.ply", xyz, xyz, binary=False), 300, seed=1)
-    assert binary.shape == (300, 6)
-    np.testing.assert_allclose(binary, ascii_, atol=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(binary[:, 3:], axis=1), 1, atol=1e-5)
+@pytest.mark.parametrize("binary", [True, False])
+def test_a_binary_or_ascii_ply_clouds_own_normals_are_used_exactly_and_none_is_estimated(tmp_path, binary):
+    # Unit normals no estimate would give: each along a random axis with a random sign (half point
+    # inwards), exact in float32, so they must come back bit for bit, in the file's point order.
+    # (Radial normals on a sphere, as this test once wrote, pass even when they are estimated.)
+    xyz = _sphere(400, seed=3)
+    rng = np.random.default_rng(4)
+    normals = np.zeros_like(xyz)
+    normals[np.arange(len(xyz)), rng.integers(0, 3, len(xyz))] = rng.choice([-1.0, 1.0], len(xyz))
+    said = []
+    path = _write_ply(tmp_path / "n.ply", xyz, normals, binary=binary)
+    got = load_condition_points(path, len(xyz), warn=said.append)  # every point: no subsampling
+    assert said == []  # no "estimated" warning
+    np.testing.assert_array_equal(got[:, 3:], normals.astype(np.float32))
+    np.testing.assert_allclose(got[:, :3], normalize_vertices(xyz), atol=1e-6)  # the same order
+    fewer = load_condition_points(path, 300, seed=1)  # subsampled: rows of the file, still exact
+    rows = [int(np.flatnonzero(np.abs(got[:, :3] - p[:3]).max(1) < 1e-7)[0]) for p in fewer]
+    assert len(set(rows)) == 300
+    np.testing.assert_array_equal(fewer[:, 3:], got[rows, 3:])
 
 
 @pytest.mark.parametrize("binary", [True, False])
