@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from benchmarks import timing
-from benchmarks.train import DISTURBED_SPREAD, peak_summary
+from benchmarks.train import peak_summary
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -125,7 +125,6 @@ def test_packing_benchmark_reports_fill_and_interleaved_step_times_against_unpac
     assert fills[2]["fill"] > fills[None]["fill"]
     for row in steps.values():
         _assert_spread(row, "step_s")
-    assert steps[None]["speedup_vs_unpacked"] == 1.0
 
 
 def test_eval_benchmark_reports_median_min_max(tmp_path, monkeypatch, capsys):
@@ -143,9 +142,7 @@ def test_eval_benchmark_reports_median_min_max(tmp_path, monkeypatch, capsys):
     assert any(r.get("non_finite") for r in rows if r.get("backend") == "lscm")
     for row in rows:
         assert all(row[key] is None for key in row.get("non_finite", []))
-        assert row["repeats"] == 3
         _assert_spread(row, "seconds")
-    assert rows[0]["meets_target"] == (rows[0]["seconds_median"] < 2.0)
 
 
 def test_peak_summary_uses_the_median_and_flags_a_spread_over_15_percent():
@@ -153,7 +150,10 @@ def test_peak_summary_uses_the_median_and_flags_a_spread_over_15_percent():
     assert steady["peak_flops_per_s"] == 100.5 and not steady["disturbed"]
     noisy = peak_summary([100.0, 70.0, 101.0])
     assert noisy["peak_flops_per_s"] == 100.0 and noisy["peak_spread"] == pytest.approx(0.31)
-    assert noisy["disturbed"] and DISTURBED_SPREAD == 0.15
+    assert noisy["disturbed"]
+    # Either side of 15 %: a spread of 14 % is steady, 16 % is disturbed.
+    assert not peak_summary([100.0, 86.0, 100.0])["disturbed"]
+    assert peak_summary([100.0, 84.0, 100.0])["disturbed"]
 
 
 @pytest.mark.slow

@@ -23,9 +23,16 @@ def test_paper_config_counts_are_within_20_percent_of_the_paper(capsys):
     out = json.loads(capsys.readouterr().out)
     assert abs(out["decoder_params"] / 0.5e9 - 1) <= 0.2, out["decoder_params"]
     assert abs(out["encoder_params"] / 0.27e9 - 1) <= 0.2, out["encoder_params"]
-    assert out["total_params"] == out["decoder_params"] + out["encoder_params"]
-    assert out["levels"] == [4, 4, 5, 4, 4] and out["shortening"] == [3, 3] and out["width"] == 1024
-    assert out["num_latents"] == 1024 and out["decoder_blocks"] == 21
+    # The counts cover the model's whole parameter tree (nothing outside encoder / decoder), and
+    # the tree holds the paper's 21 decoder blocks at width 1024: read from the built model.
+    shapes = model_lib.param_shapes(load_config(str(CONFIGS / "sato_0p5b.yaml")).model)
+    leaves = jax.tree_util.tree_flatten_with_path(shapes)[0]
+    assert out["total_params"] == sum(int(np.prod(leaf.shape)) for _, leaf in leaves)
+    blocks = {
+        path[1].key for path, _ in leaves if path[0].key == "decoder" and path[1].key.startswith("level")
+    }
+    assert len(blocks) == out["decoder_blocks"] == 21, sorted(blocks)
+    assert shapes["decoder"]["embed"].shape[1] == 1024
 
 
 def test_summary_table_lists_every_level_and_totals(capsys):

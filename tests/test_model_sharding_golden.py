@@ -10,6 +10,7 @@ named difference. If the change is intended, rewrite the golden file with:
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import pytest
@@ -25,13 +26,19 @@ REWRITE = (
 )
 
 
-def test_paper_config_shardings_match_the_golden_file():
+@pytest.fixture(scope="module")
+def computed():
+    """(golden file, the mesh and the sharding table the code computes for its config)."""
     with open(GOLDEN) as f:
         golden = json.load(f)
     cfg = load_config(os.path.join(ROOT, golden["config"]), golden["overrides"])
     mesh = resolve_mesh_shape(cfg.mesh, golden["devices"])
+    return golden, mesh, param_sharding_table(cfg.model, mesh)
+
+
+def test_paper_config_shardings_match_the_golden_file(computed):
+    golden, mesh, table = computed
     assert mesh == golden["mesh"] == {"data": 1, "fsdp": 8, "tensor": 1}
-    table = param_sharding_table(cfg.model, mesh)
     missing = sorted(set(golden["params"]) - set(table))
     extra = sorted(set(table) - set(golden["params"]))
     changed = [name for name in table if name in golden["params"] and table[name] != golden["params"][name]]
@@ -41,12 +48,15 @@ def test_paper_config_shardings_match_the_golden_file():
     )
 
 
-def test_every_large_paper_weight_is_split_over_fsdp():
-    with open(GOLDEN) as f:
-        golden = json.load(f)
-    for name, row in golden["params"].items():
-        if len(row["shape"]) >= 2 and max(row["shape"]) >= 1024:  # every weight matrix of the 0.77B model
-            assert "fsdp" in json.dumps(row["spec"]), name
+def test_every_large_paper_weight_is_split_over_fsdp(computed):
+    # The shardings the code computes (not the golden file): each device holds 1/8 of every
+    # weight matrix of the 0.77B model, split over fsdp.
+    _, mesh, table = computed
+    large = {n: r for n, r in table.items() if len(r["shape"]) >= 2 and max(r["shape"]) >= 1024}
+    assert len(large) > 100, sorted(table)[:5]  # the decoder's and encoder's matrices, not a few
+    for name, row in large.items():
+        assert "fsdp" in json.dumps(row["spec"]), name
+        assert math.prod(row["shard_shape"]) * mesh["fsdp"] == math.prod(row["shape"]), name
 
 
 def test_sharding_table_refuses_an_indivisible_dimension():

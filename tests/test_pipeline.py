@@ -77,9 +77,24 @@ def test_same_seed_gives_identical_batches_and_another_seed_does_not():
     assert any(not np.array_equal(x["inputs"], y["inputs"]) for x, y in zip(a, c))
 
 
-def test_process_index_and_count_default_to_jax():
-    with make_dataset(_cfg()) as default, make_dataset(_cfg(), process_index=0, process_count=1) as explicit:
-        _assert_same(_batches(default, 2), _batches(explicit, 2))
+def test_process_index_and_count_default_to_jax(monkeypatch):
+    import jax
+
+    # A process other than the only one: its defaults must be what jax says, not (0, 1).
+    monkeypatch.setattr(jax, "process_index", lambda: 1)
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    with (
+        make_dataset(_cfg()) as default,
+        make_dataset(_cfg(), process_index=1, process_count=2) as explicit,
+        make_dataset(_cfg(), process_index=0, process_count=1) as single,
+    ):
+        got = _batches(default, 2)
+        _assert_same(got, _batches(explicit, 2))
+        other = _batches(single, 2)
+    # ... so they come from process 1's shard of the split, not from the single-process batches.
+    shard = set(split_ids(24, 0.25)["train"][1::2].tolist())
+    assert set(np.concatenate([b["example_id"] for b in got]).tolist()) <= shard
+    assert any(not np.array_equal(a["example_id"], b["example_id"]) for a, b in zip(got, other))
 
 
 def test_batch_size_defaults_to_global_batch_over_processes_and_must_divide():

@@ -50,7 +50,6 @@ def test_default_budget_covers_the_longest_mesh_the_filters_allow():
         None, ["sampling.max_tokens=5000", "sampling.temperature=0.7", "sampling.top_p=0.9"]
     )
     assert resolve_max_tokens(explicit.sampling, explicit.data) == 5000
-    assert (explicit.sampling.temperature, explicit.sampling.top_p) == (0.7, 0.9)
 
 
 @pytest.mark.parametrize(

@@ -141,5 +141,10 @@ def test_non_finite_loss_leaves_the_state_unchanged_and_reports_it(tiny_setup):
         new_state, metrics = steps[1](bad_state, batch)
     assert not bool(metrics["finite"])
     assert int(new_state["step"]) == 0
-    for a, b in zip(jax.tree.leaves(new_state["opt_state"]), jax.tree.leaves(state["opt_state"])):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # Params (the poisoned leaf's NaNs included) and optimizer state: bit for bit the input's.
+    for part in ("params", "opt_state"):
+        got, want = jax.tree.leaves(new_state[part]), jax.tree.leaves(bad_state[part])
+        assert len(got) == len(want) > 0, part
+        for a, b in zip(got, want):
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), part
