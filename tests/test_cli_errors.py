@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 
 from sato_jax.data import preprocess
+from sato_jax.mesh import normalize_vertices
 from sato_jax.sampling.condition import load_condition_points
 from sato_jax.tokenizer import cli as tokenizer_cli
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TRI = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+_TOO_FEW = "face needs at least 3 corners, got 2"  # the reader's reason for `f 1 2`
 
 
 def _strict(line: str):
@@ -56,13 +58,25 @@ def _sphere(n=2000, seed=0):
 
 
 # ----------------------------------------------------------------------------- generate --input PLY
-def test_binary_and_ascii_ply_clouds_with_normals_give_the_same_condition_points(tmp_path):
-    xyz = _sphere(500)
-    binary = load_condition_points(_write_ply(tmp_path / "b.ply", xyz, xyz), 300, seed=1)
-    ascii_ = load_condition_points(_write_ply(tmp_path / "a.ply", xyz, xyz, binary=False), 300, seed=1)
-    assert binary.shape == (300, 6)
-    np.testing.assert_allclose(binary, ascii_, atol=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(binary[:, 3:], axis=1), 1, atol=1e-5)
+@pytest.mark.parametrize("binary", [True, False])
+def test_a_binary_or_ascii_ply_clouds_own_normals_are_used_exactly_and_none_is_estimated(tmp_path, binary):
+    # Unit normals no estimate would give: each along a random axis with a random sign (half point
+    # inwards), exact in float32, so they must come back bit for bit, in the file's point order.
+    # (Radial normals on a sphere, as this test once wrote, pass even when they are estimated.)
+    xyz = _sphere(400, seed=3)
+    rng = np.random.default_rng(4)
+    normals = np.zeros_like(xyz)
+    normals[np.arange(len(xyz)), rng.integers(0, 3, len(xyz))] = rng.choice([-1.0, 1.0], len(xyz))
+    said = []
+    path = _write_ply(tmp_path / "n.ply", xyz, normals, binary=binary)
+    got = load_condition_points(path, len(xyz), warn=said.append)  # every point: no subsampling
+    assert said == []  # no "estimated" warning
+    np.testing.assert_array_equal(got[:, 3:], normals.astype(np.float32))
+    np.testing.assert_allclose(got[:, :3], normalize_vertices(xyz), atol=1e-6)  # the same order
+    fewer = load_condition_points(path, 300, seed=1)  # subsampled: rows of the file, still exact
+    rows = [int(np.flatnonzero(np.abs(got[:, :3] - p[:3]).max(1) < 1e-7)[0]) for p in fewer]
+    assert len(set(rows)) == 300
+    np.testing.assert_array_equal(fewer[:, 3:], got[rows, 3:])
 
 
 @pytest.mark.parametrize("binary", [True, False])
@@ -146,6 +160,36 @@ def test_preprocess_counts_malformed_faces_it_skipped(tmp_path, capsys):
     assert shard["skipped_faces_files"] == [
         {"path": "m.obj", "faces": 1, "first": "line 6: face needs at least 3 corners, got 2"}
     ]
+
+
+def test_generate_input_says_the_malformed_faces_it_sampled_without_on_stderr(tmp_path, capsys):
+    path = tmp_path / "m.obj"
+    path.write_text(TRI + "f 1 2 3\nf 1 2\nf 1 3 9\nf 1 3 4\n")  # 2 malformed: 2 corners, vertex 9
+    points = load_condition_points(path, 200, seed=0)  # generate --input's reader, its stderr warn
+    err = capsys.readouterr().err.splitlines()
+    assert points.shape == (200, 6) and np.allclose(points[:, 5], 1)  # both kept faces lie in z = 0
+    assert err == [f"warning: {path}: skipped 2 malformed face record(s) (first: line 6: {_TOO_FEW})"]
+    (tmp_path / "ok.obj").write_text(TRI + "f 1 2 3 4\n")
+    load_condition_points(tmp_path / "ok.obj", 50)
+    assert capsys.readouterr().err == ""  # nothing skipped: nothing said
+
+
+def test_evaluate_says_the_malformed_faces_each_side_was_read_without(tmp_path, capsys):
+    from sato_jax import evaluate
+
+    (tmp_path / "gt.obj").write_text(TRI + "f 1 2 3 4\nf 1 2\n")
+    (tmp_path / "pred.obj").write_text(TRI + "f 1 2 3 4\n")
+    argv = ["--pred", str(tmp_path / "pred.obj"), "--gt", str(tmp_path / "gt.obj"), "--points", "500"]
+    assert evaluate.main([*argv, "--json"]) == 0
+    captured = capsys.readouterr()
+    warned = [line for line in captured.err.splitlines() if "malformed" in line]
+    assert warned == [
+        f"warning: {tmp_path / 'gt.obj'}: skipped 1 malformed face record(s) (first: line 6: {_TOO_FEW})"
+    ]
+    assert _strict(captured.out.splitlines()[0])["error"] is None
+    assert evaluate.main([*argv, "--json", "--uv"]) == 0  # --uv: the record's warnings hold it too
+    record = _strict(capsys.readouterr().out.splitlines()[0])
+    assert [w for w in record["warnings"] if "malformed" in w] == [warned[0].removeprefix("warning: ")]
 
 
 # ----------------------------------------------------------------------------- tokenizer CLI rows

@@ -78,12 +78,24 @@ def test_same_seed_gives_identical_batches_and_another_seed_does_not():
     assert any(not np.array_equal(x["inputs"], y["inputs"]) for x, y in zip(a, c))
 
 
-def test_process_index_and_count_default_to_jax():
+def test_process_index_and_count_default_to_jax(monkeypatch):
+    import jax
+
+    # A process other than the only one: its defaults must be what jax says, not (0, 1).
+    monkeypatch.setattr(jax, "process_index", lambda: 1)
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
     with (
         make_dataset(_cfg().data) as default,
-        make_dataset(_cfg().data, process_index=0, process_count=1) as explicit,
+        make_dataset(_cfg().data, process_index=1, process_count=2) as explicit,
+        make_dataset(_cfg().data, process_index=0, process_count=1) as single,
     ):
-        _assert_same(_batches(default, 2), _batches(explicit, 2))
+        got = _batches(default, 2)
+        _assert_same(got, _batches(explicit, 2))
+        other = _batches(single, 2)
+    # ... so they come from process 1's shard of the split, not from the single-process batches.
+    shard = set(split_ids(24, 0.25)["train"][1::2].tolist())
+    assert set(np.concatenate([b["example_id"] for b in got]).tolist()) <= shard
+    assert any(not np.array_equal(a["example_id"], b["example_id"]) for a, b in zip(got, other))
 
 
 def test_batch_size_defaults_to_global_batch_over_processes_and_must_divide():
@@ -292,6 +304,21 @@ def test_directory_pipeline_counts_bad_files_by_reason_and_keeps_going(tmp_path)
     assert counts["unreadable"] >= 3  # empty, corrupt, garbage
     assert counts["non_manifold"] >= 1
     assert counts["too_few_faces"] >= 1
+
+
+def test_faces_the_obj_reader_skipped_are_logged_naming_the_file_and_the_count(tmp_path, caplog):
+    _write_obj(tmp_path / "good.obj", generate("torus", 0))
+    with open(tmp_path / "good.obj", "a") as f:
+        f.write("f 1 2\nf 1 2 99999\n")  # two malformed records: too few corners, no such vertex
+    _write_obj(tmp_path / "clean.obj", generate("gear", 1))
+    cfg = _cfg("data.source=directory", f"data.path={tmp_path}", "data.eval_fraction=0")
+    with caplog.at_level("WARNING", logger="sato_jax.data.example_stream"):
+        it = make_dataset(cfg.data, process_index=0, process_count=1)
+        _batches(it, 2)  # 6 examples: both meshes read, the damaged one accepted
+    said = [r.getMessage() for r in caplog.records if "malformed" in r.getMessage()]
+    assert it.counts["accepted"] >= 2 and said
+    assert all("good.obj: skipped 2 malformed face record(s) (first: line" in m for m in said), said
+    assert not any("clean.obj" in m for m in said)
 
 
 def test_a_source_where_every_mesh_is_rejected_raises_a_clear_error_instead_of_hanging(tmp_path):

@@ -56,12 +56,12 @@ class ExampleStream(grain.DatasetIterator):
             item = next(self._parent)
             if "padding" in item:
                 return self._padding
+            if "warning" in item:  # a reject's reason, or faces an accepted mesh's reader skipped
+                log.warning("%s", item["warning"])
             if "reject" not in item:
                 self._consecutive = 0
                 self._counts["accepted"] += 1
                 return item
-            if "warning" in item:
-                log.warning("%s", item["warning"])
             self._counts[item["reject"]] = self._counts.get(item["reject"], 0) + 1
             if self._pad_rejects:
                 return self._padding
