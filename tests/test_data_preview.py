@@ -9,12 +9,11 @@ from PIL import Image
 ROOT = pathlib.Path(__file__).resolve().parents[1]  # python -m finds sato_jax from the repo root
 
 
-def test_python_m_procedural_preview_command_writes_a_png(tmp_path):
+def test_python_m_preview_command_writes_a_png(tmp_path):
     out = tmp_path / "families.png"
-    cmd = [sys.executable, "-m", "sato_jax.data.procedural", "--preview", str(out), "--seed", "1"]
+    cmd = [sys.executable, "-m", "sato_jax.data.preview", str(out), "--seed", "1"]
     result = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT, timeout=300)
     assert result.stdout.strip() == str(out)
-    assert "RuntimeWarning" not in result.stderr  # procedural is not imported twice
     with Image.open(out) as img:
         assert img.size[0] > 500 and img.size[1] > 400
 

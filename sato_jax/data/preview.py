@@ -48,16 +48,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     import argparse
 
     p = argparse.ArgumentParser(
-        prog="python -m sato_jax.data.procedural",
+        prog="python -m sato_jax.data.preview",
         description="Preview the built-in procedural mesh families.",
     )
-    p.add_argument(
-        "--preview", required=True, help="output PNG path (one mesh per family, coloured by UV island)"
-    )
+    p.add_argument("out", help="output PNG path (one mesh per family, coloured by UV island)")
     p.add_argument("--seed", type=int, default=3, help="mesh seed of every family")
     p.add_argument(
         "--tri", action="store_true", help="show the triangulated variant instead of the quad mesh"
     )
     args = p.parse_args(argv)
-    render_preview(args.preview, seed=args.seed, quad=not args.tri)
-    print(args.preview)
+    render_preview(args.out, seed=args.seed, quad=not args.tri)
+    print(args.out)
+
+
+if __name__ == "__main__":
+    main()

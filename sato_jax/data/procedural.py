@@ -268,8 +268,3 @@ def procedural_mesh(index: int, *, seed: int, families: Sequence[str] = (), quad
     names = tuple(families) or FAMILIES
     return generate(names[index % len(names)], (seed, index), quad=quad)
 
-
-if __name__ == "__main__":  # the documented preview command (docs/data.md)
-    from sato_jax.data.preview import main
-
-    main()
