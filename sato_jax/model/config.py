@@ -133,3 +133,20 @@ class ModelConfig:
             raise ValueError("attention_impl=cudnn needs compute_dtype=bfloat16")
         if self.vocab_size < vocab.VOCAB_SIZE:
             raise ValueError(f"vocab_size={self.vocab_size} < {vocab.VOCAB_SIZE} real token ids")
+
+
+def config_key(cfg) -> tuple:
+    """A hashable snapshot of a (nested) config dataclass's values: equal configs, equal keys.
+
+    The config dataclasses hold lists, so they are not hashable themselves; jit's static arguments
+    and caches of compiled programs (the sampler, :func:`sato_jax.model.model.build`) key on this.
+    """
+    if dataclasses.is_dataclass(cfg):
+        return (type(cfg).__name__,) + tuple(
+            (f.name, config_key(getattr(cfg, f.name))) for f in dataclasses.fields(cfg)
+        )
+    if isinstance(cfg, list | tuple):
+        return tuple(config_key(v) for v in cfg)
+    if isinstance(cfg, dict):
+        return tuple(sorted((k, config_key(v)) for k, v in cfg.items()))
+    return cfg

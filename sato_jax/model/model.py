@@ -20,6 +20,7 @@ encodes once and decodes many times; ``module`` is the linen module (for
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Callable
@@ -30,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sato_jax.model.config import ModelConfig
+from sato_jax.model.config import ModelConfig, config_key
 from sato_jax.model.encoder import PointEncoder
 from sato_jax.model.hourglass import HourglassDecoder, SlidingWindow, attention_kernel, dtype_of
 
@@ -150,13 +151,33 @@ def _static_window(sliding_window: SlidingWindow) -> SlidingWindow:
     return tuple(sliding_window)
 
 
+class _ConfigByValue:
+    """A model config compared and hashed by its values (:func:`config_key`), for the build memo."""
+
+    def __init__(self, cfg: ModelConfig):
+        self.cfg, self.key = cfg, config_key(cfg)
+
+    def __hash__(self) -> int:
+        return hash(self.key)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _ConfigByValue) and self.key == other.key
+
+
 def build(cfg: ModelConfig) -> ModelFunctions:
     """All pure functions of the model for config ``cfg`` (see module docstring).
 
     Each is a thin Python wrapper (input checks naming the bad input) around a jitted
     function, so calling them eagerly is fast and calling them under an outer ``jit`` is
-    the same computation.
+    the same computation. Equal configs get the same functions (a small memo keyed on the
+    config's values), so their jitted programs are traced and compiled once per process.
     """
+    return _build(_ConfigByValue(cfg))
+
+
+@functools.lru_cache(maxsize=32)
+def _build(by_value: _ConfigByValue) -> ModelFunctions:
+    cfg = copy.deepcopy(by_value.cfg)  # a snapshot: later edits of the caller's config key other builds
     module = SatoModel(cfg)
 
     @jax.jit

@@ -20,6 +20,7 @@ cached decoder live in their own modules.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Any, NamedTuple
 
@@ -28,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from sato_jax.model.config import ModelConfig
+from sato_jax.model.config import ModelConfig, config_key
 from sato_jax.sampling import grammar as grammar_lib
 from sato_jax.sampling.cache import CacheSpec, make_cache_spec
 from sato_jax.sampling.config import DEFAULT_TEMPERATURE
@@ -189,23 +190,29 @@ def row_keys(seed: int, batch: int, first_row: int = 0) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Sampler:
-    """Jitted sampling for one model config; holds no mutable state (see the module docstring)."""
+    """Jitted sampling for one model config; holds no mutable state (see the module docstring).
+
+    Hashable by its config's *value* (:func:`config_key`): two samplers of equal configs are equal,
+    so the jitted methods (``self`` is a static argument, as in gemma's ``SamplerLoop``) and the
+    compiled chunk programs are shared between instances instead of living and dying with each.
+    Do not mutate ``cfg`` after construction (a mutated config simply keys other programs).
+    """
 
     cfg: ModelConfig
 
-    def __post_init__(self):
-        object.__setattr__(self, "decoder", CachedDecoder(self.cfg))
-        static = ("spec", "phases", "repeats", "uv", "use_filters", "use_grammar")
-        object.__setattr__(
-            self, "_run", jax.jit(self._run_impl, static_argnames=static, donate_argnames=("state",))
-        )
-        object.__setattr__(self, "_begin", jax.jit(self._begin_impl, static_argnames=("spec",)))
-        # AOT executables by (static args, input avals, compiler options): like jit's own cache, so
-        # repeated calls with the same shapes do not recompile (AOT compiles are not cached by JAX).
-        object.__setattr__(self, "_executables", {})
+    def __hash__(self) -> int:
+        return hash(config_key(self.cfg))
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Sampler) and config_key(self.cfg) == config_key(other.cfg)
+
+    @functools.cached_property
+    def decoder(self) -> CachedDecoder:
+        return CachedDecoder(self.cfg)
 
     # --- jitted pieces --------------------------------------------------------------------
-    def _begin_impl(self, params, points, prompt, grammar, spec: CacheSpec) -> LoopState:
+    @functools.partial(jax.jit, static_argnames=("self", "spec"))
+    def _begin(self, params, points, prompt, grammar, spec: CacheSpec) -> LoopState:
         cache = self.decoder.start(params, points, spec)
         logits, cache = self.decoder.prefill(params, cache, prompt, spec)
         done = jnp.zeros((spec.batch,), bool)
@@ -234,7 +241,12 @@ class Sampler:
         new = LoopState(cache, logits, grammar, done, state.generated + 1, bound)
         return new, token
 
-    def _run_impl(
+    @functools.partial(
+        jax.jit,
+        static_argnames=("self", "spec", "phases", "repeats", "uv", "use_filters", "use_grammar"),
+        donate_argnames=("state",),
+    )
+    def _run(
         self, params, state: LoopState, keys, sp, *, spec, phases, repeats, uv, use_filters, use_grammar
     ):
         """``repeats`` × (one step per static phase in ``phases``) → (state, tokens [B, n])."""
@@ -370,13 +382,15 @@ class Sampler:
         )
 
     def _compiled(self, params, state, keys, sp, options, **static):
-        """AOT-compile one run (so timings exclude compilation), memoized per signature."""
-        avals = jax.tree.map(lambda x: (x.shape, str(x.dtype)), (params, state, keys, sp))
-        key = (tuple(sorted(static.items())), str(avals), tuple(sorted(options.items())))
-        if key not in self._executables:
-            lowered = self._run.lower(params, state, keys, sp, **static)
-            self._executables[key] = lowered.compile(options or None)
-        return self._executables[key]
+        """AOT-compile one run (so timings exclude compilation), shared by equal samplers."""
+        leaves, treedef = jax.tree.flatten((params, state, keys, sp))
+        abstract = tuple(
+            jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=jax.typeof(x).weak_type)
+            for x in leaves
+        )
+        return _compile_run(
+            self, treedef, abstract, tuple(sorted(static.items())), tuple(sorted(options.items()))
+        )
 
     @staticmethod
     def _check_prompt(prompt, batch: int) -> np.ndarray:
@@ -394,3 +408,13 @@ class Sampler:
         if ((arr < 0) | (arr >= vocab.VOCAB_SIZE)).any():
             raise ValueError(f"prompt ids must lie in [0, {vocab.VOCAB_SIZE})")
         return arr.astype(np.int32)
+
+
+@functools.lru_cache(maxsize=64)
+def _compile_run(sampler: Sampler, treedef, abstract: tuple, static: tuple, options: tuple):
+    """The executable of ``sampler._run`` for one signature (abstract leaves, static args, XLA
+    options). JAX does not cache AOT compiles; this memo plays the part of jit's own cache, keyed
+    on hashable values (the sampler's config value, shapes, dtypes, shardings)."""
+    params, state, keys, sp = jax.tree.unflatten(treedef, abstract)
+    lowered = Sampler._run.lower(sampler, params, state, keys, sp, **dict(static))  # self is static
+    return lowered.compile(dict(options) or None)
