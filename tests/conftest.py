@@ -56,6 +56,17 @@ def pytest_configure(config):
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
+def pytest_collection_modifyitems(session, config, items):
+    """Modules that hold a slow (end-to-end) test first, each module's tests in their own order.
+
+    The suite runs with ``--dist loadscope``: each module goes whole to one xdist worker (so its
+    module fixtures, e.g. a trained checkpoint, are built once), handed out in this order; starting
+    the long modules first keeps one of them from running alone at the end.
+    """
+    slow_modules = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.module.__name__ not in slow_modules)
+
+
 def pytest_unconfigure(config):
     if os.environ.get("SATO_TEST_CACHE_OWNER") == str(os.getpid()):
         shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
