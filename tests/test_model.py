@@ -347,3 +347,13 @@ def test_packed_apply_refuses_a_segment_that_starts_inside_a_pooling_group(base_
     # Under an outer jit the ids are tracers: no value check (as for the token range).
     jitted = jax.jit(lambda s: apply(params, tokens, points, segment_ids=s))
     assert jitted(jnp.asarray(misaligned)).shape[:2] == (2, 9)
+
+
+def test_build_gives_equal_configs_the_same_functions_and_snapshots_the_config():
+    first = load_config(None, TINY_OVERRIDES).model
+    second = load_config(None, TINY_OVERRIDES).model
+    assert model_lib.build(first) is model_lib.build(second)
+    fns = model_lib.build(first)
+    first.width = 64  # editing the caller's config afterwards changes neither these functions ...
+    assert fns.module.cfg.width == 32
+    assert model_lib.build(first) is not fns  # ... nor what an equal-to-the-new-value config gets

@@ -255,3 +255,25 @@ def test_top_k_and_top_p_keep_the_same_sets_as_a_sorted_reference():
         expected = np.zeros(300, bool)
         expected[order[: min(n_k, n_p)]] = True
         np.testing.assert_array_equal(kept[i], expected)
+
+
+def test_samplers_of_equal_configs_are_equal_and_share_one_jit_cache(model):
+    cfg, params, sampler = model
+    again = load_config(None, TINY).model
+    assert again is not cfg
+    assert Sampler(again) == sampler and hash(Sampler(again)) == hash(sampler)
+    assert Sampler(load_config(None, TINY + ["model.width=64"]).model) != sampler
+    # jit keys its cache on the static `self`: a new but equal sampler reuses the compiled program.
+    from sato_jax.sampling.cache import make_cache_spec
+
+    spec = make_cache_spec(cfg, 1, 8, "model")
+    prompt = jnp.full((1, 1), vocab.BOS, jnp.int32)
+    _, gstate = grammar.check_prefix(np.asarray(prompt)[:, 1:], uv=False)
+    sampler._begin(params, random_points(1), prompt, gstate, spec=spec)
+    size = Sampler._begin._cache_size()
+    Sampler(again)._begin(params, random_points(1, seed=1), prompt, gstate, spec=spec)
+    assert Sampler._begin._cache_size() == size
+    other = load_config(None, TINY + ["model.mlp_ratio=4.0"]).model
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), model_lib.param_shapes(other))
+    Sampler(other)._begin(zeros, random_points(1), prompt, gstate, spec=spec)
+    assert Sampler._begin._cache_size() == size + 1  # another config: another program
