@@ -98,6 +98,18 @@ def extract_strips(mesh: CleanMesh, mode: str) -> Strips:
     return Strips(np.asarray(seq, np.int64), np.asarray(starts, np.int64), island_start)
 
 
+def _strip_seeds(visited: list[bool], seq: list[int], starts: list[int], seeds: list[int]):
+    """Each face not yet walked, in face order: marked visited, a strip opened at it (its start in
+    ``seq`` and its seed face recorded), then yielded for the walk to extend."""
+    for f in range(len(visited)):
+        if visited[f]:
+            continue
+        visited[f] = True
+        starts.append(len(seq))
+        seeds.append(f)
+        yield f
+
+
 def _walk_tri(tris: np.ndarray, island: np.ndarray):
     """Triangle strips. tris: (F, 3) vertex ids in seed order. Returns (vertex list, starts, seeds)."""
     n_faces = len(tris)
@@ -125,12 +137,7 @@ def _walk_tri(tris: np.ndarray, island: np.ndarray):
     starts: list[int] = []
     seeds: list[int] = []
     append = seq.append
-    for f in range(n_faces):
-        if visited[f]:
-            continue
-        visited[f] = True
-        starts.append(len(seq))
-        seeds.append(f)
+    for f in _strip_seeds(visited, seq, starts, seeds):
         b = 3 * f
         w = seed[b + 2]
         seq += seed[b : b + 3]
@@ -195,12 +202,7 @@ def _walk_quad(faces: np.ndarray, island: np.ndarray):
     starts: list[int] = []
     seeds: list[int] = []
     append = seq.append
-    for f in range(n_faces):
-        if visited[f]:
-            continue
-        visited[f] = True
-        starts.append(len(seq))
-        seeds.append(f)
+    for f in _strip_seeds(visited, seq, starts, seeds):
         b = 4 * f
         if seed[b + 3] < 0:  # a triangle seed is its own 3-vertex strip
             seq += seed[b : b + 3]
