@@ -132,10 +132,7 @@ def _walk_tri(tris: np.ndarray, island: np.ndarray):
     other, third, head, after, before = (a.tolist() for a in (other, third, head, after, before))
     seed, seed_front = seed.reshape(-1).tolist(), seed_front.tolist()
 
-    visited = [False] * n_faces
-    seq: list[int] = []
-    starts: list[int] = []
-    seeds: list[int] = []
+    visited, seq, starts, seeds = [False] * n_faces, [], [], []  # seq/starts/seeds: list[int]
     append = seq.append
     for f in _strip_seeds(visited, seq, starts, seeds):
         b = 3 * f
@@ -197,10 +194,7 @@ def _walk_quad(faces: np.ndarray, island: np.ndarray):
     other, corners = other.tolist(), faces.reshape(-1).tolist()
     seed, seed_front = seed.reshape(-1).tolist(), seed_front.tolist()
 
-    visited = [False] * n_faces
-    seq: list[int] = []
-    starts: list[int] = []
-    seeds: list[int] = []
+    visited, seq, starts, seeds = [False] * n_faces, [], [], []  # seq/starts/seeds: list[int]
     append = seq.append
     for f in _strip_seeds(visited, seq, starts, seeds):
         b = 4 * f
