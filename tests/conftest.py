@@ -23,6 +23,14 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="sato_jax_test_jit_cache.")
     os.environ["SATO_TEST_CACHE_OWNER"] = str(os.getpid())
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+# XLA:CPU's LLVM backend at -O0 for the test run: most tests compile many tiny programs and run each
+# briefly (measured on test_model's fwd/bwd and remat tests: 39 % less CPU time); end-to-end runs
+# break even (the overfit test: 87.3 vs 87.8 CPU s). Results are compared within a run, never
+# against the optimised build's bits. Inherited by the CLIs the tests start.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_MESHES = pathlib.Path(os.environ.get("SATO_SHARED_MESHES", REPO_ROOT.parent / "shared" / "meshes"))
@@ -57,14 +65,21 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """Modules that hold a slow (end-to-end) test first, each module's tests in their own order.
+    """Slow (end-to-end) tests first, then the tests of modules that share an expensive module
+    fixture, then the rest; each group keeps its own order.
 
-    The suite runs with ``--dist loadscope``: each module goes whole to one xdist worker (so its
-    module fixtures, e.g. a trained checkpoint, are built once), handed out in this order; starting
-    the long modules first keeps one of them from running alone at the end.
+    The suite runs with ``--dist loadgroup``: a module marked ``xdist_group`` goes whole to one
+    xdist worker (its module fixture, e.g. an 8-device subprocess or a trained run, is built once);
+    every other test is handed out on its own, in this order, so the long ones start first and none
+    of them runs alone at the end.
     """
-    slow_modules = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.module.__name__ not in slow_modules)
+
+    def rank(item) -> int:
+        if item.get_closest_marker("slow"):
+            return 0
+        return 1 if item.get_closest_marker("xdist_group") else 2
+
+    items.sort(key=rank)
 
 
 def pytest_unconfigure(config):
@@ -85,6 +100,17 @@ def write_two_island_obj(path, k=0.0):
     lines += ["f 1/1 2/2 3/3 4/4", "f 2/5 5/6 6/7 3/8"]
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_model():
+    """(model config, random params) of the one tiny model (tests/tiny_model.py)."""
+    from tiny_model import TINY_MODEL, random_params
+
+    from sato_jax.config import load_config
+
+    cfg = load_config(None, TINY_MODEL).model
+    return cfg, random_params(cfg)
 
 
 @pytest.fixture

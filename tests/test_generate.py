@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
+from tiny_model import TINY_MODEL, random_params
 
-import sato_jax.model as model_lib
 from sato_jax import generate as generate_cli
 from sato_jax.config import dump_config, load_config
 from sato_jax.data.procedural import generate as procedural_mesh
@@ -19,25 +19,12 @@ from sato_jax.mesh import Mesh, load_mesh, write_mesh
 from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
 from sato_jax.training import checkpointing
 
-TINY = [
-    "model.width=32",
-    "model.heads=2",
-    "model.mlp_ratio=2.0",
-    "model.window=64",
-    "model.encoder.width=32",
-    "model.encoder.heads=2",
-    "model.encoder.num_latents=8",
-    "model.encoder.num_layers=0",
-    "model.encoder.mlp_ratio=2.0",
-    "data.num_points=256",
-]
+TINY = TINY_MODEL + ["data.num_points=256"]
 
 
 def save_workdir(path, overrides=()):
     cfg = load_config("configs/tiny.yaml", TINY + list(overrides))
-    rng = np.random.default_rng(0)
-    shapes = model_lib.param_shapes(cfg.model)
-    params = jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape) * 0.3, s.dtype), shapes)
+    params = random_params(cfg.model)
     os.makedirs(path, exist_ok=True)
     dump_config(cfg, os.path.join(path, "config.yaml"))
     checkpoint_dir = cfg.checkpoint.dir or os.path.join(path, "checkpoints")  # as train places them

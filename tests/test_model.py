@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny_model import TINY_MODEL
 
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
@@ -15,16 +16,7 @@ from sato_jax.model.blocks import DecoderBlock
 from sato_jax.model.testing import quick_params
 from sato_jax.tokenizer import vocab
 
-TINY_OVERRIDES = [
-    "model.width=32",
-    "model.heads=2",
-    "model.mlp_ratio=2.0",
-    "model.encoder.width=32",
-    "model.encoder.heads=2",
-    "model.encoder.num_latents=8",
-    "model.encoder.num_layers=0",
-    "model.encoder.mlp_ratio=2.0",
-]
+TINY_OVERRIDES = TINY_MODEL
 
 
 def small_cfg(levels, shortening, *extra):

@@ -19,6 +19,9 @@ from sato_jax.config import load_config
 from sato_jax.model.mesh_axes import MESH_AXES, resolve_mesh_shape
 from sato_jax.model.summary import param_sharding_table
 
+# One worker runs the whole module: its module fixture is built once (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("sharding_golden")
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GOLDEN = os.path.join(ROOT, "tests", "golden", "stage1_tri_sharding_8dev.json")
 REWRITE = (

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny_model import TINY_MODEL
 
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
@@ -19,16 +20,7 @@ from sato_jax.tokenizer import vocab
 # fp32 on CPU: the cached path sums in a different order (per-token matmuls, masked cache slots);
 # observed max |diff| ~3e-6 on logits of magnitude ~5.
 ATOL = 2e-5
-TINY = [
-    "model.width=32",
-    "model.heads=2",
-    "model.mlp_ratio=2.0",
-    "model.encoder.width=32",
-    "model.encoder.heads=2",
-    "model.encoder.num_latents=8",
-    "model.encoder.num_layers=0",
-    "model.encoder.mlp_ratio=2.0",
-]
+TINY = TINY_MODEL
 
 
 def tiny_model(shortening, window=512):

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny_model import TINY_MODEL
 
 import sato_jax.model as model_lib
 from sato_jax.config import load_config
@@ -16,26 +17,13 @@ from sato_jax.sampling.sampler import Sampler, categorical_by_cdf, filter_logits
 from sato_jax.tokenizer import decode, encode, vocab
 
 FAST = {"xla_backend_optimization_level": 0}  # tests: compile time dominates
-TINY = [
-    "model.width=32",
-    "model.heads=2",
-    "model.mlp_ratio=2.0",
-    "model.window=64",
-    "model.encoder.width=32",
-    "model.encoder.heads=2",
-    "model.encoder.num_latents=8",
-    "model.encoder.num_layers=0",
-    "model.encoder.mlp_ratio=2.0",
-]
+TINY = TINY_MODEL
 BUDGET = 40
 
 
 @pytest.fixture(scope="module")
-def model():
-    cfg = load_config(None, TINY).model
-    rng = np.random.default_rng(0)
-    shapes = model_lib.param_shapes(cfg)
-    params = jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape) * 0.3, s.dtype), shapes)
+def model(tiny_model):
+    cfg, params = tiny_model
     return cfg, params, Sampler(cfg)
 
 

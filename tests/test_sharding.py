@@ -19,6 +19,9 @@ import time
 import numpy as np
 import pytest
 
+# One worker runs the whole module: its module fixture is built once (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("sharding")
+
 MESHES = {"1dev": (1, 1, 1), "2x2x2": (2, 2, 2), "data8": (8, 1, 1)}
 MODEL_OVERRIDES = [
     "model.width=32",

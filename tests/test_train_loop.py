@@ -16,6 +16,9 @@ from sato_jax.training.loop import TrainingDiverged, run_training, sato_dataset,
 from sato_jax.training.loss import masked_cross_entropy_sum
 from sato_jax.training.preemption import StopRequest
 
+# One worker runs the whole module: its module fixture is built once (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("train_loop")
+
 OVERRIDES = SMALL_RUN
 
 
