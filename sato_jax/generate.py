@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import pathlib
 import sys
 
 import numpy as np
 
-from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, write_mesh
+from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, Mesh, write_mesh
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -214,6 +215,192 @@ def quiet_checkpoint_io():
             lg.setLevel(level)
 
 
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """What one generation uses: the flags given, the checkpoint config's values for the rest."""
+
+    mode: str  # "tri" | "quad"
+    uv: bool
+    num_points: int
+    max_tokens: int  # tokens after BOS, EOS included
+    temperature: float
+    top_k: int
+    top_p: float
+    grammar: bool
+
+
+def resolve_settings(
+    cfg,
+    *,
+    mode=None,
+    uv=None,
+    num_points=None,
+    max_tokens=None,
+    temperature=None,
+    top_k=None,
+    top_p=None,
+    grammar=None,
+) -> Settings:
+    """Settings from the given values, each None (or a 0 num_points) taken from the config."""
+    from sato_jax.sampling.config import resolve_max_tokens
+
+    sampling = cfg.sampling
+    return Settings(
+        mode=mode or cfg.data.mode,
+        uv=cfg.data.uv if uv is None else bool(uv),
+        num_points=num_points or cfg.data.num_points,
+        max_tokens=int(max_tokens) if max_tokens is not None else resolve_max_tokens(sampling, cfg.data),
+        temperature=sampling.temperature if temperature is None else float(temperature),
+        top_k=sampling.top_k if top_k is None else int(top_k),
+        top_p=sampling.top_p if top_p is None else float(top_p),
+        grammar=sampling.grammar if grammar is None else bool(grammar),
+    )
+
+
+def condition_points(path, cfg, settings: Settings, seed: int, warn=None) -> np.ndarray:
+    """(P, 6) float32 condition points of ``path`` (a mesh or a cloud, see ``load_condition_points``).
+    Raises ConditionInputError naming the file when it is unusable or has fewer points than the
+    model's encoder needs."""
+    from sato_jax.sampling.condition import ConditionInputError, load_condition_points
+
+    extra = {} if warn is None else {"warn": warn}
+    points = load_condition_points(path, settings.num_points, seed=seed, **extra)
+    enc = cfg.model.encoder
+    if enc.query_sampling != "learned" and len(points) < enc.num_latents:
+        raise ConditionInputError(
+            f"{path}: {len(points)} points, the model's encoder needs at least {enc.num_latents}"
+        )
+    return points
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample:
+    """One written mesh: the decoded ``mesh`` of batch row ``row`` (its ``tokens``, ``decoded``
+    report); with best-of K, ``draw`` is the kept draw and ``distances`` the K Chamfer distances."""
+
+    mesh: Mesh
+    tokens: np.ndarray
+    decoded: object  # sato_jax.tokenizer.decode.DecodedMesh
+    row: int
+    draw: int = 0
+    distances: tuple = ()
+    ended: bool = True
+    hit_budget: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Samples:
+    """``sample_meshes``' result: one Sample per written mesh and the sampler's Generation."""
+
+    samples: list
+    result: object  # sato_jax.sampling.sampler.Generation
+    draws: int
+
+    @property
+    def tokens_per_second(self) -> float:
+        return self.result.generated_tokens / max(self.result.seconds, 1e-9)
+
+
+def sample_meshes(
+    cfg,
+    params,
+    points: np.ndarray,
+    settings: Settings,
+    *,
+    num_samples: int = 1,
+    best_of: int = 1,
+    seed: int = 0,
+    window="model",
+    chunk_tokens: int = 256,
+    progress: bool = False,
+    compiler_options: dict | None = None,
+    on_chunk=None,
+) -> Samples:
+    """Draw ``num_samples x best_of`` sequences for ``points`` [P, 6] in one batch, decode them
+    with orientation repair, and keep per written mesh the draw nearest to the input cloud (best
+    of K). ``on_chunk``: see ``Sampler.generate`` (progress, early stop). Raises ValueError for
+    settings the sampler rejects."""
+    from sato_jax.sampling.rerank import pick_nearest
+    from sato_jax.sampling.sampler import Sampler
+    from sato_jax.tokenizer import decode
+
+    # Row c * N + s is draw c of written mesh s: draw 0 of each mesh is the row --best-of 1 samples.
+    draws = num_samples * best_of
+    batch = np.broadcast_to(points, (draws, *points.shape))
+    result = Sampler(cfg.model).generate(
+        params,
+        batch,
+        temperature=settings.temperature,
+        top_k=settings.top_k,
+        top_p=settings.top_p,
+        max_tokens=settings.max_tokens,
+        seed=seed,
+        uv=settings.uv,
+        sliding_window=window,
+        chunk_tokens=chunk_tokens,
+        use_grammar=settings.grammar,
+        progress=progress,
+        compiler_options=compiler_options,
+        on_chunk=on_chunk,
+    )
+    decoded_rows = [decode(result.tokens[r, : result.lengths[r]], mode=settings.mode) for r in range(draws)]
+    meshes = [d.to_mesh(repair=True) for d in decoded_rows]
+    samples = []
+    for s in range(num_samples):
+        i, c, distances = s, 0, ()
+        if best_of > 1:
+            rows = range(s, draws, num_samples)
+            c, distances = pick_nearest(points[:, :3], [meshes[r] for r in rows], seed=seed)
+            i = rows[c]
+        samples.append(
+            Sample(
+                mesh=meshes[i],
+                tokens=result.tokens[i, : result.lengths[i]],
+                decoded=decoded_rows[i],
+                row=i,
+                draw=c,
+                distances=tuple(distances),
+                ended=bool(result.ended[i]),
+                hit_budget=bool(result.hit_budget[i]),
+            )
+        )
+    return Samples(samples, result, draws)
+
+
+def face_summary(sample: Sample, suffix: str) -> str:
+    """ "F faces (T tri, Q quad)" as the file of ``suffix`` holds them (GLB / PLY are triangulated)."""
+    mesh = sample.mesh
+    quads = int((mesh.faces[:, 3] >= 0).sum()) if mesh.num_faces else 0
+    if suffix.lower() == ".obj" or not quads:
+        return f"{mesh.num_faces} faces ({mesh.num_faces - quads} tri, {quads} quad)"
+    # GLB / PLY hold triangles only: say so rather than claim quads
+    return (
+        f"{mesh.num_faces + quads} faces ({mesh.num_faces + quads} tri, 0 quad; "
+        f"{suffix.lower()[1:].upper()} is triangulated: {quads} decoded quads split)"
+    )
+
+
+def write_sample(
+    path, sample: Sample, header: str, max_tokens: int, *, texcoords: bool = True, best_of: int = 1
+) -> str:
+    """Write ``sample`` to ``path`` (by suffix, see ``write_mesh``) → the line the CLI prints for it
+    (``max_tokens``: the budget it was drawn with, named when it ended the row)."""
+    path = pathlib.Path(path)
+    mesh = sample.mesh
+    write_mesh(path, mesh, header, uvs=texcoords)
+    islands = len(np.unique(mesh.face_island)) if mesh.num_faces else 0
+    choice = ""
+    if best_of > 1:
+        shown = ", ".join("none" if not np.isfinite(d) else f"{d:.4f}" for d in sample.distances)
+        choice = f"; best of {best_of}: draw {sample.draw}, Chamfer to the input {shown}"
+    texture = "no UVs" if not texcoords or not mesh.num_faces else "UVs"
+    return (
+        f"{path}: {face_summary(sample, path.suffix)}, "
+        f"{mesh.num_vertices} vertices, {islands} islands ({texture}), {len(sample.tokens)} tokens"
+        f"{budget_note(sample.ended, sample.hit_budget, max_tokens)}, {sample.decoded.tokens_discarded} discarded{choice}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if pathlib.Path(args.out).suffix.lower() not in OUTPUT_SUFFIXES:
@@ -224,97 +411,60 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--best-of must be >= 1, got {args.best_of}")
 
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
-    from sato_jax.sampling.condition import ConditionInputError, load_condition_points
-    from sato_jax.sampling.config import resolve_max_tokens
-    from sato_jax.sampling.rerank import pick_nearest
-    from sato_jax.sampling.sampler import Sampler
-    from sato_jax.tokenizer import decode
+    from sato_jax.sampling.condition import ConditionInputError
 
     try:
         with quiet_checkpoint_io():
             cfg, params = load_params_for_inference(args.checkpoint, args.step)
     except InferenceCheckpointError as err:
         return _fail(str(err))
-    mode = args.mode or cfg.data.mode
-    uv = cfg.data.uv if args.uv is None else args.uv
-    num_points = args.num_points or cfg.data.num_points
-    sampling = cfg.sampling
-    max_tokens = args.max_tokens if args.max_tokens is not None else resolve_max_tokens(sampling, cfg.data)
-    temperature = sampling.temperature if args.temperature is None else args.temperature
-    top_k = sampling.top_k if args.top_k is None else args.top_k
-    top_p = sampling.top_p if args.top_p is None else args.top_p
-    use_grammar = sampling.grammar if args.grammar is None else args.grammar
+    settings = resolve_settings(
+        cfg,
+        mode=args.mode,
+        uv=args.uv,
+        num_points=args.num_points,
+        max_tokens=args.max_tokens,
+        temperature=args.temperature,
+        top_k=args.top_k,
+        top_p=args.top_p,
+        grammar=args.grammar,
+    )
     try:
         window = parse_window(args.window, cfg.model.shortening)
     except ValueError as err:
         return _fail(str(err))
     try:
-        points = load_condition_points(args.input, num_points, seed=args.seed)
+        points = condition_points(args.input, cfg, settings, args.seed)
     except ConditionInputError as err:
         return _fail(str(err))
-    enc = cfg.model.encoder
-    if enc.query_sampling != "learned" and len(points) < enc.num_latents:
-        return _fail(
-            f"{args.input}: {len(points)} points, the model's encoder needs at least {enc.num_latents}"
-        )
-    # Row c * N + s is draw c of written mesh s: draw 0 of each mesh is the row --best-of 1 samples.
-    draws = args.num_samples * args.best_of
-    batch = np.broadcast_to(points, (draws, *points.shape))
     try:
-        result = Sampler(cfg.model).generate(
+        got = sample_meshes(
+            cfg,
             params,
-            batch,
-            temperature=temperature,
-            top_k=top_k,
-            top_p=top_p,
-            max_tokens=max_tokens,
+            points,
+            settings,
+            num_samples=args.num_samples,
+            best_of=args.best_of,
             seed=args.seed,
-            uv=uv,
-            sliding_window=window,
+            window=window,
             chunk_tokens=args.chunk_tokens,
-            use_grammar=use_grammar,
             progress=not args.no_progress and sys.stderr.isatty(),  # no bar frames in a redirected log
             compiler_options={"xla_backend_optimization_level": 0} if args.fast_compile else None,
         )
     except ValueError as err:
         return _fail(str(err))
-    rate = result.generated_tokens / max(result.seconds, 1e-9)
-    decoded_rows = [decode(result.tokens[r, : result.lengths[r]], mode=mode) for r in range(draws)]
-    meshes = [d.to_mesh(repair=True) for d in decoded_rows]
-    for s, path in enumerate(output_paths(args.out, args.num_samples)):
-        i, c, choice = s, 0, ""
-        if args.best_of > 1:
-            rows = range(s, draws, args.num_samples)
-            c, distances = pick_nearest(points[:, :3], [meshes[r] for r in rows], seed=args.seed)
-            i = rows[c]
-            shown = ", ".join("none" if not np.isfinite(d) else f"{d:.4f}" for d in distances)
-            choice = f"; best of {args.best_of}: draw {c}, Chamfer to the input {shown}"
-        tokens, decoded, mesh = result.tokens[i, : result.lengths[i]], decoded_rows[i], meshes[i]
-        quads = int((mesh.faces[:, 3] >= 0).sum()) if mesh.num_faces else 0
-        islands = len(np.unique(mesh.face_island)) if mesh.num_faces else 0
-        draw = f" draw={c}/{args.best_of}" if args.best_of > 1 else ""
+    result, draws, max_tokens = got.result, got.draws, settings.max_tokens
+    for s, (path, sample) in enumerate(zip(output_paths(args.out, args.num_samples), got.samples)):
+        draw = f" draw={sample.draw}/{args.best_of}" if args.best_of > 1 else ""
         header = (
-            f"sato_jax generate: {args.input} mode={mode} seed={args.seed} sample={s}{draw} "
-            f"tokens={len(tokens)}"
+            f"sato_jax generate: {args.input} mode={settings.mode} seed={args.seed} sample={s}{draw} "
+            f"tokens={len(sample.tokens)}"
         )
-        write_mesh(path, mesh, header, uvs=not args.no_texcoords)
-        if path.suffix.lower() == ".obj" or not quads:
-            shape = f"{mesh.num_faces} faces ({mesh.num_faces - quads} tri, {quads} quad)"
-        else:  # GLB / PLY hold triangles only: say so rather than claim quads
-            shape = (
-                f"{mesh.num_faces + quads} faces ({mesh.num_faces + quads} tri, 0 quad; "
-                f"{path.suffix.lower()[1:].upper()} is triangulated: {quads} decoded quads split)"
-            )
-        texcoords = "no UVs" if args.no_texcoords or not mesh.num_faces else "UVs"
-        print(
-            f"{path}: {shape}, "
-            f"{mesh.num_vertices} vertices, {islands} islands ({texcoords}), {len(tokens)} tokens"
-            f"{budget_note(result.ended[i], result.hit_budget[i], max_tokens)}, "
-            f"{decoded.tokens_discarded} discarded{choice}"
-        )
+        texcoords = not args.no_texcoords
+        print(write_sample(path, sample, header, max_tokens, texcoords=texcoords, best_of=args.best_of))
     print(
         f"generated {draws} sequence(s): {result.generated_tokens} tokens in {result.seconds:.2f} s "
-        f"= {rate:.1f} tokens/s (batch {draws}; prefill + compile {result.compile_seconds:.1f} s)"
+        f"= {got.tokens_per_second:.1f} tokens/s (batch {draws}; prefill + compile {result.compile_seconds:.1f} s)"
     )
     hit = int(result.hit_budget.sum())
     if hit:

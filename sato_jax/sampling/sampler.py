@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -283,6 +284,7 @@ class Sampler:
         stop_when_done: bool = True,
         progress: bool = False,
         compiler_options: dict | None = None,
+        on_chunk: Callable[[int, int, float], bool] | None = None,
     ) -> Generation:
         """Sample token sequences conditioned on ``points``.
 
@@ -298,7 +300,11 @@ class Sampler:
         and PAD may be sampled, each sampled token is fed back, the row stops at EOS or its budget
         (no EOS then) and the detokenizer discards the invalid tokens; stop_when_done=False runs
         all ``max_tokens`` steps (benchmarks); compiler_options: XLA options for the loop's
-        compilation (e.g. ``{"xla_backend_optimization_level": 0}`` compiles faster for short runs).
+        compilation (e.g. ``{"xla_backend_optimization_level": 0}`` compiles faster for short runs);
+        on_chunk(steps, budget, seconds) is called after each chunk (steps: decode steps run so far,
+        seconds: decode time so far) and ends the loop when it returns False: the rows keep the
+        tokens made so far (those without EOS are flagged in ``hit_budget``, as when the budget
+        ends them) — a progress display and a stop button (``sato_jax.demo``).
         """
         points = jnp.asarray(points, jnp.float32)
         if points.ndim != 3 or points.shape[-1] != 6:
@@ -358,6 +364,8 @@ class Sampler:
             steps += tokens.shape[1]
             bar.update(min(tokens.shape[1], budget - bar.n))
             bar.set_postfix(done=f"{int(np.asarray(state.done).sum())}/{batch}")
+            if on_chunk is not None and not on_chunk(min(steps, budget), budget, time.perf_counter() - t0):
+                break
         seconds = time.perf_counter() - t0
         bar.close()
         out = np.concatenate(pieces, axis=1)[:, : prompt_len + budget]
