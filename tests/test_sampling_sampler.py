@@ -96,6 +96,21 @@ def test_each_batch_row_equals_that_row_sampled_alone_with_another_chunk_size(mo
         np.testing.assert_array_equal(alone.tokens[0], batch.tokens[row])
 
 
+def test_on_chunk_reports_progress_and_a_false_return_stops_keeping_the_tokens_made(model):
+    cfg, params, sampler = model
+    points = random_points(2, 4)
+    kw = dict(max_tokens=BUDGET, seed=7, chunk_tokens=12, stop_when_done=False, compiler_options=FAST)
+    full = sampler.generate(params, points, **kw)
+    calls = []
+    stopped = sampler.generate(params, points, on_chunk=lambda *a: calls.append(a) or len(calls) < 2, **kw)
+    (first, budget, t1), (made, _, t2) = calls  # the first run may be the short alignment head
+    assert budget == BUDGET and made == first + 12 and t2 >= t1 > 0  # decode seconds so far
+    assert stopped.steps == made < full.steps
+    np.testing.assert_array_equal(stopped.tokens[:, : 1 + made], full.tokens[:, : 1 + made])
+    cut = ~stopped.ended
+    assert (stopped.lengths[cut] == 1 + made).all() and stopped.hit_budget[cut].all()
+
+
 def test_greedy_tokens_are_the_full_forward_argmax_over_the_grammar_mask(model):
     cfg, params, sampler = model
     points = random_points(1, 4)
