@@ -51,12 +51,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load(path: pathlib.Path):
-    """load_mesh with the file's UVs; a file whose vt lines cannot be read is drawn without them."""
+def load_for_render(path: pathlib.Path):
+    """load_mesh with the file's UVs; a file whose vt lines cannot be read is drawn without them.
+    Raises MeshLoadError for a file that cannot be read at all."""
     try:
         return load_mesh(path, uvs=True)
     except MeshLoadError:
         return load_mesh(path)
+
+
+def render_meshes(
+    meshes, out, titles, views=DEFAULT_VIEWS, panel: int = 400, uv: bool = False
+) -> pathlib.Path:
+    """The mesh picture of the CLI: ``meshes`` side by side, one row per view (``uv``: one row per
+    mesh with its views, a checkerboard view and the UV layout) → the PNG written at ``out``."""
+    views = list(views)
+    if uv:
+        views += [v for v in ("checker", "uv") if v not in views]
+    return save_png(mesh_grid(meshes, titles, views, panel, row_per_mesh=uv), out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,8 +93,6 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [v for v in views if v not in PANELS]
     if unknown or not views:
         parser.error(f"--views: unknown view(s) {unknown}; choose from {', '.join(PANELS)}")
-    if args.uv:
-        views += [v for v in ("checker", "uv") if v not in views]
     if args.panel < 32:
         parser.error(f"--panel must be >= 32 pixels, got {args.panel}")
     titles = args.titles or [p.name for p in args.meshes]
@@ -91,11 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     meshes = []
     for path in tqdm(args.meshes, desc="load", unit="mesh", disable=not sys.stderr.isatty(), file=sys.stderr):
         try:
-            meshes.append(_load(path))
+            meshes.append(load_for_render(path))
         except MeshLoadError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-    print(save_png(mesh_grid(meshes, titles, views, args.panel, row_per_mesh=args.uv), args.out))
+    print(render_meshes(meshes, args.out, titles, views, args.panel, uv=args.uv))
     return 0
 
 

@@ -103,9 +103,9 @@ def _generated_box(path):
 
 @pytest.mark.parametrize("suffix", [".obj", ".glb", ".ply"])
 def test_generated_files_are_coloured_by_their_written_islands(tmp_path, suffix):
-    from sato_jax.render import _load
+    from sato_jax.render import load_for_render
 
-    mesh = _load(_generated_box(tmp_path / f"gen{suffix}"))
+    mesh = load_for_render(_generated_box(tmp_path / f"gen{suffix}"))
     assert mesh.face_island is not None and mesh.island_source == "ids"
     colours = island_colors(mesh.face_island, mesh.num_faces)
     assert len(np.unique(colours, axis=0)) == 3
