@@ -225,6 +225,12 @@ def _split_for_vertex_uvs(mesh: Mesh, layout):
     return positions, uv, vertex_island, new_index.reshape(-1, 3)
 
 
+def to_gltf_axes(vertices: np.ndarray) -> np.ndarray:
+    """(N, 3) internal Z-up positions → glTF's Y-up: (x, y, z) → (x, z, −y) (the reader inverts it)."""
+    vertices = np.asarray(vertices)
+    return np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
+
+
 def write_mesh(path, mesh: Mesh, header: str = "", uvs: bool = True) -> pathlib.Path:
     """Write by suffix: .obj (see :func:`write_obj`), .glb (triangulated, Y-up as glTF requires; the
     reader's Z-up conversion inverts it), .ply (triangulated). With islands, GLB gets TEXCOORD_0 and
@@ -245,8 +251,8 @@ def write_mesh(path, mesh: Mesh, header: str = "", uvs: bool = True) -> pathlib.
     vertices, uv, vertex_island, triangles = _split_for_vertex_uvs(
         mesh, mesh_uv_layout(mesh) if uvs else None
     )
-    if suffix == ".glb":  # internal Z-up → glTF Y-up: (x, y, z) → (x, z, −y)
-        vertices = np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
+    if suffix == ".glb":
+        vertices = to_gltf_axes(vertices)
     visual = None if uv is None else trimesh.visual.TextureVisuals(uv=uv)
     tm = trimesh.Trimesh(vertices=vertices, faces=triangles, process=False, visual=visual)
     if vertex_island is not None:
