@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: the demo needs gradio, which is not installed: {INSTALL_HINT}", file=sys.stderr)
         return 2
     from sato_jax.demo.actions import load_model
-    from sato_jax.demo.app import CSS, THEME, build_app
+    from sato_jax.demo.app import CSS, build_app, theme
     from sato_jax.sampling.checkpoint import InferenceCheckpointError
 
     try:
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
             server_port=args.port,
             prevent_thread_lock=True,
             allowed_paths=[str(out_root)],
-            theme=THEME,
+            theme=theme(),
             css=CSS,
             quiet=True,
         )

@@ -7,25 +7,30 @@ the uploaded file, every other input has a default, and its first output is the 
 
 Gradio's Model3D draws nothing when a generator (a streaming handler) sets it, so the handlers
 are plain functions and progress goes through ``gr.Progress`` (tokens so far, tokens/s).
-"""
 
-from __future__ import annotations
+Gradio is optional (requirements-demo.txt), so it is imported inside the functions; no
+``from __future__ import annotations`` here: Gradio reads the handlers' annotations
+(``gr.Request``) as objects to know what to inject.
+"""
 
 import pathlib
 import threading
 import uuid
 
-import gradio as gr
-
 from . import actions
 
 GENERATE_CONCURRENCY = 2  # sessions generating at once (the model is shared, read-only)
-# System fonts only: the page must work offline (Gradio's default theme asks for web fonts).
-THEME = gr.themes.Default(
-    font=["ui-sans-serif", "system-ui", "sans-serif"],
-    font_mono=["ui-monospace", "monospace"],
-)
 CSS = "#gen-status, #tok-status {min-height: 4em}"
+
+
+def theme():
+    """Gradio's default theme with system fonts only: the page must work offline (the default
+    theme asks for web fonts)."""
+    import gradio as gr
+
+    return gr.themes.Default(
+        font=["ui-sans-serif", "system-ui", "sans-serif"], font_mono=["ui-monospace", "monospace"]
+    )
 
 
 class StopFlags:
@@ -47,12 +52,15 @@ class StopFlags:
             flag.set()
 
 
-def _session(request: gr.Request | None) -> str:
+def _session(request) -> str:
+    """The browser session of a Gradio request ("api" for a client that has none)."""
     return getattr(request, "session_hash", None) or "api"
 
 
-def build_app(model: actions.LoadedModel, out_root: pathlib.Path) -> gr.Blocks:
-    """The page for ``model``; every request writes its files under its own folder of ``out_root``."""
+def build_app(model: actions.LoadedModel, out_root: pathlib.Path):
+    """The page (a gr.Blocks) for ``model``; each request writes its files in its own folder of ``out_root``."""
+    import gradio as gr
+
     cfg = model.cfg
     stops = StopFlags()
 
