@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:  # the port is taken, or the address cannot be bound
         print(f"error: cannot serve on {args.host}:{args.port}: {err}", file=sys.stderr)
         return 2
-    print(f"ready: http://{args.host}:{args.port}/ ({time.perf_counter() - started:.1f} s)", flush=True)
+    wall, cpu = time.perf_counter() - started, time.process_time()  # cpu: this process's, all threads
+    print(f"ready: http://{args.host}:{args.port}/ ({wall:.1f} s, {cpu:.1f} s CPU)", flush=True)
     try:
         page.block_thread()
     except KeyboardInterrupt:
