@@ -6,15 +6,18 @@ Starts ``python -m sato_jax.demo`` on WORKDIR (default: a tiny checkpoint traine
 steps, tests/train_helpers.py's smallest model) and drives it through ``gradio_client`` (the
 page's own API, the same queue and handlers as a browser). One strict-JSON object per line:
 
+Each figure: one untimed warm-up, then ``--repeats`` timed runs as median / min / max
+(docs/benchmarks.md); the warm-up generation is the one that compiles, reported on its own.
+
 * ``ready``: seconds from starting the process to its ``ready:`` line and to the first HTTP 200
   of the page (target: <= 10 s with a small checkpoint), the CPU seconds the server had used by
   then (about its wall time on an idle machine) and the load average at the start.
-* ``first_progress`` (run 1 compiles, run 2 is compiled): seconds from submitting a ``budget``-token
-  generation to the first progress update that reports tokens ("generating: N / budget") and to
-  the result, with the progress texts seen first (run 1 announces "compiling"); target: run 2's
-  first token progress <= 5 s.
-* ``two_sessions``: two clients generating at once from different meshes: each one's wall
-  seconds, whether each got its own OBJ (named after its input) and both finished.
+* ``first_progress_compiling`` (the warm-up) and ``first_progress`` (compiled): seconds from
+  submitting a ``budget``-token generation to the first progress update that reports tokens
+  ("generating: N / budget") and to the result, with the first progress texts seen (the
+  compiling run announces "compiling"); target: compiled first token progress <= 5 s.
+* ``two_sessions``: two clients generating at once from different meshes: wall seconds until
+  both have their result, and whether every one got its own OBJ (named after its input).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import time
 import urllib.request
 
 from benchmarks.jsonl import emit
+from benchmarks.timing import require_repeats, stats
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SMALL_MODEL = [  # tests/train_helpers.py's SMALL_RUN
@@ -104,8 +108,10 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.demo", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default=None, help="workdir (default: train a tiny one for 2 steps)")
     p.add_argument("--budget", type=int, default=2000, help="tokens per generation (default 2000)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs of each figure (>= 3; default 3)")
     p.add_argument("--port", type=int, default=7871)
     args = p.parse_args(argv)
+    require_repeats(p, args.repeats)
     from sato_jax.data.procedural import generate
     from sato_jax.mesh import write_mesh
 
@@ -116,32 +122,55 @@ def main(argv=None) -> int:
             train_tiny(workdir)
         meshes = [write_mesh(tmp / f"{f}.obj", generate(f, 0)) for f in ("rounded_box", "stairs")]
         load = os.getloadavg()[0]
-        proc, ready, cpu, page = start_server(workdir, args.port)
+        starts = []
+        for i in range(1 + args.repeats):  # start 0: the untimed warm-up (file caches)
+            proc, ready, cpu, page = start_server(workdir, args.port)
+            if i < args.repeats:
+                proc.terminate()
+                proc.wait(timeout=30)
+            if i:
+                starts.append((ready, cpu, page))
         try:
-            emit(section="ready", ready_line_s=ready, cpu_s=cpu, page_http_200_s=page, load_average=load)
+            emit(
+                section="ready",
+                **stats(r for r, _, _ in starts).fields("ready_line_s", 2),
+                **stats(c for _, c, _ in starts).fields("cpu_s", 2),
+                **stats(h for _, _, h in starts).fields("page_http_200_s", 2),
+                load_average=load,
+            )
             url = f"http://127.0.0.1:{args.port}/"
-            for run in (1, 2):
-                got = timed_generation(url, meshes[0], args.budget)
-                emit(section="first_progress", run=run, budget=args.budget, **got)
-            results = [None, None]
+            compile_run = timed_generation(url, meshes[0], args.budget)  # the warm-up: it compiles
+            emit(section="first_progress_compiling", budget=args.budget, **compile_run)
+            runs = [timed_generation(url, meshes[0], args.budget) for _ in range(args.repeats)]
+            emit(
+                section="first_progress",
+                budget=args.budget,
+                **stats(r["first_token_progress_s"] for r in runs).fields("first_token_progress_s", 3),
+                **stats(r["result_s"] for r in runs).fields("result_s", 2),
+                progress_seen=runs[0]["progress_seen"],
+                message=runs[0]["message"],
+            )
+            walls, own = [], []
+            for _ in range(args.repeats):
+                results = [None, None]
 
-            def one(i):
-                results[i] = timed_generation(url, meshes[i], args.budget, seed=i)
+                def one(i, results=results):
+                    results[i] = timed_generation(url, meshes[i], args.budget, seed=i)
 
-            threads = [threading.Thread(target=one, args=(i,)) for i in range(2)]
-            start = time.perf_counter()
-            for t in threads:
-                t.start()
-            for t in threads:
-                t.join()
-            own = [r is not None and r["obj"] == f"{m.stem}_sato.obj" for r, m in zip(results, meshes)]
+                threads = [threading.Thread(target=one, args=(i,)) for i in range(2)]
+                begin = time.perf_counter()
+                for t in threads:
+                    t.start()
+                for t in threads:
+                    t.join()
+                walls.append(time.perf_counter() - begin)
+                own += [r is not None and r["obj"] == f"{m.stem}_sato.obj" for r, m in zip(results, meshes)]
             emit(
                 section="two_sessions",
                 budget=args.budget,
-                wall_s=time.perf_counter() - start,
-                result_s=[r and r["result_s"] for r in results],
+                **stats(walls).fields("wall_s", 2),
                 own_results=own,
-                both_finished=all(own),
+                all_finished_with_their_own=all(own),
                 load_average=os.getloadavg()[0],
             )
         finally:
