@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import os
 import pathlib
+import re
 import shutil
 import socket
 import subprocess
@@ -205,3 +206,23 @@ def test_the_api_generates_for_two_clients_at_once_each_getting_its_own_obj(serv
         obj, message = pathlib.Path(got[0]), got[1]
         assert obj.name == f"{path.stem}_sato.obj" and obj.is_file()
         assert f"{obj.name}:" in message and "generated 1 sequence(s)" in message
+
+
+def test_stop_through_the_api_ends_that_sessions_run_and_keeps_what_was_made(server, tmp_path):
+    from gradio_client import Client, handle_file
+
+    mesh = write_mesh(tmp_path / "box.obj", procedural_mesh("rounded_box", 0))
+    client = Client(server, verbose=False)
+    budget = 20_000  # seconds of sampling for the tiny model: Stop comes long before the end
+    job = client.submit(handle_file(str(mesh)), max_tokens=budget, api_name="/generate")
+
+    def generating():
+        units = job.status().progress_data or []
+        return any((u.desc or "").startswith("generating:") for u in units)
+
+    wait_for(generating, WAIT, "the first token progress")
+    client.predict(api_name="/stop")  # the same client: the same session
+    _, message, *_ = job.result(timeout=WAIT)
+    assert message.startswith("stopped: kept what was made so far")
+    made = int(re.search(r"(\d+) tokens in", message).group(1))
+    assert 0 < made < budget and "hit the token budget" not in message

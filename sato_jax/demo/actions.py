@@ -213,6 +213,8 @@ def run_generate(
         model.compiled.add(key)
     progress(1.0, "writing the files, the pictures and the metrics")
     sample = got.samples[0]
+    if state["stopped"] and not sample.ended:  # Stop ended it, not the budget: the message says so
+        sample = dataclasses.replace(sample, hit_budget=False)
     obj = out_dir / f"{stem}_sato.obj"
     header = (
         f"sato_jax demo: {path.name} mode={settings.mode} seed={options.seed} "
