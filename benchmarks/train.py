@@ -7,22 +7,24 @@ Prints one JSON object per line:
 
 * per config and device count, ``{"name": "train_step", "config", "devices", "tokens_per_s",
   "step_time_s" (median), "step_time_min_s", "step_time_max_s", "model_flops_per_step",
-  "hardware_flops_per_step", "peak_flops_per_s" (median reading), "peak_readings", "peak_spread",
+  "xla_forward_flops_x3", "hardware_flops_per_step", "peak_flops_per_s" (median reading), "peak_readings", "peak_spread",
   "disturbed", "mfu", ...}``.
 
-The matmul peak (the best float32 [N, N] @ [N, N] rate of this process, 2·N³ FLOPs per product) is
+The matmul peak (the best float32 [N, N] @ [N, N] rate of this process, 2·N³ FLOPs per product:
+``sato_jax.training.device_peaks.measure_matmul_peak``, which the trainer's CPU MFU uses too) is
 read before the first timed step, between every two timed steps and after the last, so the peak
 and the steps see the same machine. ``mfu`` divides by the median reading; ``peak_spread`` is
 (max − min) / median of the readings, and a run whose readings spread more than 15 % is marked
 ``"disturbed": true``: another job shared the CPU, and its step time is not the machine's.
 
-FLOPs formula: ``model_flops_per_step = 3 × F_fwd``, where ``F_fwd`` is XLA's FLOP count
+FLOPs formula: ``model_flops_per_step`` is ``sato_jax.model.flops.model_flops_per_step`` (the
+count the trainer's logged MFU uses: 3 × the forward's matmuls and attention pairs, each hourglass
+level at its own length, no remat recompute); ``xla_forward_flops_x3`` is 3 × XLA's FLOP count
 (``compiled.cost_analysis()["flops"]``, × devices as XLA counts the per-device partitioned program;
-2·m·n·k per matmul plus one per element-wise op) of the
-model's forward pass on the step's batch [B, W] tokens and [B, P, 6] points; the backward pass
-is counted as twice the forward (the usual 6·N·T convention, generalized to attention, the
-hourglass's shortened levels and the encoder). ``hardware_flops_per_step`` is XLA's count for the
-whole compiled train step (backward, AdamW and any rematerialization included).
+2·m·n·k per matmul plus one per element-wise op, masked attention blocks included) of the model's
+forward pass on the step's batch [B, W] tokens and [B, P, 6] points, for comparison.
+``hardware_flops_per_step`` is XLA's count for the whole compiled train step (backward, AdamW and
+any rematerialization included).
 ``mfu = model_flops_per_step / step_time_s / peak_flops_per_s`` (median step, median peak).
 
 Step time is the median (with min/max) of ``--steps`` (≥ 3) timed runs of the AOT-compiled,
@@ -41,7 +43,6 @@ drops ~7×. Export the same variable for CPU training runs (``launch/local_multi
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import statistics
 import subprocess
@@ -50,32 +51,10 @@ import time
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
+from sato_jax.training.device_peaks import measure_matmul_peak
 
 HUGEPAGE_TUNABLE = "glibc.malloc.hugetlb=1"
 DISTURBED_SPREAD = 0.15  # peak readings spreading more than this (relative to their median): disturbed
-
-
-def measure_matmul_peak(n: int = 2048, repeats: int = 5) -> dict:
-    """Best float32 matmul FLOP/s of this process over all its devices (XLA:CPU uses all threads)."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
-    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
-    if jax.device_count() > 1:  # the machine's peak: rows of `a` over every device (forced CPU
-        # devices share the same cores; one device alone gets only its share of the threads)
-        mesh = jax.sharding.Mesh(np.asarray(jax.devices()), ("d",))
-        a = jax.device_put(a, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d", None)))
-        b = jax.device_put(b, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
-    matmul = jax.jit(lambda x, y: x @ y)
-    matmul(a, b).block_until_ready()
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        matmul(a, b).block_until_ready()
-        best = min(best, time.perf_counter() - t0)
-    return {"name": "matmul_peak", "n": n, "best_s": best, "peak_flops_per_s": 2 * n**3 / best}
 
 
 def _flops(compiled, num_devices: int) -> float:
@@ -97,6 +76,7 @@ def bench_config(
     import numpy as np
 
     from sato_jax.config import load_config
+    from sato_jax.model.flops import model_flops_per_step
     from sato_jax.training.device_mesh import build_device_mesh
     from sato_jax.training.loop import sato_model_parts
     from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
@@ -145,13 +125,13 @@ def bench_config(
         )
         state, metrics = compiled(state, batch_arrays)  # untimed warm-up
         jax.block_until_ready(metrics)
-        times, peaks = [], [measure_matmul_peak()["peak_flops_per_s"]]
+        times, peaks = [], [measure_matmul_peak(devices=jax.devices())]
         for _ in range(steps):
             t0 = time.perf_counter()
             state, metrics = compiled(state, batch_arrays)
             jax.block_until_ready((state, metrics))
             times.append(time.perf_counter() - t0)
-            peaks.append(measure_matmul_peak()["peak_flops_per_s"])
+            peaks.append(measure_matmul_peak(devices=jax.devices()))
     params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(state["params"]))
     step = stats(times)
     step_time = step.median
@@ -168,7 +148,8 @@ def bench_config(
         "step_time_max_s": step.max,
         "timed_steps": len(times),
         "tokens_per_s": b * w / step_time,
-        "model_flops_per_step": 3 * _flops(forward, jax.device_count()),
+        "model_flops_per_step": model_flops_per_step(cfg, b),
+        "xla_forward_flops_x3": 3 * _flops(forward, jax.device_count()),
         "hardware_flops_per_step": _flops(compiled, jax.device_count()),
         "loss": float(metrics["loss"]),
     }, peaks
@@ -191,18 +172,14 @@ def run_worker(args) -> None:
     for config in args.configs:
         row, readings = bench_config(config, args.steps, args.batch, args.window, args.points)
         peak = peak_summary(readings)
-        flops = row.pop("model_flops_per_step")
-        mfu = flops / row["step_time_s"] / peak["peak_flops_per_s"] if math.isfinite(flops) else None
+        mfu = row["model_flops_per_step"] / row["step_time_s"] / peak["peak_flops_per_s"]
         out = {
             "name": "train_step",
-            **row,
-            "model_flops_per_step": flops,  # NaN without XLA's count: emit writes null
+            **row,  # xla_forward_flops_x3: NaN without XLA's count, which emit writes as null
             **peak,
             "mfu": mfu,
             "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
         }
-        if mfu is None:
-            out["mfu_reason"] = "XLA's cost analysis gave no FLOP count for the forward pass"
         emit(out)
 
 

@@ -3,7 +3,8 @@
 Trains the SATO model on one CPU, on forced host devices, on several processes over loopback,
 on a TPU pod slice or on a GPU cluster, unchanged (SPEC §5). Writes to the workdir:
 ``config.yaml`` (resolved config), ``metrics.jsonl`` (one object per logged step: step, loss,
-tokens_per_s, ...; eval records: step, eval_loss), ``tensorboard/`` and ``checkpoints/``.
+tokens_per_s, mfu, goodput, ...; eval records: step, eval_loss), ``tensorboard/``, ``checkpoints/``
+and, with ``--profile-steps A:B``, ``profile/`` (a jax.profiler trace of those steps).
 
 Exit status: 0 done (or stopped by SIGTERM/SIGINT after saving), 2 bad config or arguments (or
 data that cannot feed training — a missing data.path, no mesh in it, an empty split, every mesh
@@ -15,6 +16,7 @@ checkpoint restores),
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 
@@ -38,6 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (log lines only)")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
+    parser.add_argument(
+        "--profile-steps",
+        metavar="A:B",
+        default=None,
+        help="write a jax.profiler trace of steps A to B (inclusive) to WORKDIR/profile/ (process 0; "
+        "= --set train.profile_steps='A:B')",
+    )
     dist = parser.add_argument_group("multi-process (one process per host or per GPU)")
     dist.add_argument(
         "--distributed",
@@ -89,8 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     from sato_jax.training.preemption import StopRequest
     from sato_jax.training.workdir_lock import WorkdirLockedError
 
+    overrides = list(args.overrides)
+    if args.profile_steps is not None:  # quoted: YAML would read an unquoted 20:25 as the number 1225
+        overrides.append(f"train.profile_steps={json.dumps(args.profile_steps)}")
     try:
-        cfg = load_config(args.config, args.overrides)
+        cfg = load_config(args.config, overrides)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from sato_jax.training.metrics_log import MetricsLog, strict_record, truncate_after
+from sato_jax.training.metrics_log import MetricsLog, scalars, strict_record, truncate_after
 
 
 def test_each_record_reaches_disk_before_close(tmp_path):
@@ -89,3 +89,12 @@ def test_strict_record_extends_an_existing_non_finite_list_and_leaves_finite_rec
         "step": 1, "non_finite": ["x", "y"], "y": None,
     }  # fmt: skip
     assert strict_record({"step": 1, "loss": np.float64(2.0)}) == {"step": 1, "loss": 2.0}
+
+
+def test_a_group_of_values_becomes_group_slash_key_scalars_and_plain_json():
+    record = strict_record(
+        {"step": 4, "mfu": np.float32(0.5), "goodput": {"step": np.float64(0.75), "other": 0.25}}
+    )
+    assert record == {"step": 4, "mfu": 0.5, "goodput": {"step": 0.75, "other": 0.25}}
+    assert type(record["goodput"]["step"]) is float  # NumPy scalars become JSON numbers inside groups too
+    assert dict(scalars(record)) == {"mfu": 0.5, "goodput/step": 0.75, "goodput/other": 0.25}

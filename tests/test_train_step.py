@@ -148,3 +148,33 @@ def test_non_finite_loss_leaves_the_state_unchanged_and_reports_it(tiny_setup):
         for a, b in zip(got, want):
             a, b = np.asarray(a), np.asarray(b)
             assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), part
+
+
+def test_the_train_step_names_its_parts_for_a_profile():
+    """Named scopes (jax.named_scope) reach the lowered program's op names: what a trace shows."""
+    import re
+
+    cfg = load_config(
+        "configs/tiny.yaml", ["data.window=6", "data.num_points=32"]
+    )  # levels [1,1,1], shortening [3]
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:1]).reshape(1, 1, 1), ("data", "fsdp", "tensor"))
+    parts = sato_model_parts(cfg.model, mesh)
+    optimizer = make_optimizer(cfg.train)
+    init_fn = make_init_state(parts.init, optimizer, cfg.data.window, cfg.data.num_points)
+    state = jax.eval_shape(init_fn, jax.random.PRNGKey(0))
+    b, w, p = 1, cfg.data.window, cfg.data.num_points
+    batch = {
+        "inputs": jax.ShapeDtypeStruct((b, w), jnp.int32),
+        "targets": jax.ShapeDtypeStruct((b, w), jnp.int32),
+        "loss_mask": jax.ShapeDtypeStruct((b, w), jnp.bool_),
+        "points": jax.ShapeDtypeStruct((b, p, 6), jnp.float32),
+    }
+    step = jax.jit(make_train_step(parts.apply, optimizer, make_lr_schedule(cfg.train)))
+    with jax.set_mesh(mesh):
+        text = step.lower(state, batch).as_text(debug_info=True)
+    names = r"(encoder|level\d|shorten\d|upsample\d|cross_attention|loss|optimizer_update)"
+    scopes = set(re.findall(rf"[/(]{names}[/)]", text))  # e.g. jit(train_step)/jvp(loss)/add
+    assert scopes == {
+        "encoder", "level0", "level1", "level2", "shorten0", "upsample0", "cross_attention", "loss",
+        "optimizer_update",
+    }  # fmt: skip

@@ -162,7 +162,8 @@ class DecoderBlock(nn.Module):
         else:
             a, cache = self.self_attn(h, positions, sliding_window=sliding_window, cache=cache)
             x = x + a
-        x = x + self.cross_attn(self.cross_norm(x), cond, segments)
+        with jax.named_scope("cross_attention"):  # a profile name only
+            x = x + self.cross_attn(self.cross_norm(x), cond, segments)
         x = x + self.mlp_block(self.mlp_norm(x))
         x = constrain(x, ACT_AXES)
         return x if cache is None else (x, cache)

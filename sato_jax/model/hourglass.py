@@ -205,16 +205,19 @@ class FullPass:
 
     def blocks(self, level: int, depth: int, x: jax.Array, positions: jax.Array) -> jax.Array:
         segments = None if self.segment_ids is None else (self.segment_ids[depth], self.cond_segments)
-        for block in self.decoder.blocks[level]:
-            x = block(x, positions, self.cond, self.windows[depth], None, segments)
+        with jax.named_scope(f"level{level}"):  # named scopes: what a profile shows, nothing else
+            for block in self.decoder.blocks[level]:
+                x = block(x, positions, self.cond, self.windows[depth], None, segments)
         return x
 
     def shorten(self, depth: int, x: jax.Array) -> jax.Array:
         segments = None if self.segment_ids is None else self.segment_ids[depth]
-        return self.decoder.shorten[depth](x, segments)
+        with jax.named_scope(f"shorten{depth}"):
+            return self.decoder.shorten[depth](x, segments)
 
     def upsample(self, depth: int, x: jax.Array, inner: jax.Array) -> jax.Array:
-        return x + self.decoder.upsample[depth](inner).astype(x.dtype)
+        with jax.named_scope(f"upsample{depth}"):
+            return x + self.decoder.upsample[depth](inner).astype(x.dtype)
 
 
 class HourglassDecoder(nn.Module):
@@ -274,12 +277,13 @@ class HourglassDecoder(nn.Module):
 
     def logits(self, x: jax.Array) -> jax.Array:
         """x [B, L, D] → logits [B, L, V] float32; padded ids (≥ VOCAB_SIZE) are −inf."""
-        h = self.final_norm(x)
-        dtype = dtype_of(self.cfg.compute_dtype)
-        out = project("btd,dv->btv", h, self.head.astype(dtype), jnp.float32)
-        out = constrain(out, ("batch", "length", "vocab"))
-        real = jnp.arange(self.cfg.vocab_size) < vocab.VOCAB_SIZE
-        return jnp.where(real, out, -jnp.inf)
+        with jax.named_scope("head"):
+            h = self.final_norm(x)
+            dtype = dtype_of(self.cfg.compute_dtype)
+            out = project("btd,dv->btv", h, self.head.astype(dtype), jnp.float32)
+            out = constrain(out, ("batch", "length", "vocab"))
+            real = jnp.arange(self.cfg.vocab_size) < vocab.VOCAB_SIZE
+            return jnp.where(real, out, -jnp.inf)
 
     # --- full (training) pass ---------------------------------------------------------------
     def __call__(

@@ -53,7 +53,8 @@ class SatoModel(nn.Module):
         self.decoder = HourglassDecoder(cfg, cond_width=cfg.encoder.width)
 
     def encode(self, points: jax.Array) -> jax.Array:
-        return self.encoder(points)
+        with jax.named_scope("encoder"):  # profile names only; the numerics are the same
+            return self.encoder(points)
 
     def decode(self, tokens: jax.Array, cond: jax.Array, sliding_window: SlidingWindow = None) -> jax.Array:
         return self.decoder(tokens, cond, sliding_window)

@@ -28,6 +28,36 @@ class TrainConfig:
     eval_batches: int = 2
     init_from: str | None = None  # params only (stage II from I, stage III from I/II)
     record_example_ids: bool = False  # debug: WORKDIR/example_ids/process_<i>.jsonl, each step's source ids
+    log_mfu_goodput: bool = True  # mfu, hfu, TFLOP/s and goodput in every train record (training.md)
+    # "A:B" (quoted in YAML): a jax.profiler trace of steps A..B to WORKDIR/profile/. An int is only
+    # accepted to say what went wrong: YAML 1.1 reads an unquoted 20:25 as the base-60 number 1225.
+    profile_steps: str | int = ""
+    profile_all_processes: bool = False  # trace on every process, not only process 0
+
+    def profile_range(self) -> tuple[int, int] | None:
+        """``profile_steps`` "A:B" as (A, B), steps A to B inclusive; None when unset.
+
+        Raises ValueError naming the range unless 1 <= A <= B <= ``steps``.
+        """
+        text = self.profile_steps
+        if isinstance(text, int):
+            raise ValueError(
+                f"train.profile_steps={text} is a number: quote the range, e.g. train.profile_steps='20:25' "
+                "(YAML reads an unquoted 20:25 as the base-60 number 1225)"
+            )
+        if not text:
+            return None
+        try:
+            first, last = (int(part) for part in text.split(":"))
+        except ValueError:
+            raise ValueError(f"train.profile_steps={text!r} must be 'A:B' (steps A to B inclusive)") from None
+        if not 1 <= first <= last:
+            raise ValueError(f"train.profile_steps={text!r}: need 1 <= A <= B")
+        if last > self.steps:
+            raise ValueError(
+                f"train.profile_steps={text!r} ends past the last step (train.steps={self.steps})"
+            )
+        return first, last
 
     def validate(self):
         if self.steps < 0 or self.batch_size < 1 or self.grad_accum < 1:
@@ -44,6 +74,7 @@ class TrainConfig:
             raise ValueError("train.warmup_steps, train.clip_norm and train.weight_decay must be >= 0")
         if self.log_every < 1 or self.eval_every < 0 or self.eval_batches < 1:
             raise ValueError("train.log_every >= 1, train.eval_every >= 0, train.eval_batches >= 1 required")
+        self.profile_range()
 
 
 @dataclasses.dataclass

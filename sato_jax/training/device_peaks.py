@@ -9,11 +9,17 @@ libtpu enumerates as two devices in some topologies (``per_device_divisor``). De
 bf16 peaks; HBM in GiB as the vendor states it (GB in the datasheets → GiB here where the vendor
 means 2^30, else decimal GB converted). Sources are the vendors' product pages / datasheets,
 named per row.
+
+:func:`peak_per_device` is what the trainer's MFU divides by: the table's figure per device, or on
+a CPU (no table row) the float32 matmul peak measured once per process (:func:`measure_matmul_peak`,
+shared with ``python -m benchmarks.train``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import time
 
 GB = 1e9
 GIB = 2**30
@@ -74,3 +80,63 @@ def device_peak(device_kind: str) -> DevicePeak | None:
         if row.match.lower() in kind:
             return row
     return None
+
+
+def measure_matmul_peak(n: int = 2048, repeats: int = 5, devices: list | None = None) -> float:
+    """The best float32 [n, n] @ [n, n] rate (FLOP/s, 2·n³ per product) over ``devices`` together.
+
+    ``devices`` (default: this process's local devices): with several, the rows of one operand are
+    split over them, so forced CPU devices sharing the same cores measure the machine's peak (one
+    device alone gets only its share of the threads).
+    """
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    devices = list(jax.local_devices() if devices is None else devices)
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+    if len(devices) > 1 and n % len(devices) == 0:
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
+        a = jax.device_put(a, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d", None)))
+        b = jax.device_put(b, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+    else:
+        a, b = jax.device_put(a, devices[0]), jax.device_put(b, devices[0])
+    matmul = jax.jit(lambda x, y: x @ y)
+    matmul(a, b).block_until_ready()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        matmul(a, b).block_until_ready()
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n**3 / best
+
+
+@dataclasses.dataclass(frozen=True)
+class PeakPerDevice:
+    """The FLOP/s one device can do at best, and where the figure comes from (for MFU / HFU)."""
+
+    flops_per_s: float | None  # None: an accelerator the table does not know
+    source: str
+
+
+@functools.lru_cache(maxsize=4)
+def _measured_cpu_peak(device_count: int) -> float:
+    """The machine's float32 matmul peak, measured once per process (cached)."""
+    return measure_matmul_peak()
+
+
+def peak_per_device(device_kind: str, platform: str, local_device_count: int) -> PeakPerDevice:
+    """A device's peak: the table's dense bf16 figure (per device as JAX enumerates them), or on a
+    CPU the float32 matmul peak measured the way ``python -m benchmarks.train`` does, once per
+    process, shared by this process's ``local_device_count`` devices (they share the cores)."""
+    if platform == "cpu":
+        machine = _measured_cpu_peak(local_device_count)
+        return PeakPerDevice(
+            machine / local_device_count,
+            f"measured float32 2048² matmul peak of this process / {local_device_count} local devices",
+        )
+    row = device_peak(device_kind)
+    if row is None:
+        return PeakPerDevice(None, f"device kind {device_kind!r} is not in the peak table")
+    return PeakPerDevice(row.bf16_flops_per_s / row.per_device_divisor, row.source)

@@ -17,7 +17,13 @@ The standard hooks, in the order ``loop._train_with_standard_hooks`` lists them 
 * :class:`CheckpointHook`: every ``checkpoint.every`` steps, at the last, and when stopping (so it
   comes after the preemption check).
 
-Adding a hook (e.g. MFU / goodput logging, a ``--profile-steps`` trace):
+With ``train.log_mfu_goodput`` (default on, ``loop._with_goodput``) the list also holds
+``goodput.GoodputHook`` (first), eval and checkpoints wrapped in ``goodput.TimedHook`` and
+``goodput.GoodputRecordHook`` (after the checkpoints), and the LogHook's records get
+``throughput.ThroughputFields`` and the goodput fields; with ``train.profile_steps`` a
+``profiling.ProfileHook`` comes last.
+
+Adding a hook:
 
 1. Subclass :class:`Hook`: ``due(info)`` says whether it runs after this step (:func:`every` is
    "every N steps and at the last"); ``run(info)`` does the work and may return a reason to stop
@@ -60,7 +66,10 @@ class StepInfo:
     (batch × window); ``losses``: step → loss of every step this call ran, this one included;
     ``interval_start``: ``time.perf_counter()`` when the current throughput interval began (after
     the compile, the last log, eval or checkpoint); ``stop_reason``: set by a hook earlier in the
-    list that stops the run after this step (then every later hook sees it).
+    list that stops the run after this step (then every later hook sees it); ``times``: seconds the
+    loop spent on this step by goodput part (``data_wait``: blocked in the data iterator's
+    ``next``; ``compile``; ``step``: running it until its metrics are on the host);
+    ``compiled``: the compiled train step the loop runs (its ``cost_analysis()``).
     """
 
     step: int
@@ -71,6 +80,8 @@ class StepInfo:
     losses: Mapping[int, float]
     interval_start: float
     stop_reason: str | None = None
+    times: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    compiled: Any = None
 
 
 class Hook:
@@ -112,14 +123,23 @@ class LogHook(Hook):
 
     One record: ``step``, ``loss`` (this step's), ``loss_mean`` (of the steps since the last
     record), ``grad_norm``, ``lr``, ``tokens_per_s`` (window tokens per second of the interval),
-    ``target_tokens``, ``step_time_s``; written to metrics.jsonl / TensorBoard, said as one line
+    ``target_tokens``, ``step_time_s``, then what each of ``fields`` adds (``fields(info, record)
+    -> dict``: utilisation, goodput); written to metrics.jsonl / TensorBoard, said as one line
     and shown on the progress bar.
     """
 
     restarts_interval = True  # a record ends its interval
 
-    def __init__(self, log: MetricsLog, bar, say: Callable[[str], None], log_every: int, start_step: int):
-        self.log, self.bar, self.say, self.log_every = log, bar, say, log_every
+    def __init__(
+        self,
+        log: MetricsLog,
+        bar,
+        say: Callable[[str], None],
+        log_every: int,
+        start_step: int,
+        fields: Sequence[Callable[[StepInfo, dict], Mapping[str, Any]]] = (),
+    ):
+        self.log, self.bar, self.say, self.log_every, self.fields = log, bar, say, log_every, fields
         self.first_step = start_step + 1
         self.last_logged = start_step  # the interval since the last record starts after this step
 
@@ -128,12 +148,15 @@ class LogHook(Hook):
 
     def run(self, info: StepInfo) -> None:
         record = train_record(info, self.last_logged)
+        for extra in self.fields:
+            record.update(extra(info, record))
         self.last_logged = info.step
         self.log.write(record)
         self.bar.set_postfix(loss=f"{record['loss']:.4f}", tok_s=f"{record['tokens_per_s']:.0f}")
+        mfu = f" mfu {100 * record['mfu']:.1f} %" if record.get("mfu") is not None else ""
         self.say(
             f"step {info.step}/{info.total} loss {record['loss']:.6f} grad_norm {record['grad_norm']:.4f} "
-            f"lr {record['lr']:.3g} tokens/s {record['tokens_per_s']:.0f}"
+            f"lr {record['lr']:.3g} tokens/s {record['tokens_per_s']:.0f}{mfu}"
         )
 
 

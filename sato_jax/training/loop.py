@@ -13,7 +13,8 @@ A run, top to bottom (MaxText-style setup, then loop):
    it yields a :class:`TrainContext` and the train state;
 3. :func:`train_loop`: draw a batch, run the step, check it is finite, then the hooks of
    ``sato_jax.training.hooks`` (logging, eval, preemption check, checkpoints), each due every N
-   steps. A new hook (MFU / goodput logging, a profile trace) is a :class:`~sato_jax.training.hooks.Hook`
+   steps, with MFU / goodput (``training.throughput``, ``training.goodput``) and a profile trace
+   (``training.profiling``) when configured. A new hook is a :class:`~sato_jax.training.hooks.Hook`
    added to the list :func:`_train_with_standard_hooks` builds: see that module's docstring.
 
 The state a step changes (params, optimizer state, step) is passed in and returned; what a hook
@@ -37,6 +38,8 @@ import tqdm
 from sato_jax.config import Config, ConfigError
 from sato_jax.data.batch import device_keys, is_packed
 from sato_jax.training.device_mesh import build_device_mesh, data_parallel_size
+from sato_jax.training.device_peaks import peak_per_device
+from sato_jax.training.goodput import GoodputHook, GoodputLedger, GoodputRecordHook, TimedHook
 from sato_jax.training.hooks import (
     CheckpointHook,
     EvalHook,
@@ -47,8 +50,10 @@ from sato_jax.training.hooks import (
     run_hooks,
 )
 from sato_jax.training.preemption import StopRequest
+from sato_jax.training.profiling import ProfileHook
 from sato_jax.training.setup import ModelParts, TrainContext, setup_train_loop
 from sato_jax.training.sharding import global_batch
+from sato_jax.training.throughput import ThroughputFields
 from sato_jax.training.workdir_lock import WorkdirLock
 
 
@@ -110,6 +115,44 @@ def check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
         )
 
 
+GOODPUT_PARTS = {EvalHook: "eval", CheckpointHook: "checkpoint"}  # hooks whose run time is their part
+
+
+def _with_goodput(ctx: TrainContext, hooks: list[Hook], logs: LogHook, clock: RunClock) -> list[Hook]:
+    """``hooks`` with goodput accounting: the loop's step times first, eval and checkpoint hooks
+    timed, the accounts' record and summary last; ``logs``' records get utilisation and goodput."""
+    ledger = GoodputLedger(clock.start, ctx.previous_session)
+    ledger.add("data_wait", clock.first_batch_wait_s)
+    if ctx.previous_session is not None:
+        ctx.say(
+            f"goodput: {ctx.previous_session.lost_to_restart_s:.1f} s lost to restarts so far "
+            f"(the interrupted run's time after step {ctx.start_step}, redone now)"
+        )
+    logs.fields = [*logs.fields, _throughput_fields(ctx), lambda info, record: ledger.record_fields()]
+    timed = [TimedHook(h, ledger, GOODPUT_PARTS[type(h)]) if type(h) in GOODPUT_PARTS else h for h in hooks]
+    record = GoodputRecordHook(ledger, ctx.metrics_log, ctx.say, ctx.cfg.checkpoint.every, logs)
+    return [GoodputHook(ledger), *timed, record]  # the record after the checkpoint: it holds the save
+
+
+def _throughput_fields(ctx: TrainContext) -> ThroughputFields:
+    """The utilisation fields of this run: its model FLOPs per step, the device peak, the mesh's size."""
+    from sato_jax.model.flops import model_flops_per_step
+
+    cfg, mesh = ctx.cfg, ctx.data_sharding.mesh
+    device = mesh.devices.flat[0]
+    peak = peak_per_device(device.device_kind, device.platform, jax.local_device_count())
+    flops = model_flops_per_step(cfg, cfg.train.batch_size)
+    ctx.say(
+        f"mfu: {flops / 1e9:.3g} GFLOP model FLOPs per step over {mesh.size} devices; peak "
+        + (
+            f"{peak.flops_per_s / 1e12:.3g} TFLOP/s per device ({peak.source})"
+            if peak.flops_per_s
+            else peak.source
+        )
+    )
+    return ThroughputFields(flops, peak, mesh.size)
+
+
 def _close_iterator(iterator) -> None:
     """Close a data iterator that can be closed (the Grain pipeline's; injected test ones may not)."""
     close = getattr(iterator, "close", None)
@@ -157,6 +200,7 @@ def run_training(
     without a checkpoint it starts at step 0. Without ``resume`` an existing checkpoint is an error.
     ``stop``: a :class:`StopRequest` (installed signal handlers); when requested the loop saves and returns.
     """
+    run_start = time.perf_counter()  # goodput's wall time starts here
     workdir = os.path.abspath(workdir)
     writer = jax.process_index() == 0
     stop = stop if stop is not None else StopRequest()
@@ -170,9 +214,11 @@ def run_training(
     with jax.set_mesh(mesh):
         train_iter = dataset_factory(cfg, "train")
     try:
-        first_batch = None
+        first_batch, first_wait_s = None, 0.0
         if not resume or not os.path.isdir(workdir):
+            t0 = time.perf_counter()
             first_batch = _next_batch(train_iter, "train", keep_all=True)
+            first_wait_s = time.perf_counter() - t0
         if writer:
             os.makedirs(workdir, exist_ok=True)
         # One run per workdir: process 0 holds the lock for all processes (they share the workdir).
@@ -190,26 +236,46 @@ def run_training(
                 dataset_factory=dataset_factory,
             ) as (ctx, state):
                 # A restored run's first batch comes from the restored iterator position.
-                return _train_with_standard_hooks(ctx, state, stop, None if ctx.restored else first_batch)
+                if ctx.restored:
+                    first_batch, first_wait_s = None, 0.0
+                clock = RunClock(run_start, first_wait_s)
+                return _train_with_standard_hooks(ctx, state, stop, first_batch, clock)
     finally:
         _close_iterator(train_iter)  # after the manager closed (its async saves read the iterator)
 
 
+class RunClock(NamedTuple):
+    """When the run started (``time.perf_counter()``) and how long drawing a fresh run's first batch
+    took (before the loop: goodput's data wait)."""
+
+    start: float
+    first_batch_wait_s: float = 0.0
+
+
 def _train_with_standard_hooks(
-    ctx: TrainContext, state: dict, stop: StopRequest, first_batch
+    ctx: TrainContext, state: dict, stop: StopRequest, first_batch, clock: RunClock | None = None
 ) -> TrainSummary:
-    """:func:`train_loop` with the standard hooks, in their order (see ``sato_jax.training.hooks``)."""
+    """:func:`train_loop` with the standard hooks, in their order (see ``sato_jax.training.hooks``),
+    with goodput / MFU logging (``train.log_mfu_goodput``) and a profile (``train.profile_steps``)."""
     cfg = ctx.cfg
     evaluation = EvalHook(functools.partial(evaluate, ctx), ctx.metrics_log, ctx.say, cfg.train.eval_every)
     checkpoints = CheckpointHook(
         ctx.manager, ctx.train_iter, ctx.say, cfg.checkpoint.every, initial=ctx.start_step or None
     )
+    logs = LogHook(ctx.metrics_log, ctx.bar, ctx.say, cfg.train.log_every, ctx.start_step)
     hooks = [
-        LogHook(ctx.metrics_log, ctx.bar, ctx.say, cfg.train.log_every, ctx.start_step),
+        logs,
         evaluation,
         PreemptionHook(stop),
         checkpoints,  # after the preemption check: a stop saves this step
     ]
+    if cfg.train.log_mfu_goodput:
+        hooks = _with_goodput(ctx, hooks, logs, clock or RunClock(time.perf_counter()))
+    profile = cfg.train.profile_range()
+    if profile is not None:
+        on_this_process = cfg.train.profile_all_processes or jax.process_index() == 0
+        profile_dir = os.path.join(ctx.workdir, "profile")
+        hooks.append(ProfileHook(*profile, profile_dir, ctx.start_step, ctx.say, enabled=on_this_process))
     _, run = train_loop(ctx, state, hooks, first_batch)
     return TrainSummary(
         start_step=ctx.start_step,
@@ -249,21 +315,30 @@ def train_loop(
         compiled, stopped_by = None, None
         interval_start = time.perf_counter()
         while step < total:
-            batch = _train_batch(ctx, step, first_batch)
+            batch, data_wait_s = _train_batch(ctx, step, first_batch)
             first_batch = None
+            compile_s = 0.0
             if compiled is None:
                 t0 = time.perf_counter()
                 compiled = ctx.train_step.lower(state, batch).compile()
-                ctx.say(f"compiled the train step in {time.perf_counter() - t0:.1f} s")
+                compile_s = time.perf_counter() - t0
+                ctx.say(f"compiled the train step in {compile_s:.1f} s")
                 interval_start = time.perf_counter()  # compiling is not training throughput
-            state, metrics = compiled(state, batch)
-            metrics = jax.device_get(metrics)
+            t0 = time.perf_counter()
+            with jax.profiler.StepTraceAnnotation("train", step_num=step + 1):  # a no-op unless tracing
+                state, metrics = compiled(state, batch)
+                metrics = jax.device_get(metrics)  # the one host sync per step
+            step_s = time.perf_counter() - t0
             if not metrics["finite"]:
                 raise _diverged(ctx.manager, step + 1, metrics)
             step += 1
             losses[step] = float(metrics["loss"])
             ctx.bar.update(1)
-            info = StepInfo(step, total, state, metrics, batch["inputs"].size, losses, interval_start)
+            times = {"data_wait": data_wait_s, "compile": compile_s, "step": step_s}
+            info = StepInfo(
+                step, total, state, metrics, batch["inputs"].size, losses, interval_start,
+                times=times, compiled=compiled,
+            )  # fmt: skip
             info = run_hooks(hooks, info)
             interval_start = info.interval_start
             if info.stop_reason is not None:
@@ -273,12 +348,16 @@ def train_loop(
     return state, LoopResult(final_step=step, stopped_by=stopped_by, losses=losses)
 
 
-def _train_batch(ctx: TrainContext, step: int, first_batch: dict | None) -> dict:
+def _train_batch(ctx: TrainContext, step: int, first_batch: dict | None) -> tuple[dict, float]:
     """Step ``step + 1``'s global batch: ``first_batch`` when given, else the train iterator's next;
-    its example ids go to ``ctx.ids_log`` (when kept) from the whole batch as drawn."""
+    its example ids go to ``ctx.ids_log`` (when kept) from the whole batch as drawn. Also returns
+    the seconds spent blocked drawing it (goodput's data wait)."""
     on_draw = functools.partial(ctx.ids_log.write, step + 1) if ctx.ids_log is not None else None
     source = iter([first_batch]) if first_batch is not None else ctx.train_iter
-    return global_batch(_next_batch(source, "train", on_draw), ctx.data_sharding)
+    t0 = time.perf_counter()
+    host_batch = _next_batch(source, "train", on_draw)
+    waited = time.perf_counter() - t0
+    return global_batch(host_batch, ctx.data_sharding), waited
 
 
 def _diverged(manager, step: int, metrics) -> TrainingDiverged:

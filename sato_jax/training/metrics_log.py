@@ -23,6 +23,8 @@ def strict_record(record: dict) -> dict:
     for key, value in record.items():
         if hasattr(value, "item"):
             value = value.item()
+        if isinstance(value, dict):  # a group (goodput shares): its own non-finite names stay inside
+            value = strict_record(value)
         if isinstance(value, float) and not math.isfinite(value):
             value = None
             non_finite.append(key)
@@ -62,17 +64,16 @@ class MetricsLog:
 
     def write(self, record: dict) -> None:
         """``record`` must hold ``step``; it is written by :func:`strict_record` (a non-finite value
-        as null), and its finite numeric entries become TensorBoard scalars (a non-finite one is
-        not sent to TensorBoard)."""
+        as null), and its finite numeric entries become TensorBoard scalars, a group's as
+        ``group/key`` (a non-finite one is not sent to TensorBoard)."""
         if not self.enabled:
             return
         record = strict_record(record)
         self._jsonl.write(json.dumps(record, allow_nan=False) + "\n")
         self._jsonl.flush()
         if self._tb is not None:
-            for key, value in record.items():
-                if key != "step" and isinstance(value, (int, float)) and not isinstance(value, bool):
-                    self._tb.add_scalar(key, value, record["step"])
+            for key, value in scalars(record):
+                self._tb.add_scalar(key, value, record["step"])
             self._tb.flush()  # a SIGKILL must not lose what was logged before it
 
     def close(self) -> None:
@@ -82,6 +83,16 @@ class MetricsLog:
         if self._tb is not None:
             self._tb.close()
             self._tb = None
+
+
+def scalars(record: dict, prefix: str = ""):
+    """(name, number) of each numeric entry of ``record`` but ``step``; a group's entries (a dict:
+    ``goodput``) as ``group/key`` (TensorBoard's ``goodput/step``)."""
+    for key, value in record.items():
+        if isinstance(value, dict):
+            yield from scalars(value, f"{prefix}{key}/")
+        elif (prefix or key != "step") and isinstance(value, (int, float)) and not isinstance(value, bool):
+            yield prefix + key, value
 
 
 def truncate_after(path: str, step: int) -> int:

@@ -22,6 +22,7 @@ from jax.experimental import multihost_utils
 from sato_jax.config import Config, ConfigError, dump_config
 from sato_jax.training import checkpointing
 from sato_jax.training.example_ids import ExampleIdLog
+from sato_jax.training.goodput import PreviousSession, previous_session
 from sato_jax.training.metrics_log import MetricsLog, make_progress_bar
 from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
 from sato_jax.training.sharding import batch_sharding, init_sharded_state, replicated
@@ -54,7 +55,9 @@ class TrainContext:
     train data iterator (its position is saved with each checkpoint); ``ids_log``: the example-id
     log (``train.record_example_ids``) or None; ``say``: a stdout line, prefixed with the process
     on processes other than 0; ``start_step``: the step this call starts after; ``restored``:
-    whether it was restored from a checkpoint.
+    whether it was restored from a checkpoint; ``workdir``: the run's (absolute) directory;
+    ``previous_session``: the goodput accounts the interrupted run left at ``start_step``
+    (process 0 of a resumed run whose records hold them; else None).
     """
 
     cfg: Config
@@ -70,6 +73,8 @@ class TrainContext:
     say: Callable[[str], None]
     start_step: int
     restored: bool
+    workdir: str = ""
+    previous_session: PreviousSession | None = None
 
 
 @contextlib.contextmanager
@@ -133,6 +138,9 @@ def setup_train_loop(
             say(f"resumed from {manager.directory} at step {start_step}")
         elif resume:
             say(f"--resume: no checkpoint in {manager.directory} yet, starting at step 0")
+        metrics_path = os.path.join(workdir, "metrics.jsonl")
+        # Read before the log drops the records past the checkpoint (the time lost to the restart).
+        previous = previous_session(metrics_path, start_step) if restored and writer else None
         metrics_log = MetricsLog(
             workdir, enabled=writer, tensorboard=tensorboard, resumed_at=start_step if resume else None
         )
@@ -164,6 +172,8 @@ def setup_train_loop(
             say=say,
             start_step=start_step,
             restored=restored,
+            workdir=workdir,
+            previous_session=previous,
         )
         yield context, state
 

@@ -60,7 +60,8 @@ def batch_loss_sum(apply_fn: ApplyFn, params, batch: dict) -> tuple[jax.Array, j
     """``(loss_sum, count)`` of one (micro-)batch, packed (``segment_ids`` in it) or not."""
     packed = {"segment_ids": batch["segment_ids"]} if "segment_ids" in batch else {}
     logits = apply_fn(params, batch["inputs"], batch["points"], **packed)
-    return masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])
+    with jax.named_scope("loss"):  # named scopes: what a profile shows, nothing else
+        return masked_cross_entropy_sum(logits, batch["targets"], batch["loss_mask"])
 
 
 def _loss_and_grads(apply_fn: ApplyFn, params, batch: dict) -> tuple[jax.Array, jax.Array, Any]:
@@ -134,12 +135,13 @@ def make_train_step(
         grad_norm = optax.global_norm(grads).astype(jnp.float32)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
 
-        updates, opt_state = optimizer.update(grads, state["opt_state"], params)
-        candidate = {
-            "step": state["step"] + 1,
-            "params": optax.apply_updates(params, updates),
-            "opt_state": opt_state,
-        }
+        with jax.named_scope("optimizer_update"):
+            updates, opt_state = optimizer.update(grads, state["opt_state"], params)
+            candidate = {
+                "step": state["step"] + 1,
+                "params": optax.apply_updates(params, updates),
+                "opt_state": opt_state,
+            }
         new_state = jax.tree.map(lambda new, old: jnp.where(finite, new, old), candidate, state)
         metrics = {
             "loss": loss,

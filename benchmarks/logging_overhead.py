@@ -1,0 +1,144 @@
+"""What MFU / goodput logging costs a training run, and whether its MFU agrees with ``benchmarks.train``.
+
+    python -m benchmarks.logging_overhead [--config small] [--steps 8] [--repeats 3]
+                                          [--batch 8] [--window 512] [--points 1024]
+
+Trains ``configs/<config>.yaml`` (in-process ``run_training``, procedural data, ``log_every=1``,
+TensorBoard on, checkpoints only at the end) ``--repeats`` times with ``train.log_mfu_goodput``
+on and as often off, interleaved (off, on, off, on, ...). Each run's time is its steady loop: from
+the first step's hooks to the last step's (``loop.run_hooks`` is wrapped to note when each step's
+hooks start), so compiling and start-up do not blur it. The CPU peak the MFU divides by is measured
+once before the runs (the trainer caches it per process), so it is not part of either side.
+
+Prints one JSON object per line: per run ``{"name": "logging_run", "logging": bool, "loop_s", ...}``,
+then ``{"name": "logging_overhead", "loop_s_off_median", "loop_s_on_median", "overhead"
+((on − off) / off), "mfu_logged_median" (the on runs' records after the first step),
+"bench_train_mfu" (``benchmarks.train.bench_config`` at the same shapes, median peak reading),
+"mfu_ratio" (logged / benchmark), "bench_disturbed"}``. The CPU is shared: note what else ran.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+from benchmarks.jsonl import emit
+from benchmarks.timing import require_repeats
+
+
+def _overrides(args, logging: bool) -> list[str]:
+    return [
+        f"train.steps={args.steps}",
+        f"train.batch_size={args.batch}",
+        f"data.window={args.window}",
+        f"model.window={args.window}",
+        f"data.num_points={args.points}",
+        "data.procedural.num_meshes=32",
+        "train.log_every=1",
+        "train.eval_every=0",
+        "checkpoint.every=0",
+        "mesh.data=-1",
+        f"train.log_mfu_goodput={str(logging).lower()}",
+    ]
+
+
+def timed_run(args, logging: bool) -> dict:
+    """One training run; its steady loop time (first step's hooks → last step's) and its records."""
+    from sato_jax.config import load_config
+    from sato_jax.training import loop
+
+    starts: list[float] = []
+    original = loop.run_hooks
+
+    def noting(hooks, info):
+        starts.append(time.perf_counter())
+        return original(hooks, info)
+
+    cfg = load_config(os.path.join("configs", f"{args.config}.yaml"), _overrides(args, logging))
+    with tempfile.TemporaryDirectory() as workdir:
+        loop.run_hooks = noting
+        try:
+            loop.run_training(cfg, workdir, progress=False, print_logs=False)
+        finally:
+            loop.run_hooks = original
+        with open(os.path.join(workdir, "metrics.jsonl")) as f:
+            records = [json.loads(line) for line in f]
+    return {
+        "logging": logging,
+        "loop_s": starts[-1] - starts[0],
+        "steps_timed": len(starts) - 1,
+        "records": records,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.logging_overhead", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("--config", default="small", help="configs/<name>.yaml (default small)")
+    parser.add_argument("--steps", type=int, default=8, help="train steps per run")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per side, >= 3 (interleaved)")
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--window", type=int, default=512)
+    parser.add_argument("--points", type=int, default=1024)
+    parser.add_argument("--skip-bench-train", action="store_true", help="no benchmarks.train comparison")
+    args = parser.parse_args(argv)
+    require_repeats(parser, args.repeats, "--repeats")
+
+    import jax
+
+    from sato_jax.training.device_peaks import peak_per_device
+
+    device = jax.devices()[0]
+    peak_per_device(device.device_kind, device.platform, jax.local_device_count())  # cached for the runs
+    runs = {False: [], True: []}
+    for _ in range(args.repeats):
+        for logging in (False, True):
+            run = timed_run(args, logging)
+            runs[logging].append(run)
+            emit(
+                {
+                    "name": "logging_run",
+                    "config": args.config,
+                    **{k: v for k, v in run.items() if k != "records"},
+                }
+            )
+    off = statistics.median(r["loop_s"] for r in runs[False])
+    on = statistics.median(r["loop_s"] for r in runs[True])
+    mfus = [rec["mfu"] for r in runs[True] for rec in r["records"] if "loss" in rec and rec["step"] > 1]
+    out = {
+        "name": "logging_overhead",
+        "config": args.config,
+        "batch": args.batch,
+        "window": args.window,
+        "num_points": args.points,
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "loop_s_off_median": off,
+        "loop_s_on_median": on,
+        "overhead": (on - off) / off,
+        "mfu_logged_median": statistics.median(mfus),
+    }
+    if not args.skip_bench_train:
+        from benchmarks.train import bench_config, peak_summary
+
+        row, readings = bench_config(args.config, 5, args.batch, args.window, args.points)
+        peak = peak_summary(readings)
+        bench_mfu = row["model_flops_per_step"] / row["step_time_s"] / peak["peak_flops_per_s"]
+        out.update(
+            bench_train_mfu=bench_mfu,
+            bench_train_step_time_s=row["step_time_s"],
+            bench_disturbed=peak["disturbed"],
+            mfu_ratio=out["mfu_logged_median"] / bench_mfu,
+        )
+    emit(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
