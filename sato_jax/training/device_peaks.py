@@ -90,25 +90,25 @@ def measure_matmul_peak(n: int = 2048, repeats: int = 5, devices: list | None = 
     device alone gets only its share of the threads).
     """
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     devices = list(jax.local_devices() if devices is None else devices)
-    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
-    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
-    if len(devices) > 1 and n % len(devices) == 0:
-        mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
-        a = jax.device_put(a, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d", None)))
-        b = jax.device_put(b, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
-    else:
-        a, b = jax.device_put(a, devices[0]), jax.device_put(b, devices[0])
-    matmul = jax.jit(lambda x, y: x @ y)
-    matmul(a, b).block_until_ready()
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+    # Host operands placed on ``devices`` only: under a multi-process run's global mesh a jax.random
+    # array would span every process's devices.
+    rng = np.random.default_rng(0)
+    a, b = (rng.standard_normal((n, n), dtype=np.float32) for _ in range(2))
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
+    rows = jax.sharding.PartitionSpec("d" if n % len(devices) == 0 else None, None)
+    a = jax.device_put(a, jax.sharding.NamedSharding(mesh, rows))
+    b = jax.device_put(b, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
+    with jax.set_mesh(mesh):  # this mesh, not a run's global one around it
+        matmul = jax.jit(lambda x, y: x @ y)
         matmul(a, b).block_until_ready()
-        best = min(best, time.perf_counter() - t0)
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            matmul(a, b).block_until_ready()
+            best = min(best, time.perf_counter() - t0)
     return 2 * n**3 / best
 
 
