@@ -25,6 +25,8 @@ from sato_jax.training.goodput import PARTS
 from sato_jax.training.loop import run_training, sato_dataset
 from sato_jax.training.preemption import StopRequest
 
+pytestmark = pytest.mark.slow  # the module fixture trains twice (~20 s on the 2-core VM)
+
 SLEEP_S = 0.2  # per train batch drawn
 CFG = SMALL_RUN + ["train.steps=5", "checkpoint.every=2", "train.profile_steps='2:3'"]
 

@@ -17,7 +17,7 @@ The standard hooks, in the order ``loop._train_with_standard_hooks`` lists them 
 * :class:`CheckpointHook`: every ``checkpoint.every`` steps, at the last, and when stopping (so it
   comes after the preemption check).
 
-With ``train.log_mfu_goodput`` (default on, ``loop._with_goodput``) the list also holds
+With ``train.log_mfu_goodput`` (default on, ``observe.with_goodput``) the list also holds
 ``goodput.GoodputHook`` (first), eval and checkpoints wrapped in ``goodput.TimedHook`` and
 ``goodput.GoodputRecordHook`` (after the checkpoints), and the LogHook's records get
 ``throughput.ThroughputFields`` and the goodput fields; with ``train.profile_steps`` a

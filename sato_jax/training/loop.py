@@ -13,8 +13,7 @@ A run, top to bottom (MaxText-style setup, then loop):
    it yields a :class:`TrainContext` and the train state;
 3. :func:`train_loop`: draw a batch, run the step, check it is finite, then the hooks of
    ``sato_jax.training.hooks`` (logging, eval, preemption check, checkpoints), each due every N
-   steps, with MFU / goodput (``training.throughput``, ``training.goodput``) and a profile trace
-   (``training.profiling``) when configured. A new hook is a :class:`~sato_jax.training.hooks.Hook`
+   steps, with MFU / goodput and a profile trace when configured (``training.observe``). A new hook is a :class:`~sato_jax.training.hooks.Hook`
    added to the list :func:`_train_with_standard_hooks` builds: see that module's docstring.
 
 The state a step changes (params, optimizer state, step) is passed in and returned; what a hook
@@ -37,9 +36,8 @@ import tqdm
 
 from sato_jax.config import Config, ConfigError
 from sato_jax.data.batch import device_keys, is_packed
+from sato_jax.training import observe
 from sato_jax.training.device_mesh import build_device_mesh, data_parallel_size
-from sato_jax.training.device_peaks import peak_per_device
-from sato_jax.training.goodput import GoodputHook, GoodputLedger, GoodputRecordHook, TimedHook
 from sato_jax.training.hooks import (
     CheckpointHook,
     EvalHook,
@@ -50,10 +48,8 @@ from sato_jax.training.hooks import (
     run_hooks,
 )
 from sato_jax.training.preemption import StopRequest
-from sato_jax.training.profiling import ProfileHook
 from sato_jax.training.setup import ModelParts, TrainContext, setup_train_loop
 from sato_jax.training.sharding import global_batch
-from sato_jax.training.throughput import ThroughputFields
 from sato_jax.training.workdir_lock import WorkdirLock
 
 
@@ -113,44 +109,6 @@ def check_batch_layout(cfg: Config, mesh: jax.sharding.Mesh) -> None:
             f"data.batch_size={cfg.data.batch_size} per process × {jax.process_count()} processes "
             f"!= train.batch_size={global_bs} (leave data.batch_size unset to derive it)"
         )
-
-
-GOODPUT_PARTS = {EvalHook: "eval", CheckpointHook: "checkpoint"}  # hooks whose run time is their part
-
-
-def _with_goodput(ctx: TrainContext, hooks: list[Hook], logs: LogHook, clock: RunClock) -> list[Hook]:
-    """``hooks`` with goodput accounting: the loop's step times first, eval and checkpoint hooks
-    timed, the accounts' record and summary last; ``logs``' records get utilisation and goodput."""
-    ledger = GoodputLedger(clock.start, ctx.previous_session)
-    ledger.add("data_wait", clock.first_batch_wait_s)
-    if ctx.previous_session is not None:
-        ctx.say(
-            f"goodput: {ctx.previous_session.lost_to_restart_s:.1f} s lost to restarts so far "
-            f"(the interrupted run's time after step {ctx.start_step}, redone now)"
-        )
-    logs.fields = [*logs.fields, _throughput_fields(ctx), lambda info, record: ledger.record_fields()]
-    timed = [TimedHook(h, ledger, GOODPUT_PARTS[type(h)]) if type(h) in GOODPUT_PARTS else h for h in hooks]
-    record = GoodputRecordHook(ledger, ctx.metrics_log, ctx.say, ctx.cfg.checkpoint.every, logs)
-    return [GoodputHook(ledger), *timed, record]  # the record after the checkpoint: it holds the save
-
-
-def _throughput_fields(ctx: TrainContext) -> ThroughputFields:
-    """The utilisation fields of this run: its model FLOPs per step, the device peak, the mesh's size."""
-    from sato_jax.model.flops import model_flops_per_step
-
-    cfg, mesh = ctx.cfg, ctx.data_sharding.mesh
-    device = mesh.devices.flat[0]
-    peak = peak_per_device(device.device_kind, device.platform, jax.local_device_count())
-    flops = model_flops_per_step(cfg, cfg.train.batch_size)
-    ctx.say(
-        f"mfu: {flops / 1e9:.3g} GFLOP model FLOPs per step over {mesh.size} devices; peak "
-        + (
-            f"{peak.flops_per_s / 1e12:.3g} TFLOP/s per device ({peak.source})"
-            if peak.flops_per_s
-            else peak.source
-        )
-    )
-    return ThroughputFields(flops, peak, mesh.size)
 
 
 def _close_iterator(iterator) -> None:
@@ -270,12 +228,10 @@ def _train_with_standard_hooks(
         checkpoints,  # after the preemption check: a stop saves this step
     ]
     if cfg.train.log_mfu_goodput:
-        hooks = _with_goodput(ctx, hooks, logs, clock or RunClock(time.perf_counter()))
-    profile = cfg.train.profile_range()
-    if profile is not None:
-        on_this_process = cfg.train.profile_all_processes or jax.process_index() == 0
-        profile_dir = os.path.join(ctx.workdir, "profile")
-        hooks.append(ProfileHook(*profile, profile_dir, ctx.start_step, ctx.say, enabled=on_this_process))
+        clock = clock or RunClock(time.perf_counter())
+        hooks = observe.with_goodput(ctx, hooks, logs, clock.start, clock.first_batch_wait_s)
+    if cfg.train.profile_steps:
+        hooks.append(observe.profile_hook(ctx))
     _, run = train_loop(ctx, state, hooks, first_batch)
     return TrainSummary(
         start_step=ctx.start_step,
