@@ -33,6 +33,24 @@ MISSING_MESHES = (
 )
 
 
+LIBTPU_MISSING = (
+    "libtpu is not installed: pip install -r requirements-tpu.txt (the TPU compiler that "
+    "python -m sato_jax.plan --topology runs on this CPU host)"
+)
+
+
+def require_libtpu() -> None:
+    """Skip the calling test (or module, at import) without libtpu; under CI=true fail instead: CI
+    installs requirements-tpu.txt, so a CI run must not pass by skipping the TPU-compiler tests."""
+    import importlib.util
+
+    if importlib.util.find_spec("libtpu") is not None:
+        return
+    if IN_CI:
+        pytest.fail(f"CI=true and {LIBTPU_MISSING}")
+    pytest.skip(LIBTPU_MISSING, allow_module_level=True)
+
+
 def shared_mesh_paths() -> list[pathlib.Path]:
     """All OBJ files of ../shared/meshes, sorted; empty when the folder is absent."""
     if not SHARED_MESHES.is_dir():

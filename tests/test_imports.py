@@ -64,3 +64,18 @@ def test_trimesh_optional_imports_that_the_code_reaches_are_installed():
 
     for name in ("networkx", "rtree", "scipy.spatial"):
         importlib.import_module(name)
+
+
+def test_importing_the_package_keeps_libtpu_quiet_on_a_machine_without_a_tpu():
+    """With requirements-tpu.txt installed, JAX would start libtpu on every machine and libtpu
+    writes warnings to stderr when it finds no chip; ``import sato_jax`` picks CPU there instead
+    (this machine has neither TPU nor GPU), so a CPU command prints exactly what it did before."""
+    from conftest import require_libtpu
+
+    require_libtpu()
+    env = {k: v for k, v in os.environ.items() if k != "JAX_PLATFORMS"}
+    code = "import jax, sato_jax; print(jax.devices()[0].platform)"  # jax first: the harder order
+    run = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True,
+                         timeout=120, env=env)  # fmt: skip
+    assert run.returncode == 0 and run.stdout.strip() == "cpu", run.stderr[-3000:]
+    assert run.stderr == ""
