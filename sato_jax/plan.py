@@ -1,22 +1,30 @@
-"""``python -m sato_jax.plan --config CONFIG [--devices N] [--set K=V ...] [--json]``: the
-per-device memory plan of the real sharded train step, compiled (never run) from abstract shapes.
+"""``python -m sato_jax.plan --config CONFIG [--devices N | --topology NAME] [--program
+train|prefill|decode] [--set K=V ...] [--json]``: what the trainer's step (or the sampler's
+prefill / one-token decode step) costs per device, compiled (never run) from abstract shapes.
 
 It builds exactly what ``python -m sato_jax.train`` builds — the config's device mesh, the model's
 logical-axis shardings, the optimizer, remat, the state-donating jitted step
-(``training.train_step.jit_train_step``) — on N forced CPU devices, lowers and compiles it from
-``jax.eval_shape`` / ShapeDtypeStructs only (no parameter is allocated or initialised; ``data.path``
-and ``train.init_from`` are not touched), and prints per device:
+(``training.train_step.jit_train_step``) — or the sampler's programs (``sato_jax.aot.programs``),
+and compiles them for:
 
-* argument / output / alias / temporary bytes and the peak (``arguments + outputs + temporaries −
-  aliased``; the state is donated, so its input and output share buffers), from XLA's
-  ``memory_analysis()`` of the SPMD-partitioned (per-device) program;
-* the largest temporary buffers with their shapes and the op that makes them, from XLA's buffer
-  assignment (dumped with ``--xla_dump_to``; the CPU backend writes it — where a backend does not,
-  the plan says so);
-* how params and optimizer state are split: bytes per device, sharded and replicated leaves.
+* ``--devices N`` (default): N forced CPU devices (XLA:CPU, a proxy: bf16 matmuls upcast, other
+  fusions, blockwise attention);
+* ``--topology NAME`` (``v5e:4x4``, ``v5p:2x2x2``, ``v4:2x2x1``, ``v6e:2x2`` …; ``--list-topologies``):
+  the devices of that TPU slice, built by libtpu on this CPU host (requirements-tpu.txt), compiled
+  by XLA:TPU — no TPU needed. ``attention_impl: auto`` is then compiled splash.
 
-A top-level command-line module (it builds on the training package, so it sits above it in the
-layering). It sets ``XLA_FLAGS`` before JAX is imported, so run it as its own process.
+Reported per device (one chip; v4: one TensorCore, as libtpu enumerates them): argument / output /
+alias / temporary bytes and the peak (their sum; this JAX exposes no XLA peak figure); on a known
+accelerator its HBM, bf16 peak and bandwidth (``training.device_peaks``), ``fits`` and headroom;
+FLOPs and bytes accessed (XLA's ``cost_analysis``), the roofline bound ``max(FLOPs / peak, bytes /
+bandwidth)`` and the HFU (compiled FLOPs) and MFU (``model.flops`` count) ceilings it implies; the
+attention kernels in the compiled HLO; for decode the tokens/s bound; the compile time; the
+largest temporaries where the compiler writes a buffer assignment (XLA:CPU does); how params and
+optimizer state are split.
+
+A top-level command-line module (it builds on training and sampling). It sets ``XLA_FLAGS`` and
+``JAX_PLATFORMS=cpu`` before JAX starts, so run it as its own process. Exit status: 0 planned, 2
+bad config or arguments (a mesh that does not fit the devices, a topology libtpu does not build).
 """
 
 from __future__ import annotations
@@ -56,10 +64,11 @@ def _bytes_per_device(abstract_tree) -> tuple[int, int, int]:
     return total, sharded, replicated
 
 
-def largest_temporaries(dump_dir: str, top: int) -> list[dict] | None:
-    """The ``top`` largest values living in temporary allocations of the train step, from XLA's
-    buffer-assignment dump: ``{"bytes", "shape", "instruction", "op"}`` each; None without a dump."""
-    assignments = sorted(glob.glob(os.path.join(dump_dir, "*train_step*buffer-assignment.txt")))
+def largest_temporaries(dump_dir: str, top: int, module: str = "train_step") -> list[dict] | None:
+    """The ``top`` largest values living in temporary allocations of the jit module named like
+    ``module``, from XLA's buffer-assignment dump: ``{"bytes", "shape", "instruction", "op"}`` each;
+    None without a dump."""
+    assignments = sorted(glob.glob(os.path.join(dump_dir, f"*{module}*buffer-assignment.txt")))
     if not assignments:
         return None
     path = assignments[-1]
@@ -89,98 +98,212 @@ def largest_temporaries(dump_dir: str, top: int) -> list[dict] | None:
     return sorted(values.values(), key=lambda v: -v["bytes"])[:top]
 
 
-def plan(cfg, top: int) -> dict:
-    """Lower and compile the train step of ``cfg`` on this process's devices; the plan as a dict."""
+PROGRAMS = ("train", "prefill", "decode")
+# jit module names of each program (the buffer-assignment dump is found by them)
+_MODULE = {"train": "train_step", "prefill": "_begin", "decode": "decode_step"}
+
+
+def _lower(cfg, mesh, args) -> list:
+    from sato_jax.aot import programs
+
+    if args.program == "train":
+        return [programs.lower_train_step(cfg, mesh)]
+    max_positions = args.max_positions or cfg.model.window
+    if args.program == "prefill":
+        return [programs.lower_prefill(cfg, mesh, args.batch, max_positions, args.prompt_len)]
+    return programs.lower_decode_steps(cfg, mesh, args.batch, max_positions)
+
+
+def _model_flops(cfg, args, devices: int) -> float | None:
+    """Model FLOPs per device of one run of the program (``model.flops``); None for decode steps."""
+    from sato_jax.model import flops
+
+    if args.program == "train":
+        return flops.model_flops_per_step(cfg, cfg.train.batch_size) / devices
+    if args.program == "prefill":
+        per_row = flops.forward_flops_per_example(cfg.model, args.prompt_len, cfg.data.num_points)
+        return per_row * args.batch / devices
+    return None
+
+
+def compile_programs(cfg, args, devices=None) -> tuple:
+    """``(mesh, [(Lowered, compiled, seconds), ...])``: ``args.program`` of ``cfg`` lowered on the
+    config's mesh over ``devices`` (default: this process's) and compiled, each timed."""
+    import time
+
+    from sato_jax.training.device_mesh import build_device_mesh
+
+    mesh = build_device_mesh(cfg.mesh, devices=devices)
+    runs = []
+    for item in _lower(cfg, mesh, args):
+        start = time.perf_counter()
+        compiled = item.lowered.compile()
+        runs.append((item, compiled, time.perf_counter() - start))
+    return mesh, runs
+
+
+def plan(cfg, args, devices=None) -> dict:
+    """Compile ``args.program`` of ``cfg`` (:func:`compile_programs`); the plan as a dict."""
+    mesh, runs = compile_programs(cfg, args, devices)
+    return report(cfg, args, mesh, runs)
+
+
+def report(cfg, args, mesh, runs) -> dict:
+    """The plan of compiled ``runs`` on ``mesh`` (``format_plan`` prints it, ``--json`` dumps it)."""
     import jax
     import numpy as np
 
-    from sato_jax.data.batch import batch_spec
-    from sato_jax.training.device_mesh import build_device_mesh
-    from sato_jax.training.loop import check_batch_layout, sato_model_parts
-    from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
-    from sato_jax.training.sharding import abstract_sharded_state, batch_sharding
-    from sato_jax.training.train_step import jit_train_step, make_init_state
+    from sato_jax.aot import analysis
+    from sato_jax.training.device_mesh import data_parallel_size
+    from sato_jax.training.device_peaks import device_peak
 
-    mesh = build_device_mesh(cfg.mesh)
-    check_batch_layout(cfg, mesh)
-    parts = sato_model_parts(cfg.model, mesh)
-    optimizer = make_optimizer(cfg.train)
-    batch, window, points = cfg.train.batch_size, cfg.data.window, cfg.data.num_points
-    data_sharding = batch_sharding(mesh)
-    spec = batch_spec(batch, window, points, pack=cfg.data.pack, pack_slots=cfg.data.pack_slots)
-    abstract_batch = {
-        key: jax.ShapeDtypeStruct(array.shape, array.dtype, sharding=data_sharding)
-        for key, array in spec.items()
-        if not array.host_only
-    }
-    with jax.set_mesh(mesh), parts.context():
-        init_state_fn = make_init_state(parts.init, optimizer, window, points)
-        abstract_state, shardings = abstract_sharded_state(
-            init_state_fn, parts.param_shardings, optimizer, mesh, cfg.train.seed
-        )
-        step = jit_train_step(
-            parts.apply, optimizer, make_lr_schedule(cfg.train), cfg.train.grad_accum, mesh, shardings
-        )
-        compiled = step.lower(abstract_state, abstract_batch).compile()
-    mem = compiled.memory_analysis()
+    device = mesh.devices.flat[0]
+    train = args.program == "train"
+    batch = cfg.train.batch_size if train else args.batch
     out = {
-        "name": "train_step_plan",
+        "name": f"{args.program}_plan",
+        "program": args.program,
         "config": cfg.name,
         "devices": mesh.size,
+        "topology": args.topology,
+        "platform": device.platform,
+        "device_kind": device.device_kind,
         "mesh": dict(mesh.shape),
-        "backend": jax.default_backend(),
+        "backend": device.platform,
         "global_batch": batch,
-        "per_device_batch": batch // max(1, mesh.shape["data"] * mesh.shape["fsdp"]),
-        "grad_accum": cfg.train.grad_accum,
-        "window": window,
-        "num_points": points,
-        "pack_slots": cfg.data.pack_slots if cfg.data.pack else None,
-        "remat": cfg.model.remat,
+        "per_device_batch": batch / data_parallel_size(mesh),
+        "grad_accum": cfg.train.grad_accum if train else None,
+        "window": cfg.data.window,
+        "num_points": cfg.data.num_points,
+        "pack_slots": cfg.data.pack_slots if cfg.data.pack and train else None,
+        "remat": cfg.model.remat if train else "none",
         "attention_impl": cfg.model.attention_impl,
         "compute_dtype": cfg.model.compute_dtype,
+        "programs": [item.name for item, _, _ in runs],
+        "compile_s": round(sum(seconds for _, _, seconds in runs), 2),
     }
-    if mem is None:
-        out["memory_reason"] = f"the {jax.default_backend()} backend gives no memory analysis"
+    if not train:
+        out["max_positions"] = args.max_positions or cfg.model.window
+        out["prompt_len"] = args.prompt_len if args.program == "prefill" else None
+    kernels = sorted({k for _, compiled, _ in runs for k in analysis.attention_kernels(compiled.as_text())})
+    out["attention_kernel"] = "+".join(kernels) or "none"
+    memories = [analysis.memory_figures(compiled) for _, compiled, _ in runs]
+    if any(m is None for m in memories):
+        out["memory_reason"] = f"the {device.platform} compiler gives no memory analysis"
     else:
-        fields = {
-            "argument": mem.argument_size_in_bytes,
-            "output": mem.output_size_in_bytes,
-            "alias": mem.alias_size_in_bytes,
-            "temp": mem.temp_size_in_bytes,
-        }
-        for key, value in fields.items():
-            out[f"{key}_gib_per_device"] = round(int(value) / GIB, 3)
-        peak = fields["argument"] + fields["output"] + fields["temp"] - fields["alias"]
-        out["peak_gib_per_device"] = round(int(peak) / GIB, 3)
-    params_bytes, params_sharded, params_replicated = _bytes_per_device(abstract_state["params"])
-    opt_bytes, opt_sharded, opt_replicated = _bytes_per_device(abstract_state["opt_state"])
-    out["params"] = int(sum(int(np.prod(x.shape)) for x in jax.tree.leaves(abstract_state["params"])))
-    out["params_gib_per_device"] = round(params_bytes / GIB, 3)
-    out["params_leaves_sharded"], out["params_leaves_replicated"] = params_sharded, params_replicated
-    out["opt_state_gib_per_device"] = round(opt_bytes / GIB, 3)
-    out["opt_state_leaves_sharded"], out["opt_state_leaves_replicated"] = opt_sharded, opt_replicated
+        mem = max(memories, key=lambda m: m["peak"])  # decode: the largest phase (phase 0 runs all depths)
+        for key in ("argument", "output", "alias", "temp", "peak"):
+            out[f"{key}_gib_per_device"] = round(mem[key] / GIB, 3)
+        out["peak_source"] = mem["peak_source"]
+    costs = [analysis.cost_figures(compiled) for _, compiled, _ in runs]
+    scale = 1.0 / len(costs)  # decode: the mean over a super-step's phases = per token
+    out["flops_per_device"] = sum(c["flops"] for c in costs) * scale
+    out["bytes_accessed_per_device"] = sum(c["bytes_accessed"] for c in costs) * scale
+    model_flops = _model_flops(cfg, args, mesh.size)
+    out["model_flops_per_device"] = model_flops
+    out["model_flops_count"] = "sato_jax.model.flops (3x forward, no remat recompute)" if train else (
+        "sato_jax.model.flops forward" if model_flops is not None else None)  # fmt: skip
+    peak = device_peak(device.device_kind)
+    out["step_time_bound_s"] = out["mfu_ceiling"] = out["hfu_ceiling"] = None
+    out["hbm_gib_per_device"] = out["fits"] = None
+    if peak is not None:
+        bound = analysis.roofline(out["flops_per_device"], out["bytes_accessed_per_device"], peak)
+        out["accelerator"] = peak.name
+        out["accelerator_source"] = peak.source
+        out["per_device_note"] = (
+            f"figures per device as libtpu enumerates them: {peak.per_device_divisor} per {peak.name} chip "
+            "(one per TensorCore), the chip's peaks divided accordingly"
+            if peak.per_device_divisor > 1 else "one device per chip"
+        )  # fmt: skip
+        out["hbm_gib_per_device"] = round(bound["hbm_bytes_per_device"] / GIB, 3)
+        out["bf16_tflops_per_device"] = bound["bf16_flops_per_s_per_device"] / 1e12
+        out["hbm_gb_per_s_per_device"] = bound["hbm_bytes_per_s_per_device"] / 1e9
+        if "peak_gib_per_device" in out:
+            out["fits"] = out["peak_gib_per_device"] <= out["hbm_gib_per_device"]
+            out["headroom_gib_per_device"] = round(out["hbm_gib_per_device"] - out["peak_gib_per_device"], 3)
+        out["step_time_bound_s"] = bound["step_time_bound_s"]
+        out["bound_by"] = bound["bound_by"]
+        if bound["step_time_bound_s"] > 0:
+            out["hfu_ceiling"] = bound["compute_bound_s"] / bound["step_time_bound_s"]
+            if model_flops is not None:
+                rate = bound["bf16_flops_per_s_per_device"]
+                out["mfu_ceiling"] = model_flops / rate / bound["step_time_bound_s"]
+            if args.program == "decode":  # the bound is per token of every row (mean over the phases)
+                out["tokens_per_s_bound_per_sequence"] = 1.0 / bound["step_time_bound_s"]
+                out["tokens_per_s_bound_per_device"] = batch / bound["step_time_bound_s"] / mesh.size
+    if train:
+        state = runs[0][0].abstract_state
+        params_bytes, params_sharded, params_replicated = _bytes_per_device(state["params"])
+        opt_bytes, opt_sharded, opt_replicated = _bytes_per_device(state["opt_state"])
+        out["params"] = int(sum(int(np.prod(x.shape)) for x in jax.tree.leaves(state["params"])))
+        out["params_gib_per_device"] = round(params_bytes / GIB, 3)
+        out["params_leaves_sharded"], out["params_leaves_replicated"] = params_sharded, params_replicated
+        out["opt_state_gib_per_device"] = round(opt_bytes / GIB, 3)
+        out["opt_state_leaves_sharded"], out["opt_state_leaves_replicated"] = opt_sharded, opt_replicated
     return out
 
 
+def _g(value) -> str:
+    return "n/a" if value is None else f"{value:.3g}"
+
+
 def format_plan(out: dict) -> str:
-    lines = [
-        f"train step of {out['config']} on {out['devices']} {out['backend']} devices, mesh {out['mesh']}; "
-        f"global batch {out['global_batch']} (per device {out['per_device_batch']}, grad_accum "
-        f"{out['grad_accum']}) x {out['window']} tokens, {out['num_points']:,} points; remat "
-        f"{out['remat']}, attention {out['attention_impl']}, {out['compute_dtype']}",
-        f"params {out['params']:,}: {out['params_gib_per_device']} GiB per device "
-        f"({out['params_leaves_sharded']} leaves sharded, {out['params_leaves_replicated']} replicated); "
-        f"optimizer state {out['opt_state_gib_per_device']} GiB per device "
-        f"({out['opt_state_leaves_sharded']} sharded, {out['opt_state_leaves_replicated']} replicated)",
+    where = f"TPU topology {out['topology']}: " if out.get("topology") else ""
+    what = {"train": "train step", "prefill": "sampler prefill", "decode": "sampler decode step"}[
+        out["program"]
     ]
+    lines = [
+        f"{what} of {out['config']} on {where}{out['devices']} {out['platform']} devices ({out['device_kind']}), "
+        f"mesh {out['mesh']}; global batch {out['global_batch']} (per device {out['per_device_batch']:g}"
+        + (f", grad_accum {out['grad_accum']}" if out["grad_accum"] else "")
+        + f") x {out['window']} tokens, {out['num_points']:,} points; remat {out['remat']}, attention "
+        f"{out['attention_impl']} (compiled: {out['attention_kernel']}), {out['compute_dtype']}; "
+        f"compiled in {out['compile_s']} s ({len(out['programs'])} program(s))",
+    ]
+    if out["program"] != "train":
+        lines.append(f"static cache for {out['max_positions']} positions" + (
+            f", prompt {out['prompt_len']} token(s)" if out["prompt_len"] else
+            ", one program per phase of a super-step (figures: mean per token; memory: the largest phase)"))  # fmt: skip
+    if "params" in out:
+        lines.append(
+            f"params {out['params']:,}: {out['params_gib_per_device']} GiB per device "
+            f"({out['params_leaves_sharded']} leaves sharded, {out['params_leaves_replicated']} replicated); "
+            f"optimizer state {out['opt_state_gib_per_device']} GiB per device "
+            f"({out['opt_state_leaves_sharded']} sharded, {out['opt_state_leaves_replicated']} replicated)"
+        )
     if "peak_gib_per_device" in out:
         lines.append(
             "per device: arguments {argument_gib_per_device} GiB, outputs {output_gib_per_device} GiB, "
             "aliased {alias_gib_per_device} GiB, temporaries {temp_gib_per_device} GiB, "
-            "peak {peak_gib_per_device} GiB".format(**out)
+            "peak {peak_gib_per_device} GiB (the sum: arguments + outputs + temporaries - aliased)".format(
+                **out
+            )
         )
     else:
         lines.append(out["memory_reason"])
+    if out.get("accelerator"):
+        lines.append(
+            f"{out['accelerator']} ({out['per_device_note']}): HBM {out['hbm_gib_per_device']} GiB per device, "
+            f"fits: {out['fits']} (headroom {out.get('headroom_gib_per_device', 'n/a')} GiB); "
+            f"bf16 {out['bf16_tflops_per_device']:.0f} TFLOP/s, {out['hbm_gb_per_s_per_device']:.0f} GB/s per device"
+        )
+    lines.append(
+        f"per device per run: {_g(out['flops_per_device'])} FLOPs, {_g(out['bytes_accessed_per_device'])} bytes "
+        f"accessed (XLA cost analysis); model FLOPs {_g(out['model_flops_per_device'])}"
+    )
+    if out["step_time_bound_s"] is not None:
+        lines.append(
+            f"roofline lower bound {out['step_time_bound_s'] * 1e3:.3g} ms ({out['bound_by']}-bound); "
+            f"ceilings: HFU {_g(out['hfu_ceiling'])}, MFU {_g(out['mfu_ceiling'])}"
+            + (
+                f"; decode bound {out['tokens_per_s_bound_per_sequence']:.4g} tokens/s per sequence, "
+                f"{out['tokens_per_s_bound_per_device']:.4g} per device at batch {out['global_batch']}"
+                if "tokens_per_s_bound_per_sequence" in out
+                else ""
+            )  # fmt: skip
+        )
+    else:
+        lines.append(f"no peak figures for {out['device_kind']} (training/device_peaks.py): no roofline")
     if out.get("largest_temporaries") is None:
         lines.append(out.get("largest_temporaries_reason", ""))
     else:
@@ -190,56 +313,110 @@ def format_plan(out: dict) -> str:
     return "\n".join(lines)
 
 
+def _list_topologies() -> int:
+    from sato_jax.aot.topology import TopologyError, buildable_topologies
+
+    try:
+        rows = buildable_topologies()
+    except TopologyError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for name, count, kind in rows:
+        note = " (one device per TensorCore)" if kind == "TPU v4" else ""
+        print(f"{name:<12} {count:>4} devices  {kind}{note}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m sato_jax.plan",
-        description="Per-device memory plan of the real sharded train step, compiled (never run) on N forced "
-        "CPU devices from abstract shapes.",
-        epilog="Exit status: 0 planned, 2 bad config or arguments (e.g. a mesh that does not fit N devices).",
+        description="Per-device memory, cost and roofline of the real sharded train step (or the sampler's "
+        "prefill / decode step), compiled (never run) from abstract shapes for N forced CPU devices or a TPU "
+        "topology (libtpu's compiler on this host, no TPU needed).",
+        epilog="Exit status: 0 planned, 2 bad config or arguments (e.g. a mesh that does not fit the devices).",
     )
-    add_config_arguments(parser, config_help="YAML config file, e.g. configs/stage1_tri.yaml")
-    parser.add_argument(
+    add_config_arguments(parser, config_help="YAML config file, e.g. configs/stage1_tri.yaml", required=False)
+    target = parser.add_mutually_exclusive_group()
+    target.add_argument(
         "--devices",
         type=int,
         default=None,
         help="forced CPU devices to plan for (default: the product of the config's mesh axes, -1 counted as 1)",
     )
+    target.add_argument(
+        "--topology", default=None, help="compile for this TPU topology, e.g. v5e:4x4 (see --list-topologies)"
+    )
+    target.add_argument(
+        "--list-topologies", action="store_true", help="print the TPU topology names libtpu builds here"
+    )
+    parser.add_argument(
+        "--program",
+        choices=PROGRAMS,
+        default="train",
+        help="train (the train step), prefill (the sampler's first program), decode (its one-token steps)",
+    )
+    parser.add_argument("--batch", type=int, default=1, help="prefill / decode: rows sampled together")
+    parser.add_argument(
+        "--max-positions",
+        type=int,
+        default=None,
+        help="prefill / decode: tokens the static cache holds (default: model.window)",
+    )
+    parser.add_argument("--prompt-len", type=int, default=1, help="prefill: prompt tokens (default 1: BOS)")
     parser.add_argument("--top", type=int, default=12, help="how many of the largest temporaries to list")
     parser.add_argument("--json", action="store_true", help="print ONE line: a JSON object")
     args = parser.parse_args(argv)
+    os.environ["JAX_PLATFORMS"] = "cpu"  # the host's backend; a topology's devices come from libtpu
+    if args.list_topologies:
+        return _list_topologies()
+    if args.config is None:
+        parser.error("--config is required (except with --list-topologies)")
     cfg = load_config_for_cli(args)
     if cfg is None:
         return 2
     devices = args.devices
-    if devices is None:
-        devices = max(1, cfg.mesh.data) * max(1, cfg.mesh.fsdp) * max(1, cfg.mesh.tensor)
-    if devices < 1:
-        parser.error("--devices must be >= 1")
+    if args.topology is None:
+        if devices is None:
+            devices = max(1, cfg.mesh.data) * max(1, cfg.mesh.fsdp) * max(1, cfg.mesh.tensor)
+        if devices < 1:
+            parser.error("--devices must be >= 1")
     dump_dir = tempfile.mkdtemp(prefix="sato_plan_")
-    os.environ["JAX_PLATFORMS"] = "cpu"
-    os.environ["XLA_FLAGS"] = " ".join([
-        os.environ.get("XLA_FLAGS", ""), f"--xla_force_host_platform_device_count={devices}",
-        f"--xla_dump_to={dump_dir}", "--xla_dump_hlo_module_re=.*train_step.*", "--xla_dump_hlo_pass_re=^$",
-    ])  # fmt: skip
+    flags = [f"--xla_dump_to={dump_dir}", f"--xla_dump_hlo_module_re=.*{_MODULE[args.program]}.*",
+             "--xla_dump_hlo_pass_re=^$"]  # fmt: skip
+    if args.topology is None:
+        flags.append(f"--xla_force_host_platform_device_count={devices}")
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *flags])
     import jax  # the backend starts here and reads XLA_FLAGS (importing jax does not start it)
 
     # A persistent-cache hit would skip the compiler and with it the buffer-assignment dump (and
     # the compile time would be a cache read): the plan always compiles.
     jax.config.update("jax_enable_compilation_cache", False)
-    if jax.device_count() != devices or jax.default_backend() != "cpu":
-        print(f"error: found {jax.device_count()} {jax.default_backend()} devices, not {devices} CPU devices: "
-              "JAX's backend was started before the plan set XLA_FLAGS (run the plan as its own process)",
-              file=sys.stderr)  # fmt: skip
-        return 2
+    target_devices = None
+    if args.topology is None:
+        if jax.device_count() != devices or jax.default_backend() != "cpu":
+            print(f"error: found {jax.device_count()} {jax.default_backend()} devices, not {devices} CPU devices: "
+                  "JAX's backend was started before the plan set XLA_FLAGS (run the plan as its own process)",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+    else:
+        from sato_jax.aot.topology import TopologyError, topology_devices
+
+        try:
+            target_devices = topology_devices(args.topology)
+        except TopologyError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     try:
-        out = plan(cfg, args.top)
+        out = plan(cfg, args, target_devices)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    temporaries = largest_temporaries(dump_dir, args.top)
+    temporaries = largest_temporaries(dump_dir, args.top, _MODULE[args.program])
     out["largest_temporaries"] = temporaries
     if temporaries is None:
-        out["largest_temporaries_reason"] = "this backend wrote no buffer assignment"
+        out["largest_temporaries_reason"] = (
+            f"the {out['platform']} compiler wrote no buffer assignment to list temporaries from"
+        )
     print(json.dumps(out, allow_nan=False) if args.json else format_plan(out))
     return 0
 

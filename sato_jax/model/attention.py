@@ -29,6 +29,7 @@ from sato_jax.model.attention_masks import visible
 from sato_jax.model.blockwise_attention import blockwise_attention
 from sato_jax.model.dense_attention import dense_attention
 from sato_jax.model.kv_cache import update_kv_cache
+from sato_jax.model.platform import compile_platform
 from sato_jax.model.projection import fan_in_init, logical_param, project, project_each
 from sato_jax.model.rope import rope
 from sato_jax.model.splash_attention import splash_attention
@@ -61,14 +62,15 @@ def as_kernel(implementation: AttentionKernel | str | None) -> AttentionKernel:
 
 
 def resolve_impl(impl: str, dtype: Any, backend: str | None = None) -> str:
-    """The kernel "auto" / a legacy name stands for here: cuDNN on GPU for bf16/fp16 compute
-    (else blockwise), Pallas splash attention on TPU, blockwise elsewhere (CPU)."""
+    """The kernel "auto" / a legacy name stands for on the devices the program is compiled for
+    (``backend``, default: the current mesh's platform, :func:`compile_platform`): cuDNN on GPU for
+    bf16/fp16 compute (else blockwise), Pallas splash attention on TPU, blockwise elsewhere (CPU)."""
     impl = LEGACY_IMPLEMENTATIONS.get(impl, impl)
     if impl not in IMPLEMENTATIONS:
         raise ValueError(f"unknown attention implementation {impl!r} (expected one of {IMPLEMENTATIONS})")
     if impl != "auto":
         return impl
-    backend = backend or jax.default_backend()
+    backend = backend or compile_platform()
     if backend in ("gpu", "cuda", "rocm"):
         return (
             "cudnn" if jnp.dtype(dtype) in (jnp.bfloat16, jnp.float16) and backend != "rocm" else "blockwise"
@@ -104,7 +106,8 @@ def attend(
     paths: "dense" runs :func:`dense_attention` (materialised [T, S] scores); "blockwise"
     :func:`blockwise_attention` (online softmax over key blocks, never more than
     [block_q, block_kv] scores per head); "cudnn" (GPU, bf16/fp16) ``jax.nn.dot_product_attention``'s
-    fused kernel; "splash" the Pallas TPU splash kernel (interpret mode off TPU); "auto" picks
+    fused kernel; "splash" the Pallas TPU splash kernel (interpret mode unless compiled for a TPU
+    mesh); "auto" picks
     (:func:`resolve_impl`). The position-masked path runs the blockwise kernel for T > 1 new
     tokens (the prefill) unless the kernel is "dense", and the materialised masked softmax for
     one-token steps ([1, S] scores).

@@ -256,7 +256,16 @@ def blockwise_attention(
     # Padding queries / keys get position and segment −1: they match nothing real.
     q_pos, k_pos = padded_ids(q_positions, num_queries, pad_q), padded_ids(k_positions, num_keys, pad_k)
     q_seg, k_seg = padded_ids(q_segments, num_queries, pad_q), padded_ids(k_segments, num_keys, pad_k)
-    out = _blockwise_head_major(
-        blocking, head_major(q, pad_q), head_major(k, pad_k), head_major(v, pad_k), q_pos, k_pos, q_seg, k_seg
-    )
+    # The scope names the kernel's ops in the HLO metadata: the compile plan reads which kernel ran.
+    with jax.named_scope("blockwise_attention"):
+        out = _blockwise_head_major(
+            blocking,
+            head_major(q, pad_q),
+            head_major(k, pad_k),
+            head_major(v, pad_k),
+            q_pos,
+            k_pos,
+            q_seg,
+            k_seg,
+        )
     return jnp.swapaxes(out[:, :, :num_queries], 1, 2).astype(q.dtype)

@@ -71,5 +71,6 @@ def dense_attention(
     softmax-backward reductions over the keys are slow there. Softmax in float32.
     """
     swap = functools.partial(jnp.swapaxes, axis1=1, axis2=2)
-    out = _dense_attention_head_major(swap(q), swap(k), swap(v), causal, sliding_window)
+    with jax.named_scope("dense_attention"):  # names the ops in the HLO (the compile plan reads it)
+        out = _dense_attention_head_major(swap(q), swap(k), swap(v), causal, sliding_window)
     return swap(out).astype(q.dtype)

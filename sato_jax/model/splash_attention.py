@@ -1,4 +1,4 @@
-"""Pallas splash attention (``splash``: TPU; interpret mode on other backends, for tests)."""
+"""Pallas splash attention (``splash``: compiled for a TPU mesh; interpret mode elsewhere, for tests)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import math
 
 import jax
 import jax.numpy as jnp
+
+from sato_jax.model.platform import compile_platform
 
 # --- Pallas splash attention (TPU; interpret mode elsewhere) -------------------------------------
 
@@ -24,13 +26,15 @@ def splash_attention(
 
     Causal (optionally banded: ``LocalMask`` with W−1 keys to the left) or full masks; lengths
     are padded to a multiple of 128 and padded keys excluded by segment ids. ``interpret``
-    (default: not on a TPU) runs the kernel in the Pallas interpreter — for tests on CPU.
+    (default: unless the program is compiled for TPU devices — the current mesh's platform,
+    :func:`~sato_jax.model.platform.compile_platform`, not the host's backend) runs the kernel in
+    the Pallas interpreter — for tests on CPU.
     """
     from jax.experimental.pallas.ops.tpu.splash_attention import splash_attention_kernel as sk
     from jax.experimental.pallas.ops.tpu.splash_attention import splash_attention_mask as sm
 
     if interpret is None:
-        interpret = jax.default_backend() != "tpu"
+        interpret = compile_platform() != "tpu"
     batch, num_queries, heads, head_dim = q.shape
     num_keys = k.shape[1]
     tq, tk = -(-num_queries // 128) * 128, -(-num_keys // 128) * 128

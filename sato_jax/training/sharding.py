@@ -50,6 +50,15 @@ def state_shardings(
     return {"step": rep, "params": param_shardings, "opt_state": opt_shardings}
 
 
+def _traced(fn: Callable[[], Any]) -> Any:
+    """``fn()`` run under ``jax.eval_shape``'s trace, so the jnp ops inside it are abstract (never
+    executed) while its result may hold anything (here NamedShardings, which eval_shape cannot
+    return: the result leaves through a closure)."""
+    out = []
+    jax.eval_shape(lambda: out.append(fn()))
+    return out[0]
+
+
 def abstract_sharded_state(
     init_state_fn: Callable[[jax.Array], dict],
     param_shardings_fn: Callable[[Any], Any],
@@ -60,9 +69,15 @@ def abstract_sharded_state(
     """``(abstract_state, shardings)`` of the train state from ``jax.eval_shape`` (nothing allocated).
 
     ``abstract_state``'s ShapeDtypeStructs carry their shardings (for restore, AOT lowering, plans).
+    Nothing here runs eagerly: under ``jax.set_mesh(mesh)`` an eager op (``PRNGKey(seed)``, or the
+    optimizer's ``init`` that ``optax.tree_map_params`` calls) would execute on the mesh's devices,
+    which fails for devices that cannot execute (a TPU topology compiled for on a CPU host).
     """
-    abstract = jax.eval_shape(init_state_fn, jax.random.PRNGKey(seed))
-    shardings = state_shardings(abstract, param_shardings_fn(abstract["params"]), optimizer, mesh)
+    del seed  # the key's value does not shape the state
+    key = jax.eval_shape(lambda: jax.random.PRNGKey(0))
+    abstract = jax.eval_shape(init_state_fn, key)
+    param_shardings = param_shardings_fn(abstract["params"])
+    shardings = _traced(lambda: state_shardings(abstract, param_shardings, optimizer, mesh))
     abstract = jax.tree.map(
         lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings
     )
