@@ -14,7 +14,8 @@ and compiles them for:
   by XLA:TPU — no TPU needed. ``attention_impl: auto`` is then compiled splash.
 
 Reported per device (one chip; v4: one TensorCore, as libtpu enumerates them): argument / output /
-alias / temporary bytes and the peak (their sum; this JAX exposes no XLA peak figure); on a known
+alias / temporary bytes, XLA's own peak figure (``peak_memory_in_bytes``) and the sum arguments +
+outputs + temporaries − aliased (``peak_sum_gib_per_device``, what earlier plans called the peak); on a known
 accelerator its HBM, bf16 peak and bandwidth (``training.device_peaks``), ``fits`` and headroom;
 FLOPs and bytes accessed (XLA's ``cost_analysis``), the roofline bound ``max(FLOPs / peak, bytes /
 bandwidth)`` and the HFU (compiled FLOPs) and MFU (``model.flops`` count) ceilings it implies; the
@@ -192,7 +193,7 @@ def report(cfg, args, mesh, runs) -> dict:
         out["memory_reason"] = f"the {device.platform} compiler gives no memory analysis"
     else:
         mem = max(memories, key=lambda m: m["peak"])  # decode: the largest phase (phase 0 runs all depths)
-        for key in ("argument", "output", "alias", "temp", "peak"):
+        for key in ("argument", "output", "alias", "temp", "peak", "peak_sum"):
             out[f"{key}_gib_per_device"] = round(mem[key] / GIB, 3)
         out["peak_source"] = mem["peak_source"]
     costs = [analysis.cost_figures(compiled) for _, compiled, _ in runs]
@@ -219,8 +220,10 @@ def report(cfg, args, mesh, runs) -> dict:
         out["bf16_tflops_per_device"] = bound["bf16_flops_per_s_per_device"] / 1e12
         out["hbm_gb_per_s_per_device"] = bound["hbm_bytes_per_s_per_device"] / 1e9
         if "peak_gib_per_device" in out:
-            out["fits"] = out["peak_gib_per_device"] <= out["hbm_gib_per_device"]
-            out["headroom_gib_per_device"] = round(out["hbm_gib_per_device"] - out["peak_gib_per_device"], 3)
+            # the larger of XLA's peak and the sum: a plan should not call a program that may not fit "fits"
+            need = max(out["peak_gib_per_device"], out["peak_sum_gib_per_device"])
+            out["fits"] = need <= out["hbm_gib_per_device"]
+            out["headroom_gib_per_device"] = round(out["hbm_gib_per_device"] - need, 3)
         out["step_time_bound_s"] = bound["step_time_bound_s"]
         out["bound_by"] = bound["bound_by"]
         if bound["step_time_bound_s"] > 0:
@@ -275,9 +278,8 @@ def format_plan(out: dict) -> str:
         lines.append(
             "per device: arguments {argument_gib_per_device} GiB, outputs {output_gib_per_device} GiB, "
             "aliased {alias_gib_per_device} GiB, temporaries {temp_gib_per_device} GiB, "
-            "peak {peak_gib_per_device} GiB (the sum: arguments + outputs + temporaries - aliased)".format(
-                **out
-            )
+            "peak {peak_gib_per_device} GiB ({peak_source}; the sum arguments + outputs + temporaries - aliased "
+            "is {peak_sum_gib_per_device} GiB)".format(**out)
         )
     else:
         lines.append(out["memory_reason"])

@@ -43,11 +43,18 @@ def compiled():
     """{program: (args, mesh, runs)} for train, prefill and decode on v5e:2x2 (each compiled once)."""
     cfg = load_config(os.path.join(REPO_ROOT, "configs/tiny.yaml"), OVERRIDES)
     devices = topology_devices(TOPOLOGY)
+    # A compile-only TPU executable cannot be read back from the persistent cache (no TPU client):
+    # keep the test run's cache out of it, as the plan's command line does.
+    cache_was = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
     out = {}
-    for program in ("train", "prefill", "decode"):
-        args = _args(program)
-        mesh, runs = plan_cli.compile_programs(cfg, args, devices)
-        out[program] = (cfg, args, mesh, runs)
+    try:
+        for program in ("train", "prefill", "decode"):
+            args = _args(program)
+            mesh, runs = plan_cli.compile_programs(cfg, args, devices)
+            out[program] = (cfg, args, mesh, runs)
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cache_was)
     return out
 
 
