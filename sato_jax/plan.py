@@ -208,7 +208,10 @@ def report(cfg, args, mesh, runs) -> dict:
     out["step_time_bound_s"] = out["mfu_ceiling"] = out["hfu_ceiling"] = None
     out["hbm_gib_per_device"] = out["fits"] = None
     if peak is not None:
-        bound = analysis.roofline(out["flops_per_device"], out["bytes_accessed_per_device"], peak)
+        # XLA's cost analysis counts no FLOPs inside Mosaic custom calls (splash attention): the
+        # compute term takes the larger of the compiled and the model count, so MFU stays <= 1.
+        work = max(out["flops_per_device"], model_flops or 0.0)
+        bound = analysis.roofline(work, out["bytes_accessed_per_device"], peak)
         out["accelerator"] = peak.name
         out["accelerator_source"] = peak.source
         out["per_device_note"] = (
@@ -227,7 +230,9 @@ def report(cfg, args, mesh, runs) -> dict:
         out["step_time_bound_s"] = bound["step_time_bound_s"]
         out["bound_by"] = bound["bound_by"]
         if bound["step_time_bound_s"] > 0:
-            out["hfu_ceiling"] = bound["compute_bound_s"] / bound["step_time_bound_s"]
+            out["hfu_ceiling"] = (
+                out["flops_per_device"] / bound["bf16_flops_per_s_per_device"] / bound["step_time_bound_s"]
+            )
             if model_flops is not None:
                 rate = bound["bf16_flops_per_s_per_device"]
                 out["mfu_ceiling"] = model_flops / rate / bound["step_time_bound_s"]

@@ -94,7 +94,10 @@ def test_the_plan_reports_per_chip_figures_and_the_roofline(compiled, program):
         out["argument_gib_per_device"] + out["output_gib_per_device"] + out["temp_gib_per_device"]
         - out["alias_gib_per_device"], abs=0.003)  # fmt: skip
     assert out["flops_per_device"] > 0 and out["bytes_accessed_per_device"] > 0
-    bound = max(out["flops_per_device"] / 197e12, out["bytes_accessed_per_device"] / 819e9)
+    work = max(
+        out["flops_per_device"], out["model_flops_per_device"] or 0
+    )  # splash FLOPs: not in XLA's count
+    bound = max(work / 197e12, out["bytes_accessed_per_device"] / 819e9)
     assert out["step_time_bound_s"] == pytest.approx(bound)
     assert 0 < out["hfu_ceiling"] <= 1 and out["compile_s"] > 0
     if program == "decode":

@@ -38,7 +38,8 @@ def memory_figures(compiled) -> dict | None:
 
 
 def cost_figures(compiled) -> dict:
-    """``{"flops", "bytes_accessed"}`` per device per run of the program (XLA's cost analysis)."""
+    """``{"flops", "bytes_accessed"}`` per device per run of the program (XLA's cost analysis; it
+    counts no FLOPs inside Mosaic custom calls, e.g. splash attention)."""
     cost = compiled.cost_analysis()
     if isinstance(cost, list | tuple):  # older JAX: one dict per partition
         cost = cost[0] if cost else {}
