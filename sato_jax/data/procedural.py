@@ -267,4 +267,3 @@ def procedural_mesh(index: int, *, seed: int, families: Sequence[str] = (), quad
     """Mesh ``index`` of the built-in dataset: family ``families[index % len]`` (all when empty)."""
     names = tuple(families) or FAMILIES
     return generate(names[index % len(names)], (seed, index), quad=quad)
-

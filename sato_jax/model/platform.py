@@ -12,7 +12,7 @@ import jax
 
 
 def compile_platform() -> str:
-    """"tpu" / "gpu" / "cpu" ...: the platform of the mesh set by ``jax.set_mesh`` (inside a trace
+    """ "tpu" / "gpu" / "cpu" ...: the platform of the mesh set by ``jax.set_mesh`` (inside a trace
     too); without a mesh, the default device's, which is where jit places an unsharded program."""
     mesh = jax.sharding.get_abstract_mesh()
     device = None if mesh.empty else mesh.abstract_device
