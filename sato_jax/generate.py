@@ -229,6 +229,10 @@ class Settings:
     grammar: bool
 
 
+# The flags that resolve_settings reads, named as its keywords (a None flag: the config's value).
+SETTING_FLAGS = ("mode", "uv", "num_points", "max_tokens", "temperature", "top_k", "top_p", "grammar")
+
+
 def resolve_settings(
     cfg,
     *,
@@ -418,17 +422,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg, params = load_params_for_inference(args.checkpoint, args.step)
     except InferenceCheckpointError as err:
         return _fail(str(err))
-    settings = resolve_settings(
-        cfg,
-        mode=args.mode,
-        uv=args.uv,
-        num_points=args.num_points,
-        max_tokens=args.max_tokens,
-        temperature=args.temperature,
-        top_k=args.top_k,
-        top_p=args.top_p,
-        grammar=args.grammar,
-    )
+    settings = resolve_settings(cfg, **{name: getattr(args, name) for name in SETTING_FLAGS})
     try:
         window = parse_window(args.window, cfg.model.shortening)
     except ValueError as err:
