@@ -30,7 +30,8 @@ def test_plan_compiles_the_sharded_step_without_touching_data_or_init_from():
     plan = json.loads(line)
     assert plan["devices"] == 2 and plan["mesh"] == {"data": 1, "fsdp": 2, "tensor": 1}
     assert plan["peak_sum_gib_per_device"] > plan["temp_gib_per_device"] > 0
-    assert plan["peak_gib_per_device"] > 0 and plan["peak_source"] == "xla"  # XLA's own figure
+    # XLA:CPU's own peak figure counts the arguments only (below the temporaries): the sum stands.
+    assert plan["peak_source"] == "sum" and plan["peak_gib_per_device"] == plan["peak_sum_gib_per_device"]
     assert plan["params_leaves_sharded"] > 0  # fsdp=2 splits the embed axis of the weights
     temporaries = plan["largest_temporaries"]
     assert temporaries and all(t["bytes"] > 0 and t["shape"] and t["instruction"] for t in temporaries)

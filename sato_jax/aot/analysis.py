@@ -19,8 +19,11 @@ def memory_figures(compiled) -> dict | None:
     """Bytes per device: argument / output / alias / temp, the sum ``arguments + outputs +
     temporaries − aliased`` (donated inputs share their output buffers) as ``peak_sum``, and
     ``peak``: XLA's own peak figure (``peak_memory_in_bytes``, its buffer assignment's) where
-    this JAX and backend give one, else the sum; ``peak_source`` ("xla" | "sum") says which.
-    None where the backend gives no memory analysis.
+    this JAX and backend give a usable one, else the sum; ``peak_source`` ("xla" | "sum") says
+    which. XLA:CPU's figure counts the arguments only (1.018 GiB for the stage-1 step on 8 CPU
+    devices, beside 20.86 GiB of temporaries), so a figure below the temporaries, which are live
+    at once in one allocation there, is not a peak and the sum stands. None where the backend
+    gives no memory analysis.
     """
     mem = compiled.memory_analysis()
     if mem is None:
@@ -33,7 +36,8 @@ def memory_figures(compiled) -> dict | None:
     }
     out["peak_sum"] = out["argument"] + out["output"] + out["temp"] - out["alias"]
     own_peak = int(getattr(mem, "peak_memory_in_bytes", 0) or 0)
-    out["peak"], out["peak_source"] = (own_peak, "xla") if own_peak > 0 else (out["peak_sum"], "sum")
+    usable = own_peak > 0 and own_peak >= out["temp"]
+    out["peak"], out["peak_source"] = (own_peak, "xla") if usable else (out["peak_sum"], "sum")
     return out
 
 
