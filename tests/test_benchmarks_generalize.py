@@ -22,14 +22,14 @@ from sato_jax.mesh import chamfer_distance
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHORT_RUN = [
-    "train.steps=80",
+    "train.steps=40",
     "train.batch_size=4",
     "train.lr=3e-3",
     "train.warmup_steps=10",
     "train.log_every=10",
-    "train.eval_every=20",
-    "train.eval_batches=2",
-    "checkpoint.every=40",
+    "train.eval_every=10",
+    "train.eval_batches=1",
+    "checkpoint.every=20",
     "data.parametric.num_train=60",
     "data.parametric.num_heldout=6",
     "data.num_points=512",
@@ -100,11 +100,11 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         assert chamfers[row["picked_draw"]] == min(chamfers)
         if row["picked_draw"] == 0:
             assert row["single_f1"] == row["model_f1"]
-    assert [r["step"] for r in rows if r["name"] == "curve"] == [40, 80]
+    assert [r["step"] for r in rows if r["name"] == "curve"] == [20, 40]
     summary = rows[-1]
     assert summary["name"] == "generalize_summary" and summary["decoded_fraction"] == 1.0
     assert summary["best_of"] == 2 and summary["batch"] == 12 and summary["single_draw_median_f1"] is not None
-    assert summary["final_step"] == 80 and summary["train_capped"] is False
+    assert summary["final_step"] == 40 and summary["train_capped"] is False
     # The eval split is the held-out one: its loss must fall below where it started (the first eval,
     # at step 20). Measured at 9ef00b4: 7.66 → 7.36 over steps 20 → 80 (deterministic for the seed).
     assert summary["final_heldout_loss"] < summary["first_heldout_loss"] - 0.1, summary

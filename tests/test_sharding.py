@@ -170,7 +170,8 @@ def _worker() -> None:
 def sharded_results() -> dict:
     env = {
         **os.environ,
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=8",
+        # Keep the test run's XLA flags (conftest's -O0: compile time is most of this worker).
+        "XLA_FLAGS": " ".join([os.environ.get("XLA_FLAGS", ""), "--xla_force_host_platform_device_count=8"]),
         "JAX_PLATFORMS": "cpu",
     }
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
