@@ -12,6 +12,7 @@ model:
   compute_dtype: bfloat16
   param_dtype: float32
   remat: full
+  scan_layers: true  # each level's blocks and the encoder's self-attention layers: one nn.scan each (docs/model.md)
   encoder:
     # Hunyuan3D ShapeVAE-style, trained from scratch: width 1024, 16 heads, GELU MLP x4.
     # 1 cross-attention block (FPS queries -> all points) + 20 self-attention blocks

@@ -28,10 +28,15 @@ def test_paper_config_counts_are_within_20_percent_of_the_paper(capsys):
     shapes = model_lib.param_shapes(load_config(str(CONFIGS / "sato_0p5b.yaml")).model)
     leaves = jax.tree_util.tree_flatten_with_path(shapes)[0]
     assert out["total_params"] == sum(int(np.prod(leaf.shape)) for _, leaf in leaves)
+    # With model.scan_layers (the paper configs) a level's blocks are one stacked subtree whose
+    # leading axis counts them.
     blocks = {
-        path[1].key for path, _ in leaves if path[0].key == "decoder" and path[1].key.startswith("level")
+        path[1].key: (leaf.shape[0] if path[1].key.endswith("_blocks") else 1)
+        for path, leaf in leaves
+        if path[0].key == "decoder" and path[1].key.startswith("level")
     }
-    assert len(blocks) == out["decoder_blocks"] == 21, sorted(blocks)
+    assert sum(blocks.values()) == out["decoder_blocks"] == 21, blocks
+    assert sorted(blocks) == [f"level{i}_blocks" for i in range(5)]
     assert shapes["decoder"]["embed"].shape[1] == 1024
 
 

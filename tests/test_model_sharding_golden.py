@@ -57,10 +57,24 @@ def test_every_large_paper_weight_is_split_over_fsdp(computed):
     # weight matrix of the 0.77B model, split over fsdp.
     _, mesh, table = computed
     large = {n: r for n, r in table.items() if len(r["shape"]) >= 2 and max(r["shape"]) >= 1024}
-    assert len(large) > 100, sorted(table)[:5]  # the decoder's and encoder's matrices, not a few
+    # The decoder's and encoder's matrices, not a few; a stacked one (model.scan_layers) is one
+    # matrix per layer.
+    count = sum(r["shape"][0] if r["logical"][0] == "layers" else 1 for r in large.values())
+    assert count > 100, sorted(table)[:5]
     for name, row in large.items():
         assert "fsdp" in json.dumps(row["spec"]), name
         assert math.prod(row["shard_shape"]) * mesh["fsdp"] == math.prod(row["shape"]), name
+
+
+def test_stacked_layers_are_never_split(computed):
+    # stage1_tri runs with model.scan_layers: each level's blocks and the encoder's self-attention
+    # layers are stacked on a leading "layers" axis, which the rules table keeps unsharded.
+    _, _, table = computed
+    stacked = {n: r for n, r in table.items() if r["logical"][:1] == ["layers"]}
+    assert any("level2_blocks" in n for n in stacked) and any("['encoder']['layers']" in n for n in stacked)
+    assert not any("_block0" in n or "['layer0']" in n for n in table)
+    for name, row in stacked.items():
+        assert row["spec"][0] is None and row["shard_shape"][0] == row["shape"][0], name
 
 
 def test_sharding_table_refuses_an_indivisible_dimension():

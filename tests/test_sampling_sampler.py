@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,6 +14,7 @@ import sato_jax.model as model_lib
 from sato_jax.config import load_config
 from sato_jax.data.procedural import generate as procedural_mesh
 from sato_jax.mesh import normalize_vertices
+from sato_jax.model import layer_stacking
 from sato_jax.sampling import grammar
 from sato_jax.sampling.sampler import Sampler, categorical_by_cdf, filter_logits, row_keys
 from sato_jax.tokenizer import decode, encode, vocab
@@ -280,3 +283,16 @@ def test_samplers_of_equal_configs_are_equal_and_share_one_jit_cache(model):
     zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), model_lib.param_shapes(other))
     Sampler(other)._begin(zeros, random_points(1), prompt, gstate, spec=spec)
     assert Sampler._begin._cache_size() == size + 1  # another config: another program
+
+
+def test_a_scan_layers_model_samples_from_its_stacked_params_as_the_unrolled_one(model):
+    # model.scan_layers: the sampler unstacks the params once and runs the unrolled blocks.
+    cfg, params, sampler = model
+    scanned_cfg = dataclasses.replace(cfg, scan_layers=True)
+    stacked = layer_stacking.stack_layers(params, cfg)
+    assert "level0_blocks" in stacked["decoder"]
+    kw = dict(max_tokens=BUDGET, seed=3, chunk_tokens=12, compiler_options=FAST)
+    points = random_points(2, 4)
+    want = sampler.generate(params, points, **kw)
+    got = Sampler(scanned_cfg).generate(stacked, points, **kw)
+    np.testing.assert_array_equal(got.tokens, want.tokens)

@@ -61,8 +61,8 @@ def test_stage_chain_runs_from_relative_init_from_and_loads_the_previous_stages_
     loaded = []
     real_load = checkpointing.load_params
 
-    def spy(path, abstract):
-        params = real_load(path, abstract)
+    def spy(path, abstract, model_cfg=None):
+        params = real_load(path, abstract, model_cfg)
         loaded.append((path, jax.device_get(params)))
         return params
 

@@ -55,6 +55,24 @@ def remat_block(cls: type[nn.Module], remat: str | bool, **kwargs) -> type[nn.Mo
     return nn.remat(cls, policy=_POLICIES[name](), **kwargs)
 
 
+def scan_block(cls: type[nn.Module], length: int, broadcast_args: int) -> type[nn.Module]:
+    """``length`` stacked copies of ``cls`` run by one ``nn.scan`` (MaxText's scan_layers).
+
+    ``cls`` (already rematerialised by :func:`remat_block`, as MaxText puts remat inside the scan)
+    is in carry form, ``(x, *args) -> (x, None)``; its ``broadcast_args`` other arguments are the
+    same for every layer (positions, condition, window, segments). Every parameter gets a leading
+    axis of size ``length`` whose logical name is "layers" (``model/partitioning.py``).
+    """
+    return nn.scan(
+        cls,
+        variable_axes={"params": 0},
+        split_rngs={"params": True},
+        in_axes=(nn.broadcast,) * broadcast_args,
+        length=length,
+        metadata_params={nn.PARTITION_NAME: "layers"},
+    )
+
+
 def _names(*names):
     return jax.checkpoint_policies.save_only_these_names(*names)
 
@@ -169,6 +187,14 @@ class DecoderBlock(nn.Module):
         return x if cache is None else (x, cache)
 
 
+class ScannedDecoderBlock(DecoderBlock):
+    """A :class:`DecoderBlock` in ``nn.scan``'s carry form (training pass, no cache):
+    ``(x, positions, cond, sliding_window, segments) -> (x, None)``."""
+
+    def __call__(self, x, positions, cond, sliding_window=None, segments=None):  # noqa: D102
+        return DecoderBlock.__call__(self, x, positions, cond, sliding_window, None, segments), None
+
+
 class EncoderBlock(nn.Module):
     """Pre-norm encoder block: (cross-attention to points | bidirectional self-attention) → MLP."""
 
@@ -206,3 +232,10 @@ class EncoderBlock(nn.Module):
             x = x + attn(h, None)
         x = x + Mlp(self.mlp, self.mlp_ratio, name="mlp", **kw)(RMSNorm(name="mlp_norm", **kw)(x))
         return constrain(x, ("batch", "latents", "embed"))
+
+
+class ScannedEncoderBlock(EncoderBlock):
+    """A self-attention :class:`EncoderBlock` in ``nn.scan``'s carry form: ``x -> (x, None)``."""
+
+    def __call__(self, x: jax.Array) -> tuple[jax.Array, None]:  # noqa: D102
+        return EncoderBlock.__call__(self, x), None

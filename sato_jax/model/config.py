@@ -90,6 +90,11 @@ class ModelConfig:
     # log-sum-exp), "dots_saveable" (every weight projection and attention output),
     # "dots_with_no_batch_dims_saveable" (the weight projections); legacy true / false = full / none.
     remat: RematPolicy | bool = "none"
+    # Run the identical blocks of each hourglass level, and the encoder's self-attention layers, as
+    # one ``nn.scan`` each (MaxText's scan_layers): one traced / compiled block per level instead of
+    # one per block, parameters stacked on a leading "layers" axis (``model/layer_stacking.py``
+    # converts between the two layouts). Same numerics; a shorter compile of the paper model.
+    scan_layers: bool = False
     # Attention of the full (training / prefill) pass (model/attention.py attend): "auto" = cuDNN
     # fused attention on GPU with bf16/fp16 compute (else blockwise), Pallas splash on TPU,
     # blockwise on CPU; "dense" = materialised [T, S] scores (legacy name "xla"); "blockwise" =
@@ -121,6 +126,8 @@ class ModelConfig:
             )
             self.remat = new
         remat_policy_name(self.remat)
+        if not isinstance(self.scan_layers, bool):
+            raise ValueError(f"model.scan_layers must be true or false, got {self.scan_layers!r}")
         if self.attention_impl in LEGACY_ATTENTION:
             new = LEGACY_ATTENTION[self.attention_impl]
             warnings.warn(

@@ -3,7 +3,8 @@
 points [B, P, 6] (xyz, normal) → Fourier features (``num_freqs`` log-spaced frequencies
 + the input, per coordinate) → linear to ``width`` → ``num_latents`` query tokens that
 cross-attend to all (optionally subsampled) point features → ``num_layers``
-bidirectional self-attention blocks → RMSNorm → cond [B, M, width].
+bidirectional self-attention blocks (``layer{i}``; with ``scan_layers`` one ``nn.scan`` named
+``layers`` whose parameters are stacked, leading axis "layers") → RMSNorm → cond [B, M, width].
 
 Queries (``query_sampling``): ``fps`` — farthest-point-sampled input points (Hunyuan3D;
 starts at point 0, deterministic); ``random`` — a fixed, seeded subset of point indices,
@@ -21,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sato_jax.model.attention import AttentionKernel
-from sato_jax.model.blocks import EncoderBlock, remat_block
+from sato_jax.model.blocks import EncoderBlock, ScannedEncoderBlock, remat_block, scan_block
 from sato_jax.model.config import EncoderConfig
 from sato_jax.model.norms import RMSNorm
 from sato_jax.model.projection import Dense, logical_param
@@ -67,6 +68,7 @@ class PointEncoder(nn.Module):
     dtype: jnp.dtype = jnp.float32
     param_dtype: jnp.dtype = jnp.float32
     remat: str | bool = "none"  # per-block rematerialisation policy (cfg.model.remat)
+    scan_layers: bool = False  # the self-attention layers as one nn.scan, params "layers" (cfg.model)
     attention_impl: AttentionKernel | str | None = None  # see attention.attend
 
     @nn.compact
@@ -100,17 +102,13 @@ class PointEncoder(nn.Module):
         else:  # fps
             idx = farthest_point_indices(points[..., :3], cfg.num_latents)
             queries = jnp.take_along_axis(x, idx[..., None], axis=1)
-        block_cls = remat_block(EncoderBlock, self.remat)
-        block = functools.partial(
-            block_cls,
-            cfg.width,
-            cfg.heads,
-            mlp=cfg.mlp,
-            mlp_ratio=cfg.mlp_ratio,
-            attention_impl=self.attention_impl,
-            **kw,
-        )
+        layer_kw = dict(mlp=cfg.mlp, mlp_ratio=cfg.mlp_ratio, attention_impl=self.attention_impl, **kw)
+        block = functools.partial(remat_block(EncoderBlock, self.remat), cfg.width, cfg.heads, **layer_kw)
         h = block(cross=True, name="cross")(queries, x)
-        for i in range(cfg.num_layers):
-            h = block(cross=False, name=f"layer{i}")(h)
+        if self.scan_layers and cfg.num_layers:
+            scanned = scan_block(remat_block(ScannedEncoderBlock, self.remat), cfg.num_layers, 0)
+            h, _ = scanned(cfg.width, cfg.heads, cross=False, name="layers", **layer_kw)(h)
+        else:
+            for i in range(cfg.num_layers):
+                h = block(cross=False, name=f"layer{i}")(h)
         return RMSNorm(name="out_norm", **kw)(h)

@@ -3,7 +3,10 @@
 ``levels = [n_0, ..., n_2s]`` blocks per level, ``shortening = [k_1, ..., k_s]``. Level i
 (0 ≤ i ≤ 2s) runs at *depth* ``d = min(i, 2s − i)``, i.e. at length ``L / (k_1···k_d)``.
 Parameter names: ``level{i}_block{j}`` (DecoderBlock), ``shorten{d}`` / ``upsample{d}``
-between depth d and d+1, ``embed``, ``final_norm``, ``head``.
+between depth d and d+1, ``embed``, ``final_norm``, ``head``. With ``model.scan_layers`` the
+blocks of level i are one ``nn.scan`` named ``level{i}_blocks`` whose parameters are the
+DecoderBlock's stacked on a leading "layers" axis of size n_i (``model/layer_stacking.py``
+converts between the layouts; the cached sampler runs the unrolled one).
 
 Forward at depth d (x: [B, L_d, D], L_d a multiple of k = k_{d+1}):
 
@@ -57,7 +60,7 @@ import jax
 import jax.numpy as jnp
 
 from sato_jax.model.attention import AttentionKernel
-from sato_jax.model.blocks import DecoderBlock, remat_block
+from sato_jax.model.blocks import DecoderBlock, ScannedDecoderBlock, remat_block, scan_block
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.norms import RMSNorm
 from sato_jax.model.partitioning import constrain
@@ -206,6 +209,10 @@ class FullPass:
     def blocks(self, level: int, depth: int, x: jax.Array, positions: jax.Array) -> jax.Array:
         segments = None if self.segment_ids is None else (self.segment_ids[depth], self.cond_segments)
         with jax.named_scope(f"level{level}"):  # named scopes: what a profile shows, nothing else
+            if self.decoder.cfg.scan_layers:  # at most one scanned module: all the level's blocks
+                for scanned in self.decoder.blocks[level]:
+                    x, _ = scanned(x, positions, self.cond, self.windows[depth], segments)
+                return x
             for block in self.decoder.blocks[level]:
                 x = block(x, positions, self.cond, self.windows[depth], None, segments)
         return x
@@ -230,6 +237,8 @@ class HourglassDecoder(nn.Module):
         cfg = self.cfg
         kw = dict(dtype=dtype_of(cfg.compute_dtype), param_dtype=dtype_of(cfg.param_dtype))
         block_cls = remat_block(DecoderBlock, cfg.remat, static_argnums=(4,))
+        block_args = (cfg.width, self.cond_width, cfg.heads, cfg.mlp, cfg.mlp_ratio, cfg.rope_theta)
+        block_kw = dict(attention_impl=attention_kernel(cfg), **kw)
         self.embed = logical_param(
             self,
             "embed",
@@ -238,23 +247,17 @@ class HourglassDecoder(nn.Module):
             ("vocab", "embed"),
             kw["param_dtype"],
         )
-        self.blocks = [
-            [
-                block_cls(
-                    cfg.width,
-                    self.cond_width,
-                    cfg.heads,
-                    cfg.mlp,
-                    cfg.mlp_ratio,
-                    cfg.rope_theta,
-                    name=f"level{i}_block{j}",
-                    attention_impl=attention_kernel(cfg),
-                    **kw,
-                )
-                for j in range(n)
+        if cfg.scan_layers:  # one nn.scan per level (sliding_window stays static: argnum 4)
+            scanned = remat_block(ScannedDecoderBlock, cfg.remat, static_argnums=(4,))
+            self.blocks = [
+                [scan_block(scanned, n, 4)(*block_args, name=f"level{i}_blocks", **block_kw)] if n else []
+                for i, n in enumerate(cfg.levels)
             ]
-            for i, n in enumerate(cfg.levels)
-        ]
+        else:
+            self.blocks = [
+                [block_cls(*block_args, name=f"level{i}_block{j}", **block_kw) for j in range(n)]
+                for i, n in enumerate(cfg.levels)
+            ]
         self.shorten = [Shorten(k, cfg.width, name=f"shorten{d}", **kw) for d, k in enumerate(cfg.shortening)]
         self.upsample = [
             Upsample(k, cfg.width, name=f"upsample{d}", **kw) for d, k in enumerate(cfg.shortening)

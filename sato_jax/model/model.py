@@ -48,6 +48,7 @@ class SatoModel(nn.Module):
             dtype=dtype_of(cfg.compute_dtype),
             param_dtype=dtype_of(cfg.param_dtype),
             remat=cfg.remat,
+            scan_layers=cfg.scan_layers,
             attention_impl=attention_kernel(cfg),
         )
         self.decoder = HourglassDecoder(cfg, cond_width=cfg.encoder.width)

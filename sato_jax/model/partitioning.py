@@ -35,7 +35,7 @@ LOGICAL_AXIS_RULES: tuple[tuple[str, Any], ...] = (
     ("pool_out", "tensor"),  # output features of the shortening projection
     ("shorten", None),  # the k tokens pooled / produced by shortening / upsampling
     ("fourier", None),  # Fourier features of the input points
-    ("layers", None),  # stacked layers (reserved; blocks are not scanned)
+    ("layers", None),  # leading axis of scanned blocks' stacked params (model.scan_layers): never split
 )
 
 

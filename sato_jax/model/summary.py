@@ -35,15 +35,16 @@ SECTIONS = {"model": ModelConfig, "mesh": MeshConfig}
 
 
 def _group_name(path: tuple) -> str:
-    """encoder/layer3/... → 'encoder/layer3'; decoder/level2_block1/... → 'decoder/level2'."""
+    """encoder/layer3/... (or the stacked encoder/layers/...) → 'encoder/self_attn_layers';
+    decoder/level2_block1/... (or the stacked decoder/level2_blocks/...) → 'decoder/level2'."""
     keys = [getattr(k, "key", str(k)) for k in path]
     top, sub = keys[0], keys[1]
     if len(keys) == 2:  # a leaf directly under encoder/decoder (embed, head, latents)
         return f"{top}/{sub}"
-    match = re.match(r"(level\d+)_block\d+", sub)
+    match = re.match(r"(level\d+)_block(\d+|s)$", sub)
     if match:
         return f"{top}/{match.group(1)}"
-    return f"{top}/self_attn_layers" if re.match(r"layer\d+$", sub) else f"{top}/{sub}"
+    return f"{top}/self_attn_layers" if re.match(r"layer(\d+|s)$", sub) else f"{top}/{sub}"
 
 
 def parameter_summary(cfg: ModelConfig) -> dict:

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sato_jax.model import layer_stacking
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.hourglass import dtype_of, window_per_depth
 from sato_jax.model.kv_cache import init_kv_cache
@@ -149,7 +150,7 @@ def bytes_read_per_token(cfg: ModelConfig, spec: CacheSpec, cache: dict, params:
     Level ``i`` runs every ``P_{d(i)}`` tokens and reads its blocks' parameters, KV caches and
     cross-attention K/V; every token reads the embedding row, the final norm and the logit head.
     """
-    dec = params["decoder"]
+    dec = layer_stacking.unrolled(params, cfg)["decoder"]
 
     def nbytes(tree) -> int:
         return int(sum(np.prod(x.shape) * jnp.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))

@@ -24,6 +24,10 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
     InferenceCheckpointError naming the workdir (or the step directory) for a missing directory,
     config or checkpoint, a config that no longer validates, params whose shapes do not match the
     config's model, or damaged checkpoint files — one line each.
+
+    The params come back in the unrolled layout, what the cached sampler runs: a run trained with
+    ``model.scan_layers: true`` (stacked blocks) is unstacked on load, and the returned config says
+    ``model.scan_layers: false`` to match them (``sato_jax.model.layer_stacking``).
     """
     from sato_jax import model as model_lib
     from sato_jax.training import checkpointing
@@ -46,13 +50,14 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
     path = str(root / str(step)) if step is not None else str(root)
     if step is not None and not (root / str(step)).is_dir():
         raise InferenceCheckpointError(f"{workdir}: no checkpoint for step {step} under {root}")
+    cfg.model.scan_layers = False  # the layout returned (the sampler's), whatever the run trained
     device = jax.local_devices()[0]
     sharding = jax.sharding.SingleDeviceSharding(device)
     abstract = jax.tree.map(
         lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), model_lib.param_shapes(cfg.model)
     )
     try:
-        params = checkpointing.load_params(path, abstract)
+        params = checkpointing.load_params(path, abstract, cfg.model)
     except checkpointing.CheckpointNotFoundError as err:
         raise InferenceCheckpointError(f"{workdir}: no complete checkpoint ({err})") from None
     except checkpointing.CheckpointMismatchError as err:

@@ -16,7 +16,9 @@ cached pass computes exactly what the full forward computes: both run the one de
 * :meth:`forced_logits` — teacher-forced logits of a whole sequence through prefill + the static
   step schedule (tests, benchmarks).
 
-None is jitted here: callers jit them with ``spec`` / ``phase`` / ``prompt_len`` static.
+None is jitted here: callers jit them with ``spec`` / ``phase`` / ``prompt_len`` static. Params of
+either layout (``model.scan_layers``) are accepted; stacked ones are sliced into blocks inside
+each call, so callers that loop (``Sampler.generate``) unstack them once up front.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from sato_jax.model import layer_stacking
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.hourglass import depth_positions, walk_depths
 from sato_jax.model.kv_cache import init_kv_cache, update_kv_cache
@@ -180,12 +183,16 @@ class CachedDecoder:
 
     def __post_init__(self):
         # The sampler never differentiates: remat only changes the module class, not the params.
-        object.__setattr__(self, "module", SatoModel(dataclasses.replace(self.cfg, remat=False)))
+        # It runs each block with its own KV ring: always the unrolled blocks (model.scan_layers
+        # params are unstacked first, ``layer_stacking.unrolled``).
+        module = SatoModel(dataclasses.replace(self.cfg, remat=False, scan_layers=False))
+        object.__setattr__(self, "module", module)
 
     def start(self, params, points: jax.Array, spec: CacheSpec) -> dict:
         """points [B, P, 6] float32 → an empty cache with the condition's cross-attention K/V."""
         if points.ndim != 3 or points.shape[0] != spec.batch or points.shape[-1] != 6:
             raise ValueError(f"points must be [{spec.batch}, P, 6], got shape {tuple(points.shape)}")
+        params = layer_stacking.unrolled(params, self.cfg)  # a no-op on unrolled params
         cond_kv = self.module.apply({"params": params}, points.astype(jnp.float32), method=_cond_kv_method)
         return empty_cache(self.cfg, spec, cond_kv)
 
@@ -195,6 +202,7 @@ class CachedDecoder:
             raise ValueError(f"prompt must be [{spec.batch}, L0 >= 1], got shape {tuple(prompt.shape)}")
         if prompt.shape[1] > spec.max_positions:
             raise ValueError(f"prompt length {prompt.shape[1]} exceeds max_positions={spec.max_positions}")
+        params = layer_stacking.unrolled(params, self.cfg)
         return self.module.apply(
             {"params": params}, spec, cache, prompt.astype(jnp.int32), method=_prefill_method
         )
@@ -205,6 +213,7 @@ class CachedDecoder:
         ``phase`` (a static int) must equal ``position % spec.superstep``: it selects which depths
         advance, so the step compiles to a fixed program (the caller keeps the schedule).
         """
+        params = layer_stacking.unrolled(params, self.cfg)
         return self.module.apply(
             {"params": params}, spec, int(phase), cache, token.astype(jnp.int32), method=_step_method
         )

@@ -17,6 +17,7 @@ import orbax.checkpoint as ocp
 import yaml
 from etils import epath
 
+from sato_jax.model import layer_stacking
 from sato_jax.training.config import CheckpointConfig
 
 STATE_ITEM = "state"
@@ -86,15 +87,31 @@ def save_checkpoint(
 
 
 def restore_checkpoint(
-    manager: ocp.CheckpointManager, abstract_state: dict, data_iterator: Any | None, step: int | None = None
+    manager: ocp.CheckpointManager,
+    abstract_state: dict,
+    data_iterator: Any | None,
+    step: int | None = None,
+    model_cfg: Any | None = None,
 ) -> tuple[dict, int]:
     """Restore the newest (or the given) complete step, directly into the shardings of ``abstract_state``.
 
-    The iterator (if given) is restored in place. Returns ``(state, step)``.
+    The iterator (if given) is restored in place. Returns ``(state, step)``. With ``model_cfg``, a
+    checkpoint written in the other parameter layout (``model.scan_layers``: stacked or unrolled
+    blocks) is restored in its own layout and converted, params and optimizer moments alike.
     """
     step = manager.latest_step() if step is None else step
     if step is None:
         raise CheckpointNotFoundError(f"--resume: no complete checkpoint in {manager.directory}")
+    want = _layout(abstract_state.get("params"), model_cfg)
+    stored = _stored_layout(epath.Path(manager.directory) / str(step) / STATE_ITEM, model_cfg, want)
+    if stored is not None:
+        target = layer_stacking.tree_to_layout(abstract_state, model_cfg, stored)
+        state, step = restore_checkpoint(manager, target, data_iterator, step)
+        shardings = jax.tree.map(lambda a: a.sharding, abstract_state)
+        convert = jax.jit(
+            lambda t: layer_stacking.tree_to_layout(t, model_cfg, want), out_shardings=shardings
+        )
+        return convert(state), step
     try:
         return _restore(manager, step, abstract_state, data_iterator, ()), int(step)
     except ValueError as err:
@@ -102,6 +119,35 @@ def restore_checkpoint(
         if not legacy:
             raise
     return _restore(manager, step, abstract_state, data_iterator, legacy), int(step)
+
+
+def _layout(params: Any, model_cfg: Any | None) -> str | None:
+    """``layer_stacking.layout_of(params)``, or None without a config or for another model's params."""
+    if model_cfg is None:
+        return None
+    try:
+        return layer_stacking.layout_of(params, model_cfg)
+    except ValueError:
+        return None
+
+
+def _stored_layout(
+    state_dir: epath.Path, model_cfg: Any | None, want: str | None, stored: Any = None
+) -> str | None:
+    """The checkpoint's parameter layout when it differs from ``want`` (else None).
+
+    Read from the keys of the checkpoint's metadata only (``layer_stacking.layout_of``); None too
+    without a config, or when the metadata cannot tell (the restore then reports the mismatch).
+    """
+    if want in (None, layer_stacking.EITHER):
+        return None
+    try:
+        if stored is None:
+            stored = ocp.StandardCheckpointer().metadata(state_dir).item_metadata["params"]
+    except Exception:  # noqa: BLE001 - damaged or foreign metadata: the restore itself says what is wrong
+        return None
+    have = _layout(stored, model_cfg)
+    return None if have in (None, want, layer_stacking.EITHER) else have
 
 
 # Train-state entries that earlier versions saved and this one no longer keeps (the never-consumed
@@ -217,7 +263,7 @@ def _first_param_mismatch(stored: Any, abstract_params: Any) -> str | None:
     return None
 
 
-def load_params(path: str, abstract_params: Any) -> Any:
+def load_params(path: str, abstract_params: Any, model_cfg: Any | None = None) -> Any:
     """Only the params of a checkpoint (stage II from I, stage III from I/II), in the given shardings.
 
     ``path``: a workdir (its checkpoint dir is found as :func:`workdir_checkpoint_dir` says), a
@@ -225,7 +271,9 @@ def load_params(path: str, abstract_params: Any) -> Any:
     ``abstract_params``: tree of ShapeDtypeStruct with ``.sharding``. Shapes are compared with the
     checkpoint's metadata before anything is read; a difference raises :class:`CheckpointMismatchError`,
     damaged metadata or array files :class:`CheckpointUnreadableError`.
-    The step read is ``params_state_dir(path).parent``.
+    The step read is ``params_state_dir(path).parent``. With ``model_cfg`` (the model
+    ``abstract_params`` belong to), params saved in the other layout of ``model.scan_layers``
+    (stacked or unrolled blocks) are read in theirs and converted (``model/layer_stacking.py``).
     """
     state_dir = params_state_dir(path)
     try:
@@ -240,6 +288,13 @@ def load_params(path: str, abstract_params: Any) -> Any:
         )
     if "params" not in stored:
         raise CheckpointMismatchError(f"{state_dir} holds no params (not a train state, or damaged metadata)")
+    want = _layout(abstract_params, model_cfg)
+    layout = _stored_layout(state_dir, model_cfg, want, stored["params"])
+    if layout is not None:
+        params = load_params(path, layer_stacking.to_layout(abstract_params, model_cfg, layout))
+        shardings = jax.tree.map(lambda a: a.sharding, abstract_params)
+        convert = jax.jit(lambda p: layer_stacking.to_layout(p, model_cfg, want), out_shardings=shardings)
+        return convert(params)
     problem = _first_param_mismatch(stored["params"], abstract_params)
     if problem:
         raise CheckpointMismatchError(f"{state_dir.parent}: {problem}")

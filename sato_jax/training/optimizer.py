@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from sato_jax.model import layer_stacking
 from sato_jax.training.config import TrainConfig
 
 
@@ -39,8 +40,16 @@ def make_lr_schedule(train_cfg: TrainConfig) -> optax.Schedule:
 
 
 def _decay_mask(params):
-    """Weight decay on matrices/embeddings only; norms' scales and biases are not decayed."""
-    return jax.tree.map(lambda p: jnp.ndim(p) >= 2, params)
+    """Weight decay on matrices/embeddings only; norms' scales and biases are not decayed.
+
+    A stacked parameter (``model.scan_layers``) counts without its leading "layers" axis, so both
+    layouts decay the same weights.
+    """
+
+    def decayed(path, p):
+        return jnp.ndim(p) - layer_stacking.is_stacked_path(path) >= 2
+
+    return jax.tree_util.tree_map_with_path(decayed, params)
 
 
 def make_optimizer(train_cfg: TrainConfig) -> optax.GradientTransformation:

@@ -134,7 +134,7 @@ def setup_train_loop(
         restored = resume and latest is not None
         if restored:
             del state  # free the fresh init before restoring into the same shardings
-            state, start_step = _restore_newest_intact(manager, abstract_state, train_iter, say)
+            state, start_step = _restore_newest_intact(manager, abstract_state, train_iter, say, cfg.model)
             say(f"resumed from {manager.directory} at step {start_step}")
         elif resume:
             say(f"--resume: no checkpoint in {manager.directory} yet, starting at step 0")
@@ -146,7 +146,7 @@ def setup_train_loop(
         )
         stack.callback(metrics_log.close)
         if start_step == 0 and cfg.train.init_from:
-            state["params"] = _init_from(cfg.train.init_from, abstract_state["params"], say)
+            state["params"] = _init_from(cfg.train.init_from, abstract_state["params"], say, cfg.model)
 
         train_step = jit_train_step(
             parts.apply, optimizer, make_lr_schedule(cfg.train), cfg.train.grad_accum, mesh, shardings
@@ -178,11 +178,12 @@ def setup_train_loop(
         yield context, state
 
 
-def _init_from(path: str, abstract_params, say: Callable[[str], None]):
-    """``train.init_from``'s params (a workdir or checkpoint directory), placed like ``abstract_params``."""
+def _init_from(path: str, abstract_params, say: Callable[[str], None], model_cfg=None):
+    """``train.init_from``'s params (a workdir or checkpoint directory), placed like ``abstract_params``
+    (converted when the source was trained in the other ``model.scan_layers`` layout)."""
     try:
         source = str(checkpointing.params_state_dir(path).parent)
-        params = checkpointing.load_params(source, abstract_params)
+        params = checkpointing.load_params(source, abstract_params, model_cfg)
     except (
         checkpointing.CheckpointNotFoundError,
         checkpointing.CheckpointMismatchError,
@@ -194,7 +195,7 @@ def _init_from(path: str, abstract_params, say: Callable[[str], None]):
 
 
 def _restore_newest_intact(
-    manager, abstract_state: dict, train_iter, say: Callable[[str], None]
+    manager, abstract_state: dict, train_iter, say: Callable[[str], None], model_cfg=None
 ) -> tuple[dict, int]:
     """Restore the newest checkpoint that restores; each one skipped is said with its reason.
 
@@ -204,7 +205,7 @@ def _restore_newest_intact(
     reasons, skipped = [], []
     for step in sorted(manager.all_steps(), reverse=True):
         try:
-            restored = checkpointing.restore_checkpoint(manager, abstract_state, train_iter, step)
+            restored = checkpointing.restore_checkpoint(manager, abstract_state, train_iter, step, model_cfg)
         except Exception as err:  # noqa: BLE001 - Orbax / TensorStore raise many types for broken files
             reason = " ".join(f"{type(err).__name__}: {err}".split())[:300]
             reasons.append(f"step {step}: {reason}")
