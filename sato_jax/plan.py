@@ -155,6 +155,7 @@ def report(cfg, args, mesh, runs) -> dict:
     import numpy as np
 
     from sato_jax.aot import analysis
+    from sato_jax.model.layer_stacking import loops_over_layers
     from sato_jax.training.device_mesh import data_parallel_size
     from sato_jax.training.device_peaks import device_peak
 
@@ -200,6 +201,9 @@ def report(cfg, args, mesh, runs) -> dict:
     scale = 1.0 / len(costs)  # decode: the mean over a super-step's phases = per token
     out["flops_per_device"] = sum(c["flops"] for c in costs) * scale
     out["bytes_accessed_per_device"] = sum(c["bytes_accessed"] for c in costs) * scale
+    # Scanned layers: XLA's cost analysis holds each loop body once, so the compiled FLOPs and bytes
+    # undercount the step (no HFU ceiling from them; the roofline's compute term uses model FLOPs).
+    out["compiled_counts_loop_bodies_once"] = train and loops_over_layers(cfg.model)
     model_flops = _model_flops(cfg, args, mesh.size)
     out["model_flops_per_device"] = model_flops
     out["model_flops_count"] = "sato_jax.model.flops (3x forward, no remat recompute)" if train else (
@@ -230,9 +234,12 @@ def report(cfg, args, mesh, runs) -> dict:
         out["step_time_bound_s"] = bound["step_time_bound_s"]
         out["bound_by"] = bound["bound_by"]
         if bound["step_time_bound_s"] > 0:
-            out["hfu_ceiling"] = (
-                out["flops_per_device"] / bound["bf16_flops_per_s_per_device"] / bound["step_time_bound_s"]
-            )
+            if not out["compiled_counts_loop_bodies_once"]:  # else the compiled count is an undercount
+                out["hfu_ceiling"] = (
+                    out["flops_per_device"]
+                    / bound["bf16_flops_per_s_per_device"]
+                    / bound["step_time_bound_s"]
+                )
             if model_flops is not None:
                 rate = bound["bf16_flops_per_s_per_device"]
                 out["mfu_ceiling"] = model_flops / rate / bound["step_time_bound_s"]

@@ -44,3 +44,33 @@ def test_compiled_flops_read_from_cost_analysis_in_either_shape_and_none_without
     assert compiled_flops_per_device(Compiled([{"flops": 7.0}])) == 7.0  # older JAX: one dict per computation
     assert compiled_flops_per_device(Compiled({})) is None
     assert compiled_flops_per_device(Compiled({"flops": -1.0})) is None  # XLA's "unknown"
+
+
+def test_a_scanned_step_logs_no_hfu_because_xla_counts_each_loop_body_once():
+    import jax
+    import jax.numpy as jnp
+
+    from sato_jax.config import load_config
+    from sato_jax.model.layer_stacking import loops_over_layers
+    from sato_jax.training.hooks import StepInfo
+    from sato_jax.training.throughput import ThroughputFields
+
+    def ten_matmuls(x, scanned: bool):
+        if scanned:
+            return jax.lax.scan(lambda h, _: (h @ h, None), x, None, length=10)[0]
+        for _ in range(10):
+            x = x @ x
+        return x
+
+    x = jnp.ones((64, 64), jnp.float32)
+    step = jax.jit(ten_matmuls, static_argnums=1)
+    counts = {s: compiled_flops_per_device(step.lower(x, s).compile()) for s in (True, False)}
+    assert counts[True] < 0.2 * counts[False]  # the reason: one body counted, not ten
+
+    stage1 = load_config("configs/stage1_tri.yaml")
+    assert stage1.model.scan_layers and loops_over_layers(stage1.model)
+    assert not loops_over_layers(load_config("configs/tiny.yaml").model)
+    fields = ThroughputFields(1e9, PeakPerDevice(1e12, "test"), 1, compiled_counts_loops_once=True)
+    info = StepInfo(1, 1, {}, {}, 0, {}, 0.0, compiled=step.lower(x, True).compile())
+    record = fields(info, {"step_time_s": 1.0, "tokens_per_s": 10.0})
+    assert record["hfu"] is None and record["mfu"] == pytest.approx(1e-3)

@@ -41,6 +41,15 @@ def stacked_groups(cfg) -> list[tuple[str, str, list[str]]]:
     return groups
 
 
+def loops_over_layers(cfg) -> bool:
+    """True when ``cfg`` runs some group of two or more blocks as one scanned loop body.
+
+    XLA's ``cost_analysis()`` counts a ``while`` body once, not once per trip, so the compiled
+    FLOPs and bytes of such a program undercount it (by about the number of layers per group).
+    """
+    return bool(cfg.scan_layers) and any(len(names) > 1 for _, _, names in stacked_groups(cfg))
+
+
 def _keys(tree: Any, parent: str) -> set[str]:
     sub = tree.get(parent) if hasattr(tree, "get") else None
     return set(sub.keys()) if hasattr(sub, "keys") else set()

@@ -47,6 +47,7 @@ def throughput_fields(ctx: TrainContext) -> ThroughputFields:
     """The utilisation fields of this run: its model FLOPs per step, the device peak, the mesh's size.
     Says the FLOPs and the peak (and where the peak comes from) in one line."""
     from sato_jax.model.flops import model_flops_per_step
+    from sato_jax.model.layer_stacking import loops_over_layers
 
     cfg, mesh = ctx.cfg, ctx.data_sharding.mesh
     device = mesh.devices.flat[0]
@@ -58,7 +59,10 @@ def throughput_fields(ctx: TrainContext) -> ThroughputFields:
         else peak.source
     )
     ctx.say(f"mfu: {flops / 1e9:.3g} GFLOP model FLOPs per step over {mesh.size} devices; peak {rate}")
-    return ThroughputFields(flops, peak, mesh.size)
+    loops_once = loops_over_layers(cfg.model)
+    if loops_once:
+        ctx.say("hfu: not logged (model.scan_layers: XLA's cost analysis counts each scanned loop body once)")
+    return ThroughputFields(flops, peak, mesh.size, compiled_counts_loops_once=loops_once)
 
 
 def profile_hook(ctx: TrainContext) -> ProfileHook:

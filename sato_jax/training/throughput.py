@@ -65,13 +65,22 @@ class ThroughputFields:
 
     ``model_flops_per_step``: the whole global batch's model FLOPs; ``devices``: the mesh's size.
     The compiled step's FLOPs are read once, from the program in ``info.compiled``.
+
+    ``compiled_counts_loops_once``: the step scans its layers (``model.scan_layers``), so XLA's count
+    holds each loop body once; ``hfu`` is then None rather than an undercount.
     """
 
-    def __init__(self, model_flops_per_step: float, peak: PeakPerDevice, devices: int):
+    def __init__(
+        self,
+        model_flops_per_step: float,
+        peak: PeakPerDevice,
+        devices: int,
+        compiled_counts_loops_once: bool = False,
+    ):
         self.model_flops_per_device = model_flops_per_step / devices
         self.peak, self.devices = peak, devices
         self._compiled_flops: float | None = None
-        self._read = False
+        self._read = compiled_counts_loops_once  # never read: hfu stays None
 
     def compiled_flops(self, compiled: Any) -> float | None:
         if not self._read and compiled is not None:
