@@ -24,6 +24,8 @@ from sato_jax.aot.topology import TopologyError, topology_devices
 from sato_jax.config import load_config
 
 require_libtpu()
+# One worker runs the module, so the module fixture compiles the three programs once.
+pytestmark = pytest.mark.xdist_group("aot")
 
 TOPOLOGY = "v5e:2x2"
 # The tiny config, smaller still: an hourglass (3 decoder blocks at two depths), no encoder layers.

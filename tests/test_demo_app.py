@@ -29,7 +29,8 @@ from train_helpers import SMALL_RUN
 from sato_jax.data.procedural import generate as procedural_mesh
 from sato_jax.mesh import load_mesh, write_mesh
 
-pytestmark = pytest.mark.slow  # one end-to-end server + browser (about a minute)
+# One end-to-end server + browser (about a minute), built once: one xdist worker runs the module.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("demo_app")]
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 CHROME_FLAGS = (

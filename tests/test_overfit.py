@@ -30,6 +30,11 @@ SHORT_RUN = [
     "train.warmup_steps=10",
     "train.log_every=10",
     "data.procedural.num_meshes=1",
+    # The shortest mesh of the config's kind: a 100-quad UV sphere, 602 tokens (the benchmark's first
+    # mesh, an extrusion, is 707 in a 1,024-token window), so the window is 640.
+    "data.procedural.families=[uv_sphere]",
+    "data.window=640",
+    "model.window=640",
     "data.num_points=512",
     "model.width=64",
     "model.levels=[1,1,1]",
