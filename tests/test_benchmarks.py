@@ -115,6 +115,10 @@ def test_packing_benchmark_reports_fill_and_interleaved_step_times_against_unpac
         "data.parametric.num_train=30",
         "data.parametric.num_heldout=6",
         "train.batch_size=2",
+        # Meshes of <= 24 faces (56-188 tokens) in 256-token rows (the config's: 512): two fit in a row.
+        "data.filters.max_faces=24",
+        "data.window=256",
+        "model.window=256",
     ]
     packing.main(["--slots", "2", "--batches", "4", "--repeats", "3", *[f"--set={o}" for o in tiny]])
     rows = _rows(capsys.readouterr().out)
