@@ -70,3 +70,17 @@ def test_bad_training_keys_raise_one_error_naming_the_key(overrides, message):
 
 def test_yaml_exponent_floats_are_numbers():
     assert load_config(None, ["train.lr=1e-4", "train.min_lr=1E-6"]).train.lr == 1e-4
+
+
+@pytest.mark.parametrize("name", STAGES)
+def test_v5e_stage_configs_are_their_stage_on_a_v5e16_mesh_with_64_windows_per_step(name):
+    from sato_jax.model.mesh_axes import resolve_mesh_shape
+
+    base, v5e = load_config(f"configs/{name}.yaml"), load_config(f"configs/{name}_v5e.yaml")
+    assert v5e.name == f"{name}_v5e" and v5e.model == base.model and v5e.model.scan_layers
+    assert v5e.data == base.data and v5e.train.schedule == base.train.schedule and v5e.train.lr == base.train.lr
+    assert v5e.train.batch_size // v5e.train.grad_accum == 64  # 4 windows per chip on 16 chips
+    assert resolve_mesh_shape(v5e.mesh, 16) == (2, 8, 1)
+    assert (v5e.train.init_from is None) == (name == "stage1_tri")
+    if v5e.train.init_from:
+        assert v5e.train.init_from.endswith("_v5e")  # the chain stays on the v5e runs
