@@ -16,6 +16,7 @@ import time
 
 import pytest
 from example_ids_check import check_example_ids
+from train_helpers import SMALL_MODEL
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 UNAVAILABLE = 75  # local_slurm.sh: no SLURM cluster could be brought up here
@@ -23,6 +24,7 @@ SMALL = [
     "train.steps=2", "train.log_every=1", "train.eval_every=0", "data.window=128", "data.num_points=256",
     "data.procedural.num_meshes=16", "data.eval_fraction=0.25", "train.batch_size=4",
     "train.record_example_ids=true",
+    *SMALL_MODEL,  # the smallest real model: the launch is under test
 ]  # fmt: skip
 
 

@@ -10,6 +10,7 @@ import subprocess
 
 import pytest
 from example_ids_check import check_example_ids
+from train_helpers import SMALL_MODEL
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LOSS_LINE = re.compile(r"step (\d+)/3 loss ([0-9.]+)")
@@ -35,7 +36,7 @@ def test_two_local_processes_run_three_tiny_steps_on_disjoint_shards_covering_on
         "--set", "data.window=128", "--set", "data.num_points=256", "--set", "train.eval_every=0",
         "--set", "train.record_example_ids=true",
     ]  # fmt: skip
-    for item in EPOCH_DATA:
+    for item in EPOCH_DATA + SMALL_MODEL:  # the smallest real model: the launch is under test
         cmd += ["--set", item]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
