@@ -13,6 +13,7 @@ import json
 import math
 import os
 
+import jax
 import pytest
 
 from sato_jax.config import load_config
@@ -81,3 +82,37 @@ def test_sharding_table_refuses_an_indivisible_dimension():
     cfg = load_config(os.path.join(ROOT, "configs", "tiny.yaml"))
     with pytest.raises(Exception, match="not divisible"):
         param_sharding_table(cfg.model, {"data": 1, "fsdp": 3, "tensor": 1})
+
+
+def test_the_trainers_shardings_on_a_tpu_topologys_mesh_match_the_golden_file(computed):
+    """The same file against what the trainer builds on 8 real TPU devices (v5p:2x2x2, libtpu's
+    topology seen from this CPU host; ``mesh_utils`` orders them by the physical torus)."""
+    from conftest import require_libtpu
+
+    require_libtpu()
+    from sato_jax.aot.topology import topology_devices
+    from sato_jax.training.device_mesh import build_device_mesh
+    from sato_jax.training.loop import sato_model_parts
+
+    golden, _, _ = computed
+    cfg = load_config(os.path.join(ROOT, golden["config"]), golden["overrides"])
+    devices = topology_devices("v5p:2x2x2")
+    mesh = build_device_mesh(cfg.mesh, devices=devices)
+    assert mesh.devices.flat[0].platform == "tpu" and dict(mesh.shape) == golden["mesh"]
+    shardings = sato_model_parts(cfg.model, mesh).param_shardings(None)
+    got = {}
+    for key, sharding in jax.tree_util.tree_flatten_with_path(shardings)[0]:
+        name = jax.tree_util.keystr(key)
+        shape = tuple(golden["params"][name]["shape"])
+        spec = list(sharding.spec) + [None] * (len(shape) - len(sharding.spec))
+        got[name] = (
+            [list(e) if isinstance(e, tuple) else e for e in spec],
+            list(sharding.shard_shape(shape)),
+        )
+    assert set(got) == set(golden["params"])
+    wrong = [
+        n
+        for n, (spec, shard) in got.items()
+        if (spec, shard) != (golden["params"][n]["spec"], golden["params"][n]["shard_shape"])
+    ]
+    assert not wrong, [(n, got[n], golden["params"][n]["spec"]) for n in wrong[:3]]
