@@ -178,3 +178,22 @@ def test_train_benchmark_refuses_fewer_than_three_steps():
     proc = subprocess.run([sys.executable, "-m", "benchmarks.train", "--steps", "2"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2 and "--steps must be >= 3" in proc.stderr
+
+
+def test_schedule_days_scale_with_batch_and_inversely_with_chips_and_mfu(capsys):
+    from benchmarks import schedule
+
+    assert schedule.main(["--slices", "v5p-64", "v5p-128", "--mfu", "1.0", "0.5"]) == 0
+    rows = _rows(capsys.readouterr().out)
+    stage = {(r["stage"], r["slice"], r["mfu"]): r for r in rows if r["name"] == "schedule_stage"}
+    one = stage[("stage1_tri", "v5p-64", 1.0)]
+    assert one["days"] == pytest.approx(2 * stage[("stage1_tri", "v5p-128", 1.0)]["days"])
+    assert stage[("stage1_tri", "v5p-64", 0.5)]["days"] == pytest.approx(2 * one["days"])
+    # Stage II: 256 windows per step (4 x stage I's 64, same window and points).
+    assert stage[("stage2_uv", "v5p-64", 1.0)]["model_flops_per_step"] == pytest.approx(
+        4 * one["model_flops_per_step"]
+    )
+    assert one["seconds_per_step"] == pytest.approx(one["model_flops_per_step"] / (64 * 459e12))
+    totals = [r for r in rows if r["name"] == "schedule_total"]
+    assert len(totals) == 4 and all(t["days"] > 0 for t in totals)
+    assert schedule.main(["--mfu", "0"]) == 2
