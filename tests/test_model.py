@@ -84,6 +84,10 @@ def test_one_level_hourglass_equals_plain_transformer_of_same_blocks():
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=2e-5, atol=2e-5)
 
 
+# The tests of the module fixture below: one xdist worker (--dist loadgroup) builds it once.
+on_base_model = pytest.mark.xdist_group("test_model_base_model")
+
+
 @pytest.fixture(scope="module")
 def base_model():
     """A 1+1+1 (k=3) model initialised with the real ``init`` (compiled once per module)."""
@@ -93,6 +97,7 @@ def base_model():
     return cfg, init(jax.random.key(0), tokens, points), apply, init
 
 
+@on_base_model
 def test_different_point_clouds_give_different_logits(base_model):
     _, params, apply, _ = base_model
     tokens, points = random_inputs(2, 9)
@@ -102,6 +107,7 @@ def test_different_point_clouds_give_different_logits(base_model):
     assert np.abs(np.asarray(a[..., real] - b[..., real])).max() > 1e-3
 
 
+@on_base_model
 @pytest.mark.parametrize("length", [1, 2, 5, 9])
 def test_apply_shapes_dtype_and_padded_ids_are_neg_inf(base_model, length):
     cfg, params, apply, _ = base_model
@@ -113,6 +119,7 @@ def test_apply_shapes_dtype_and_padded_ids_are_neg_inf(base_model, length):
     assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(params))
 
 
+@on_base_model
 def test_init_is_deterministic_and_params_match_param_shapes(base_model):
     cfg, params, _, init = base_model
     tokens, points = random_inputs(2, 9)
@@ -124,6 +131,7 @@ def test_init_is_deterministic_and_params_match_param_shapes(base_model):
     )
 
 
+@on_base_model
 def test_bfloat16_compute_runs_and_stays_close_to_float32(base_model):
     cfg32, params, apply32, _ = base_model
     cfg16 = small_cfg([1, 1, 1], [3], "model.compute_dtype=bfloat16")
@@ -203,6 +211,7 @@ def test_sliding_window_limits_receptive_field_of_one_block():
     np.testing.assert_allclose(full, apply(params, tokens, points), atol=1e-5)
 
 
+@on_base_model
 def test_bad_inputs_raise_clear_errors(base_model):
     cfg, params, apply, _ = base_model
     tokens, points = random_inputs(1, 3)
@@ -273,24 +282,36 @@ def test_each_packed_segment_gets_the_logits_and_gradients_of_its_mesh_alone(sho
     tokens, segment_ids, points, starts = _pack(sequences, clouds, 36, math.prod(shortening), slots=4)
     real = slice(0, vocab.VOCAB_SIZE)
 
-    # One jitted value-and-grad per side gives the logits and the gradients in one compilation:
-    # eager dispatch of the hourglass, and separate forward compilations, made this test slow.
+    # The reference: each mesh alone, one per batch row (rows never mix), its tail padded to the
+    # longest; causality (tested above) keeps the padding out of the real positions' logits and
+    # gradients. One jitted value-and-grad of both sides: one compilation of two hourglasses, not
+    # four (eager dispatch, and one forward per mesh, made this test slow).
+    alone_tokens = np.full((len(lengths), max(lengths)), vocab.PAD, np.int32)
+    for row, seq in enumerate(sequences):
+        alone_tokens[row, : len(seq)] = seq
+    alone_points = np.stack(clouds)
+
     def packed_fn(p):
         logits = apply(p, tokens, points, segment_ids=segment_ids)[0, :, real]
         return sum(logits[s : s + len(q)].sum() for q, s in zip(sequences, starts)), logits
 
-    def unpacked_fn(p):
-        alone = [apply(p, q[None], c[None])[0, :, real] for q, c in zip(sequences, clouds)]
-        return sum(a.sum() for a in alone), alone
+    def alone_fn(p):
+        logits = apply(p, alone_tokens, alone_points)[..., real]
+        return sum(logits[row, : len(q)].sum() for row, q in enumerate(sequences)), logits
 
-    (_, packed), packed_grads = jax.jit(jax.value_and_grad(packed_fn, has_aux=True))(params)
-    (_, alone), alone_grads = jax.jit(jax.value_and_grad(unpacked_fn, has_aux=True))(params)
-    for seq, start, logits in zip(sequences, starts, alone):
-        np.testing.assert_allclose(np.asarray(packed)[start : start + len(seq)], logits, atol=2e-5)
+    def both(p):
+        return [jax.value_and_grad(f, has_aux=True)(p) for f in (packed_fn, alone_fn)]
+
+    ((_, packed), packed_grads), ((_, alone), alone_grads) = jax.jit(both)(params)
+    for row, (seq, start) in enumerate(zip(sequences, starts)):
+        np.testing.assert_allclose(
+            np.asarray(packed)[start : start + len(seq)], np.asarray(alone)[row, : len(seq)], atol=2e-5
+        )
     for a, b in zip(jax.tree.leaves(packed_grads), jax.tree.leaves(alone_grads)):
         np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-4)
 
 
+@on_base_model
 def test_a_packed_segment_is_blind_to_the_tokens_and_cloud_of_its_neighbours(base_model):
     _, params, apply, _ = base_model
     rng = np.random.default_rng(2)
@@ -312,6 +333,7 @@ def test_a_packed_segment_is_blind_to_the_tokens_and_cloud_of_its_neighbours(bas
         assert np.abs(other[0, :7, real] - base[0, :7, real]).max() > 1e-3  # the first segment did change
 
 
+@on_base_model
 def test_packed_apply_refuses_bad_points_and_segment_ids(base_model):
     _, params, apply, _ = base_model
     tokens, points = random_inputs(1, 6)
@@ -324,6 +346,7 @@ def test_packed_apply_refuses_bad_points_and_segment_ids(base_model):
         apply(params, tokens, points[:, None], segment_ids=segment_ids * 2)
 
 
+@on_base_model
 def test_packed_apply_refuses_a_segment_that_starts_inside_a_pooling_group(base_model):
     _, params, apply, _ = base_model  # shortening [3]: segments must start at 0, 3, 6, ...
     tokens, points = random_inputs(2, 9)

@@ -20,12 +20,28 @@ def _rand(shape, seed=0):
     return jnp.asarray(np.random.default_rng(seed).normal(size=shape), jnp.float32)
 
 
+def _out_and_grads(f, args, d_out):
+    """``f(*args)`` and its input cotangents for ``d_out``, in one jitted program (op-by-op eager
+    dispatch compiles each op of the blockwise loops on its own: slower)."""
+
+    @jax.jit
+    def run(args, d_out):
+        out, vjp = jax.vjp(f, *args)
+        return out, vjp(d_out)
+
+    return run(tuple(args), d_out)
+
+
 def test_position_masked_attention_equals_causal_attention():
     q, k, v = _rand((2, 7, 2, 8), 0), _rand((2, 7, 2, 8), 1), _rand((2, 7, 2, 8), 2)
     pos = jnp.broadcast_to(jnp.arange(7), (2, 7))
     for window in (None, 3):
-        full = attend(q, k, v, sliding_window=window)
-        masked = attend(q, k, v, pos, pos, sliding_window=window)
+        full, masked = jax.jit(
+            lambda q, k, v, window=window: (
+                attend(q, k, v, sliding_window=window),
+                attend(q, k, v, pos, pos, sliding_window=window),
+            )
+        )(q, k, v)
         np.testing.assert_allclose(full, masked, atol=1e-5)
 
 
@@ -41,10 +57,10 @@ def test_dense_attention_and_its_hand_written_gradient_equal_jax_dot_product_att
         def ours(q, k, v, causal=causal, window=window):
             return dense_attention(q, k, v, causal, window)
 
-        out, vjp = jax.vjp(ours, q, k, v)
-        ref_out, ref_vjp = jax.vjp(reference, q, k, v)
+        out, grads = _out_and_grads(ours, (q, k, v), d_out)
+        ref_out, ref_grads = _out_and_grads(reference, (q, k, v), d_out)
         np.testing.assert_allclose(out, ref_out, atol=1e-5)
-        for grad, ref_grad in zip(vjp(d_out), ref_vjp(d_out)):
+        for grad, ref_grad in zip(grads, ref_grads):
             np.testing.assert_allclose(grad, ref_grad, atol=1e-5)
 
 
@@ -53,8 +69,8 @@ def test_one_token_steps_through_a_ring_buffer_cache_equal_the_windowed_full_pas
     length, window = 11, 4
     x = _rand((1, length, 16), 3)
     positions = jnp.arange(length)[None]
-    params = attn.init(jax.random.key(0), x, positions)
-    full = attn.apply(params, x, positions, sliding_window=window)
+    params = jax.jit(attn.init)(jax.random.key(0), x, positions)
+    full = jax.jit(lambda x, p: attn.apply(params, x, p, sliding_window=window))(x, positions)
     cache = init_kv_cache(1, window, 2, 8)  # cache length == window: a true ring buffer
     step = jax.jit(lambda c, xt, pt: attn.apply(params, xt, pt, sliding_window=window, cache=c))
     outs = []
@@ -73,31 +89,35 @@ def test_segmented_attention_equals_attention_within_each_segment_for_both_kerne
     segments = jnp.asarray([[1, 1, 1, 1, 1, 2, 2, 2, 3, 3, 3, 0]])
     d_out = _rand((1, 12, 2, 8), 11)
     for kernel in (AttentionKernel("dense"), AttentionKernel("blockwise", block_q=4, block_kv=4)):
-        out, vjp = jax.vjp(
+        out, grads = _out_and_grads(
             lambda q, k, v, kernel=kernel: attend(
                 q, k, v, implementation=kernel, q_segments=segments, k_segments=segments
             ),
-            q,
-            k,
-            v,
+            (q, k, v),
+            d_out,
         )
-        grads = vjp(d_out)
         for lo, hi in ((0, 5), (5, 8), (8, 11)):
             part = slice(lo, hi)
-            alone, alone_vjp = jax.vjp(lambda q, k, v: attend(q, k, v), q[:, part], k[:, part], v[:, part])
+            alone, alone_grads = _out_and_grads(
+                lambda q, k, v: attend(q, k, v), (q[:, part], k[:, part], v[:, part]), d_out[:, part]
+            )
             np.testing.assert_allclose(out[:, part], alone, atol=1e-5)
-            for grad, ref in zip(grads, alone_vjp(d_out[:, part])):
+            for grad, ref in zip(grads, alone_grads):
                 np.testing.assert_allclose(grad[:, part], ref, atol=1e-5)
     # Cross-attention: queries of segment s see exactly the keys of segment s, in any order.
     keys, values = _rand((1, 6, 2, 8), 12), _rand((1, 6, 2, 8), 13)
     key_segments = jnp.asarray([[1, 1, 2, 2, 3, 3]])
     for kernel in ("dense", "blockwise"):
-        cross = attend(
-            q, keys, values, causal=False, implementation=kernel, q_segments=segments, k_segments=key_segments
-        )
+        cross = jax.jit(
+            lambda q, k, v, kernel=kernel: attend(
+                q, k, v, causal=False, implementation=kernel, q_segments=segments, k_segments=key_segments
+            )
+        )(q, keys, values)
         for seg, part in ((1, slice(0, 5)), (2, slice(5, 8)), (3, slice(8, 11))):
             own = slice(2 * seg - 2, 2 * seg)
-            alone = attend(q[:, part], keys[:, own], values[:, own], causal=False)
+            alone = jax.jit(lambda q, k, v: attend(q, k, v, causal=False))(
+                q[:, part], keys[:, own], values[:, own]
+            )
             np.testing.assert_allclose(cross[:, part], alone, atol=1e-5)
 
 
@@ -117,15 +137,13 @@ def test_a_query_that_sees_no_key_gets_zero_and_zero_gradient_from_every_kernel(
     for name, (kwargs, blind) in cases.items():
         runs = []
         for kernel in ("dense", AttentionKernel("blockwise", block_q=4, block_kv=4)):
-            out, vjp = jax.vjp(
+            out, grads = _out_and_grads(
                 lambda q, k, v, kernel=kernel, kwargs=kwargs: attend(
                     q, k, v, implementation=kernel, **kwargs
                 ),
-                q,
-                keys,
-                values,
+                (q, keys, values),
+                d_out,
             )
-            grads = vjp(d_out)
             np.testing.assert_array_equal(np.asarray(out)[blind], 0, err_msg=name)
             np.testing.assert_array_equal(np.asarray(grads[0])[blind], 0, err_msg=name)
             assert all(np.isfinite(np.asarray(g)).all() for g in grads), name
@@ -139,7 +157,7 @@ def test_a_query_that_sees_no_key_gets_zero_and_zero_gradient_from_every_kernel(
         lambda q, k, v: dense_attention(q, k, v, True, 0),
         lambda q, k, v: blockwise_attention(q, k, v, sliding_window=0, block_q=4, block_kv=4),
     ):
-        out, vjp = jax.vjp(kernel, self_q, self_k, self_v)
+        out, grads = _out_and_grads(kernel, (self_q, self_k, self_v), _rand((1, 9, 2, 8), 4))
         np.testing.assert_array_equal(out, 0)
-        for grad in vjp(_rand((1, 9, 2, 8), 4)):
+        for grad in grads:
             np.testing.assert_array_equal(grad, 0)

@@ -33,9 +33,16 @@ def _rand(shape, seed, dtype=jnp.float32):
 
 
 def _vjp_pair(f, g, args, d_out):
-    out_f, vjp_f = jax.vjp(f, *args)
-    out_g, vjp_g = jax.vjp(g, *args)
-    return (out_f, out_g), list(zip(vjp_f(d_out), vjp_g(d_out)))
+    """Outputs and input cotangents of ``f`` and ``g``, in one jitted program (op-by-op eager
+    dispatch of the blockwise loops compiled twice as much)."""
+
+    @jax.jit
+    def run(args, d_out):
+        out_f, vjp_f = jax.vjp(f, *args)
+        out_g, vjp_g = jax.vjp(g, *args)
+        return (out_f, out_g), list(zip(vjp_f(d_out), vjp_g(d_out)))
+
+    return run(tuple(args), d_out)
 
 
 def _max_err(a, b):
@@ -215,15 +222,22 @@ def _grads_and_logits(cfg, params, tokens, points, window=None):
     return logits, grads
 
 
-@pytest.mark.parametrize("window", [None, 5])
-def test_whole_model_blockwise_equals_dense_logits_and_gradients(window):
-    blocks = ["model.attention_block_q=8", "model.attention_block_kv=16"]
-    dense = load_config(None, TINY + ["model.attention_impl=dense"]).model
-    blockwise = load_config(None, TINY + ["model.attention_impl=blockwise"] + blocks).model
-    params = quick_params(dense)
+BLOCKS = ["model.attention_block_q=8", "model.attention_block_kv=16"]
+
+
+def _whole_model_inputs():
     rng = np.random.default_rng(0)
     tokens = jnp.asarray(rng.integers(0, vocab.VOCAB_SIZE, (2, 37)), jnp.int32)
     points = jnp.asarray(rng.normal(size=(2, 40, 6)) * 0.3, jnp.float32)  # 40 keys: padded blocks
+    return tokens, points
+
+
+@pytest.mark.parametrize("window", [None, 5])
+def test_whole_model_blockwise_equals_dense_logits_and_gradients(window):
+    dense = load_config(None, TINY + ["model.attention_impl=dense"]).model
+    blockwise = load_config(None, TINY + ["model.attention_impl=blockwise"] + BLOCKS).model
+    params = quick_params(dense)
+    tokens, points = _whole_model_inputs()
     logits_d, grads_d = _grads_and_logits(dense, params, tokens, points, window)
     logits_b, grads_b = _grads_and_logits(blockwise, params, tokens, points, window)
     np.testing.assert_allclose(logits_b, logits_d, atol=2e-5, rtol=1e-5)
@@ -233,14 +247,16 @@ def test_whole_model_blockwise_equals_dense_logits_and_gradients(window):
 
 
 def test_remat_policies_give_the_same_gradients():
-    base = load_config(None, TINY + ["model.attention_impl=blockwise"]).model
+    # The reference is the whole-model test's blockwise program (window None): the same config and
+    # inputs, so the run's persistent compilation cache compiles it once for both tests.
+    base = load_config(None, TINY + ["model.attention_impl=blockwise"] + BLOCKS).model
     params = quick_params(base)
-    rng = np.random.default_rng(1)
-    tokens = jnp.asarray(rng.integers(0, vocab.VOCAB_SIZE, (1, 9)), jnp.int32)
-    points = jnp.asarray(rng.normal(size=(1, 16, 6)) * 0.3, jnp.float32)
+    tokens, points = _whole_model_inputs()
     _, want = _grads_and_logits(base, params, tokens, points)
     for policy in ("dots_saveable",):
-        cfg = load_config(None, TINY + ["model.attention_impl=blockwise", f"model.remat={policy}"]).model
+        cfg = load_config(
+            None, TINY + ["model.attention_impl=blockwise", *BLOCKS, f"model.remat={policy}"]
+        ).model
         _, got = _grads_and_logits(cfg, params, tokens, points)
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             assert _max_err(a, b) <= 1e-5 * max(1.0, float(jnp.max(jnp.abs(b))))
@@ -275,7 +291,9 @@ def test_splash_attention_runs_per_shard_on_a_mesh_in_interpret_mode():
     import sys
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=root)
+    # The test run's XLA flags (conftest.py: -O0) with 4 devices added: compiled as the rest of the run.
+    xla_flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()
+    env = dict(os.environ, XLA_FLAGS=xla_flags, PYTHONPATH=root)
     proc = subprocess.run(
         [sys.executable, "-c", SPLASH_ON_A_MESH],
         cwd=root,

@@ -25,7 +25,9 @@ from sato_jax.training.goodput import PARTS
 from sato_jax.training.loop import run_training, sato_dataset
 from sato_jax.training.preemption import StopRequest
 
-pytestmark = pytest.mark.slow  # the module fixture trains twice (~20 s on the 2-core VM)
+# The module fixture trains twice (~20 s on the 2-core VM): one xdist worker (--dist loadgroup)
+# runs the whole module, so it is built once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("train_observe")]
 
 SLEEP_S = 0.2  # per train batch drawn
 CFG = SMALL_RUN + ["train.steps=5", "checkpoint.every=2", "train.profile_steps='2:3'"]

@@ -76,6 +76,10 @@ def test_weight_decay_skips_vectors_and_clipping_bounds_the_update():
     np.testing.assert_allclose(np.asarray(u_big["w"]), np.asarray(u_clip["w"]), rtol=1e-5)
 
 
+# The tests of the module fixture below: one xdist worker (--dist loadgroup) builds it once.
+on_tiny_setup = pytest.mark.xdist_group("test_train_step_tiny_setup")
+
+
 @pytest.fixture(scope="module")
 def tiny_setup():
     cfg = load_config("configs/tiny.yaml", TINY)
@@ -104,6 +108,7 @@ def tiny_setup():
     return cfg, mesh, state, batch, steps
 
 
+@on_tiny_setup
 def test_grad_accumulation_equals_the_full_batch_step(tiny_setup):
     cfg, mesh, state, batch, steps = tiny_setup
     with jax.set_mesh(mesh):
@@ -130,6 +135,7 @@ def test_grad_accumulation_equals_the_full_batch_step(tiny_setup):
     assert any(moved), "one step must change the params"
 
 
+@on_tiny_setup
 def test_non_finite_loss_leaves_the_state_unchanged_and_reports_it(tiny_setup):
     cfg, mesh, state, batch, steps = tiny_setup
     params = state["params"]
