@@ -78,7 +78,9 @@ def test_v5e_stage_configs_are_their_stage_on_a_v5e16_mesh_with_64_windows_per_s
 
     base, v5e = load_config(f"configs/{name}.yaml"), load_config(f"configs/{name}_v5e.yaml")
     assert v5e.name == f"{name}_v5e" and v5e.model == base.model and v5e.model.scan_layers
-    assert v5e.data == base.data and v5e.train.schedule == base.train.schedule and v5e.train.lr == base.train.lr
+    assert (
+        v5e.data == base.data and v5e.train.schedule == base.train.schedule and v5e.train.lr == base.train.lr
+    )
     assert v5e.train.batch_size // v5e.train.grad_accum == 64  # 4 windows per chip on 16 chips
     assert resolve_mesh_shape(v5e.mesh, 16) == (2, 8, 1)
     assert (v5e.train.init_from is None) == (name == "stage1_tri")
