@@ -2,7 +2,7 @@
 
 The full proof is ``python -m benchmarks.generalize`` (configs/generalize.yaml, ~1 hour of CPU
 training); the slow test runs the same script with a smaller model, 60 training meshes, 6 held-out
-ones and 80 steps, so it proves the stages connect and the held-out loss falls, not the target.
+ones and 40 steps, so it proves the stages connect and the held-out loss falls, not the target.
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     assert summary["best_of"] == 2 and summary["batch"] == 12 and summary["single_draw_median_f1"] is not None
     assert summary["final_step"] == 40 and summary["train_capped"] is False
     # The eval split is the held-out one: its loss must fall below where it started (the first eval,
-    # at step 20). Measured at 9ef00b4: 7.66 → 7.36 over steps 20 → 80 (deterministic for the seed).
+    # at step 10). Deterministic for the seed; at 80 steps it fell 7.49 → 6.86 over steps 20 → 80.
     assert summary["final_heldout_loss"] < summary["first_heldout_loss"] - 0.1, summary
     for key in ("model_median_f1", "retrieval_median_f1", "tokens_per_s_batch", "self_f1_min"):
         assert summary[key] is not None
