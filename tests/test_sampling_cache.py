@@ -71,7 +71,7 @@ def max_real_diff(a, b):
 
 @pytest.mark.parametrize(
     "shortening, length, prompt_len",
-    [([3], 20, 2), ([2, 3], 27, 5)],
+    [([3], 21, 2), ([2, 3], 23, 5)],
     ids=["depth1-k3", "depth2-k2x3"],
 )
 def test_cached_logits_equal_full_forward_at_every_position(shortening, length, prompt_len):
@@ -81,6 +81,8 @@ def test_cached_logits_equal_full_forward_at_every_position(shortening, length, 
     got, cache = cached_logits(cfg, params, points, tokens, spec, prompt_len)
     # Positions prompt_len−1 .. L−1 cross every shortening boundary (multiples of each prod(k)),
     # starting from a prompt that ends inside a group (the prefill leaves a partial pool buffer).
+    # L − prompt_len − 1 is a multiple of prod(k): one head step, then whole super-steps, no tail
+    # (each head / tail step is one more unrolled decode step to compile).
     assert got.shape == (2, length - prompt_len + 1, cfg.vocab_size)
     assert length - prompt_len > 2 * math.prod(shortening) and prompt_len % math.prod(shortening)
     assert max_real_diff(got, full_logits(fns, params, tokens, points)[:, prompt_len - 1 :]) < ATOL
@@ -89,10 +91,11 @@ def test_cached_logits_equal_full_forward_at_every_position(shortening, length, 
 
 
 def test_depth3_ring_buffer_past_the_window_equals_full_forward_with_sliding_window():
-    window, length, prompt_len = 3, 43, 9
+    window, length, prompt_len = 3, 40, 15
     cfg = tiny_model([2, 2, 2], window=window)
-    # Depth 3 (stride 8) sees 6 tokens > window; the prompt (9) is longer than the window at
-    # depths 0 and 1, so the prefill keeps only the newest entries of its ring.
+    # Depth 3 (stride 8) sees 5 tokens > window; the prompt (15) is longer than the window at
+    # depths 0, 1 and 2, so the prefill keeps only the newest entries of its ring. One head step
+    # (position 15), then three whole super-steps of 8, no tail: few unrolled steps to compile.
     fns, params, tokens, points = setup_model(cfg, 2, length, seed=1)
     spec = make_cache_spec(cfg, 2, length, sliding_window=window)  # an int: that many at every depth
     assert spec.lengths == (window,) * 4

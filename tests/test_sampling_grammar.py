@@ -15,6 +15,9 @@ from sato_jax.tokenizer import decode, encode, vocab
 
 V = vocab.PADDED_VOCAB_SIZE
 BIG = jnp.asarray([10**6], jnp.int32)
+# The random-logits scans run ~12x faster optimised than at the suite's -O0 (XLA_FLAGS in
+# conftest.py) and compile no slower: their cost is run time (the top-k / top-p bisections).
+OPTIMISED = {"xla_backend_optimization_level": 2}
 
 
 def state_after(tokens, uv=False):
@@ -116,7 +119,6 @@ def test_random_logits_sampled_under_the_grammar_decode_with_nothing_discarded(u
 
     table = jnp.asarray(4.0 * rng.normal(size=(61, V)), jnp.float32)  # logits rows, drawn cheaply
 
-    @jax.jit
     def run(key):
         def step(carry, t):
             state, done, key = carry
@@ -130,7 +132,8 @@ def test_random_logits_sampled_under_the_grammar_decode_with_nothing_discarded(u
         init = (grammar.initial_state(batch), jnp.zeros(batch, bool), key)
         return jax.lax.scan(step, init, jnp.arange(steps))[1].T
 
-    tokens = np.asarray(run(jax.random.key(7)))
+    key = jax.random.key(7)
+    tokens = np.asarray(jax.jit(run).lower(key).compile(OPTIMISED)(key))
     max_tokens = np.asarray(params.max_tokens)
     for row, budget in zip(tokens, max_tokens):
         eos = np.flatnonzero(row == vocab.EOS)

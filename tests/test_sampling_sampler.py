@@ -17,8 +17,16 @@ from sato_jax.sampling.sampler import Sampler, categorical_by_cdf, filter_logits
 from sato_jax.tokenizer import decode, encode, vocab
 
 FAST = {"xla_backend_optimization_level": 0}  # tests: compile time dominates
+# ... except for the 200-row batch: its decode runs ~9x faster optimised and compiles no slower.
+OPTIMISED = {"xla_backend_optimization_level": 2}
 TINY = TINY_MODEL
 BUDGET = 40
+# The multi-row tests share one program signature (6 rows, top-p on, 12-token chunks), the batch-1
+# tests another (top-p on, 9-token chunks): each chunk program compiles once per process (the
+# sampler's memo) and once per run (the persistent cache), instead of once per test.
+ROWS = 6
+SHARED = dict(max_tokens=BUDGET, top_p=0.95, chunk_tokens=12, compiler_options=FAST)
+SINGLE = dict(max_tokens=BUDGET, top_p=0.95, chunk_tokens=9, compiler_options=FAST)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +61,7 @@ def test_200_random_parameter_samples_decode_with_zero_discarded_tokens(model):
         seed=5,
         uv=True,
         chunk_tokens=12,
-        compiler_options=FAST,
+        compiler_options=OPTIMISED,
     )
     assert out.ended.all() and (out.lengths <= 1 + max_tokens).all()
     for row, length in zip(out.tokens, out.lengths):
@@ -63,11 +71,10 @@ def test_200_random_parameter_samples_decode_with_zero_discarded_tokens(model):
 
 def test_same_seed_gives_the_same_output_and_another_seed_differs(model):
     cfg, params, sampler = model
-    points = random_points(3, 2)
-    kw = dict(max_tokens=BUDGET, top_p=0.95, chunk_tokens=12, compiler_options=FAST)
-    a = sampler.generate(params, points, seed=3, **kw)
-    b = sampler.generate(params, points, seed=3, **kw)
-    c = sampler.generate(params, points, seed=4, **kw)
+    points = random_points(ROWS, 2)
+    a = sampler.generate(params, points, seed=3, **SHARED)
+    b = sampler.generate(params, points, seed=3, **SHARED)
+    c = sampler.generate(params, points, seed=4, **SHARED)
     np.testing.assert_array_equal(a.tokens, b.tokens)
     assert (a.tokens != c.tokens).any()
     for row in a.tokens:
@@ -76,18 +83,17 @@ def test_same_seed_gives_the_same_output_and_another_seed_differs(model):
 
 def test_each_batch_row_equals_that_row_sampled_alone_with_another_chunk_size(model):
     cfg, params, sampler = model
-    points = random_points(3, 3)
-    kw = dict(max_tokens=BUDGET, top_p=0.95, seed=11, compiler_options=FAST)
-    batch = sampler.generate(params, points, chunk_tokens=12, **kw)
-    for row in (0, 2):
-        alone = sampler.generate(params, points[row : row + 1], first_row=row, chunk_tokens=9, **kw)
+    points = random_points(ROWS, 3)
+    batch = sampler.generate(params, points, seed=11, **SHARED)
+    for row in (0, ROWS - 1):
+        alone = sampler.generate(params, points[row : row + 1], first_row=row, seed=11, **SINGLE)
         np.testing.assert_array_equal(alone.tokens[0], batch.tokens[row])
 
 
 def test_on_chunk_reports_progress_and_a_false_return_stops_keeping_the_tokens_made(model):
     cfg, params, sampler = model
-    points = random_points(2, 4)
-    kw = dict(max_tokens=BUDGET, seed=7, chunk_tokens=12, stop_when_done=False, compiler_options=FAST)
+    points = random_points(ROWS, 4)
+    kw = dict(SHARED, seed=7, stop_when_done=False)
     full = sampler.generate(params, points, **kw)
     calls = []
     stopped = sampler.generate(params, points, on_chunk=lambda *a: calls.append(a) or len(calls) < 2, **kw)
@@ -102,9 +108,7 @@ def test_on_chunk_reports_progress_and_a_false_return_stops_keeping_the_tokens_m
 def test_greedy_tokens_are_the_full_forward_argmax_over_the_grammar_mask(model):
     cfg, params, sampler = model
     points = random_points(1, 4)
-    out = sampler.generate(
-        params, points, temperature=0.0, max_tokens=BUDGET, chunk_tokens=9, compiler_options=FAST
-    )
+    out = sampler.generate(params, points, temperature=0.0, **SINGLE)  # greedy: top_p plays no part
     seq = out.tokens[:, : out.lengths[0]]
     apply = jax.jit(model_lib.build(cfg).apply).lower(params, jnp.asarray(seq), jnp.asarray(points))
     logits = apply.compile(FAST)(params, jnp.asarray(seq), jnp.asarray(points))[0]
@@ -119,16 +123,10 @@ def test_greedy_tokens_are_the_full_forward_argmax_over_the_grammar_mask(model):
 
 def test_hit_budget_flags_exactly_the_rows_the_budget_wound_up(model):
     cfg, params, sampler = model
-    batch = 6
     max_tokens = np.array([6, 9, 14, 20, 30, BUDGET])
+    assert len(max_tokens) == ROWS
     out = sampler.generate(
-        params,
-        random_points(batch, 6),
-        temperature=1.0,
-        max_tokens=max_tokens,
-        seed=2,
-        chunk_tokens=12,
-        compiler_options=FAST,
+        params, random_points(ROWS, 6), temperature=1.0, seed=2, **dict(SHARED, max_tokens=max_tokens)
     )
     assert out.ended.all() and out.hit_budget.dtype == bool
     np.testing.assert_array_equal(out.max_tokens, max_tokens)
@@ -146,7 +144,7 @@ def test_no_grammar_is_discard_only_decoding_stopping_at_eos_or_the_budget(model
     cfg, params, sampler = model
     out = sampler.generate(
         params,
-        random_points(4, 7),
+        random_points(ROWS, 7),
         temperature=1.0,
         max_tokens=BUDGET,
         use_grammar=False,
@@ -199,15 +197,9 @@ def test_a_prompt_prefix_is_kept_and_continued(model):
     cfg, params, sampler = model
     mesh = procedural_mesh("rounded_box", 0)
     prefix = encode(normalize_vertices(mesh.vertices), mesh.faces, mode="tri")[:8]  # BOS + 7, mid-vertex
-    # max_tokens keeps prompt + budget as in the other batch-1 tests: the same cache, no recompile.
-    out = sampler.generate(
-        params,
-        random_points(1, 5),
-        prompt=prefix,
-        max_tokens=BUDGET - 7,
-        chunk_tokens=9,
-        compiler_options=FAST,
-    )
+    # max_tokens keeps prompt + budget as in the other batch-1 tests: the same cache and chunk
+    # program, no recompile (only the one-step alignment head and the 8-token prefill are new).
+    out = sampler.generate(params, random_points(1, 5), prompt=prefix, **dict(SINGLE, max_tokens=BUDGET - 7))
     np.testing.assert_array_equal(out.tokens[0, :8], prefix)
     assert out.ended[0] and out.lengths[0] > 8
     assert_clean(out.tokens[0])
@@ -269,7 +261,7 @@ def test_samplers_of_equal_configs_are_equal_and_share_one_jit_cache(model):
     # jit keys its cache on the static `self`: a new but equal sampler reuses the compiled program.
     from sato_jax.sampling.cache import make_cache_spec
 
-    spec = make_cache_spec(cfg, 1, 8, "model")
+    spec = make_cache_spec(cfg, 1, 1 + BUDGET, "model")  # the batch-1 tests' cache
     prompt = jnp.full((1, 1), vocab.BOS, jnp.int32)
     _, gstate = grammar.check_prefix(np.asarray(prompt)[:, 1:], uv=False)
     sampler._begin(params, random_points(1), prompt, gstate, spec=spec)
