@@ -316,7 +316,8 @@ def test_generate_with_redirected_stderr_writes_no_progress_bar_frames(tmp_path)
         "--input",
         str(tmp_path / "pts.npy"),
     ]
-    argv += ["--out", str(tmp_path / "o.obj"), "--max-tokens", "40", "--chunk-tokens", "8", "--fast-compile"]
+    # test_generate's ONE_ROW sampling program: compiled once per test run (the persistent cache).
+    argv += ["--out", str(tmp_path / "o.obj"), "--max-tokens", "60", "--chunk-tokens", "8", "--fast-compile"]
     log = tmp_path / "stderr.log"
     with open(log, "w") as f:
         res = _run(argv, stdout=subprocess.DEVNULL, stderr=f)

@@ -85,7 +85,7 @@ def test_a_point_cloud_without_normals_is_one_warning_and_still_generates_withou
     cloud = tmp_path / "cloud.ply"
     trimesh.points.PointCloud(np.random.default_rng(0).normal(size=(300, 3))).export(cloud)
     warnings = []
-    options = actions.GenerateOptions(max_tokens=BUDGET)
+    options = actions.GenerateOptions(uv=True, max_tokens=BUDGET)  # the first test's sampler program
     got = actions.run_generate(model, cloud, options, tmp_path / "out", warn=warnings.append)
     assert len(warnings) == 1 and "has no normals" in warnings[0]
     assert got.metrics is None and "point cloud" in actions.metrics_table(None)

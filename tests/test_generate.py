@@ -20,6 +20,11 @@ from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_f
 from sato_jax.training import checkpointing
 
 TINY = TINY_MODEL + ["data.num_points=256"]
+# The sampling tests share two program signatures, each compiled once (the sampler's memo in this
+# process, the persistent cache across workers): 3 rows with UV markers, and 1 row, both with a
+# 60-token budget. ONE_ROW's is also the program of test_cli_errors' generate subprocess (same
+# checkpoint config, cloud size, budget and chunk), which then loads it from the persistent cache.
+ONE_ROW = ["--max-tokens", "60", "--chunk-tokens", "8", "--no-progress", "--fast-compile"]
 
 
 def save_workdir(path, overrides=()):
@@ -62,9 +67,9 @@ def test_cli_writes_obj_samples_with_island_groups_and_quads(workdir, input_mesh
     argv += [
         "--uv",
         "--num-samples",
-        "2",
+        "3",
         "--max-tokens",
-        "80",
+        "60",
         "--seed",
         "1",
         "--no-progress",
@@ -72,8 +77,8 @@ def test_cli_writes_obj_samples_with_island_groups_and_quads(workdir, input_mesh
     ]
     assert generate_cli.main(argv) == 0
     printed = capsys.readouterr().out
-    assert re.search(r"generated 2 sequence\(s\): \d+ tokens in [\d.]+ s = [\d.]+ tokens/s", printed)
-    for i in range(2):
+    assert re.search(r"generated 3 sequence\(s\): \d+ tokens in [\d.]+ s = [\d.]+ tokens/s", printed)
+    for i in range(3):
         path = tmp_path / f"gen_{i}.obj"
         text = path.read_text()
         faces = int(re.search(rf"{re.escape(str(path))}: (\d+) faces", printed).group(1))
@@ -94,7 +99,7 @@ def test_cli_reads_npy_points_and_writes_glb(workdir, tmp_path, capsys):
     np.save(tmp_path / "cloud.npy", cloud)
     out = tmp_path / "gen.glb"
     argv = ["--checkpoint", str(workdir[0]), "--input", str(tmp_path / "cloud.npy"), "--out", str(out)]
-    assert generate_cli.main(argv + ["--max-tokens", "40", "--no-progress", "--fast-compile"]) == 0
+    assert generate_cli.main(argv + ONE_ROW) == 0
     faces = int(re.search(r"(\d+) faces", capsys.readouterr().out).group(1))
     assert load_mesh(out).num_faces == faces > 0  # tri mode (the config's): one GLB triangle per face
 
@@ -106,7 +111,7 @@ def test_best_of_keeps_the_draw_nearest_to_the_input_cloud_out_of_the_same_rows(
     from sato_jax.sampling.rerank import pick_nearest
 
     common = ["--checkpoint", str(workdir[0]), "--input", str(input_mesh), "--max-tokens", "60"]
-    common += ["--seed", "2", "--no-progress", "--fast-compile"]
+    common += ["--seed", "2", "--uv", "--no-progress", "--fast-compile"]
     # --num-samples 3 samples the very rows --best-of 3 draws from (row c = draw c; same batch).
     assert generate_cli.main(common + ["--out", str(tmp_path / "all.obj"), "--num-samples", "3"]) == 0
     capsys.readouterr()
@@ -243,7 +248,7 @@ def test_cli_quad_mode_output_carries_uvs_and_never_claims_quads_a_glb_lacks(
 ):
     out = tmp_path / f"quad{suffix}"
     argv = ["--checkpoint", str(workdir[0]), "--input", str(input_mesh), "--out", str(out), "--mode", "quad"]
-    assert generate_cli.main(argv + ["--max-tokens", "60", "--no-progress", "--fast-compile"]) == 0
+    assert generate_cli.main(argv + ONE_ROW) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(f"{out}:"))
     faces, tri, quad = map(int, re.search(r": (\d+) faces \((\d+) tri, (\d+) quad", line).groups())
     back = load_mesh(out, uvs=True)
