@@ -13,8 +13,10 @@ once before the runs (the trainer caches it per process), so it is not part of e
 Prints one JSON object per line: per run ``{"name": "logging_run", "logging": bool, "loop_s", ...}``,
 then ``{"name": "logging_overhead", "loop_s_off_median", "loop_s_on_median", "overhead"
 ((on − off) / off), "mfu_logged_median" (the on runs' records after the first step),
+"data_wait_share_median" (of each logged step's wall time, from the records' ``goodput_s``),
+"mfu_logged_without_data_wait_median" (the logged MFU over the step time less its data wait),
 "bench_train_mfu" (``benchmarks.train.bench_config`` at the same shapes, median peak reading),
-"mfu_ratio" (logged / benchmark), "bench_disturbed"}``. The CPU is shared: note what else ran.
+"mfu_ratio" (logged / benchmark), "mfu_ratio_without_data_wait", "bench_disturbed"}``. The CPU is shared: note what else ran.
 """
 
 from __future__ import annotations
@@ -111,6 +113,13 @@ def main(argv: list[str] | None = None) -> int:
     off = statistics.median(r["loop_s"] for r in runs[False])
     on = statistics.median(r["loop_s"] for r in runs[True])
     mfus = [rec["mfu"] for r in runs[True] for rec in r["records"] if "loss" in rec and rec["step"] > 1]
+    compute_mfus, wait_shares = [], []
+    for r in runs[True]:
+        train = [rec for rec in r["records"] if "loss" in rec]
+        for before, rec in zip(train, train[1:]):  # log_every=1: one step per interval
+            wait = rec["goodput_s"]["data_wait"] - before["goodput_s"]["data_wait"]
+            compute_mfus.append(rec["mfu"] * rec["step_time_s"] / max(rec["step_time_s"] - wait, 1e-9))
+            wait_shares.append(wait / rec["step_time_s"])
     out = {
         "name": "logging_overhead",
         "config": args.config,
@@ -123,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
         "loop_s_on_median": on,
         "overhead": (on - off) / off,
         "mfu_logged_median": statistics.median(mfus),
+        # The logged step time is the interval's wall time: the in-process input pipeline's time
+        # (goodput's data_wait) is in it, while benchmarks.train times the step on one fixed batch.
+        "data_wait_share_median": statistics.median(wait_shares),
+        "mfu_logged_without_data_wait_median": statistics.median(compute_mfus),
     }
     if not args.skip_bench_train:
         from benchmarks.train import bench_config, peak_summary
@@ -135,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             bench_train_step_time_s=row["step_time_s"],
             bench_disturbed=peak["disturbed"],
             mfu_ratio=out["mfu_logged_median"] / bench_mfu,
+            mfu_ratio_without_data_wait=out["mfu_logged_without_data_wait_median"] / bench_mfu,
         )
     emit(out)
     return 0

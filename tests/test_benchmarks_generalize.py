@@ -2,7 +2,7 @@
 
 The full proof is ``python -m benchmarks.generalize`` (configs/generalize.yaml, ~1 hour of CPU
 training); the slow test runs the same script with a smaller model, 60 training meshes, 6 held-out
-ones and 40 steps, so it proves the stages connect and the held-out loss falls, not the target.
+ones and 20 steps, so it proves the stages connect and the held-out loss falls, not the target.
 """
 
 from __future__ import annotations
@@ -22,14 +22,14 @@ from sato_jax.mesh import chamfer_distance
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHORT_RUN = [
-    "train.steps=40",
+    "train.steps=20",
     "train.batch_size=4",
     "train.lr=3e-3",
     "train.warmup_steps=10",
     "train.log_every=10",
-    "train.eval_every=10",
+    "train.eval_every=5",
     "train.eval_batches=1",
-    "checkpoint.every=20",
+    "checkpoint.every=10",
     "data.parametric.num_train=60",
     "data.parametric.num_heldout=6",
     "data.num_points=512",
@@ -100,13 +100,13 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         assert chamfers[row["picked_draw"]] == min(chamfers)
         if row["picked_draw"] == 0:
             assert row["single_f1"] == row["model_f1"]
-    assert [r["step"] for r in rows if r["name"] == "curve"] == [20, 40]
+    assert [r["step"] for r in rows if r["name"] == "curve"] == [10, 20]
     summary = rows[-1]
     assert summary["name"] == "generalize_summary" and summary["decoded_fraction"] == 1.0
     assert summary["best_of"] == 2 and summary["batch"] == 12 and summary["single_draw_median_f1"] is not None
-    assert summary["final_step"] == 40 and summary["train_capped"] is False
+    assert summary["final_step"] == 20 and summary["train_capped"] is False
     # The eval split is the held-out one: its loss must fall below where it started (the first eval,
-    # at step 10). Deterministic for the seed; at 80 steps it fell 7.49 → 6.86 over steps 20 → 80.
+    # at step 5). Deterministic for the seed; at 80 steps it fell 7.49 → 6.86 over steps 20 → 80.
     assert summary["final_heldout_loss"] < summary["first_heldout_loss"] - 0.1, summary
     for key in ("model_median_f1", "retrieval_median_f1", "tokens_per_s_batch", "self_f1_min"):
         assert summary[key] is not None

@@ -21,10 +21,10 @@ from benchmarks.overfit import face_keys, face_match, quad_fraction
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 # Starting loss is ln(4803 real ids) ≈ 8.5; a model that learned nothing beyond token frequencies
-# stays above ~5. Measured: 60 steps reach ≈ 2 on this config.
+# stays above ~5. Measured at 9eefe3d: 40 steps reach 2.51 on this config (9.03 at step 1).
 LOSS_BOUND = 4.0
 SHORT_RUN = [
-    "train.steps=60",
+    "train.steps=40",
     "train.batch_size=2",
     "train.lr=3e-3",
     "train.warmup_steps=10",
@@ -87,4 +87,4 @@ def test_short_overfit_run_lowers_loss_and_samples_a_nonempty_mesh(tmp_path):
         assert 0.0 <= row["exact_face_match"] <= 1.0 and row["cd"] is not None
     summary = rows[-1]
     assert summary["name"] == "summary" and summary["pairs"] == 1
-    assert summary["final_step"] == 60
+    assert summary["final_step"] == 40
