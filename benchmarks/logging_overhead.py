@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     from sato_jax.training.device_peaks import peak_per_device
 
     device = jax.devices()[0]
-    peak_per_device(device.device_kind, device.platform, jax.local_device_count())  # cached for the runs
+    trainer_peak = peak_per_device(device.device_kind, device.platform, jax.local_device_count())  # cached
     runs = {False: [], True: []}
     for _ in range(args.repeats):
         for logging in (False, True):
@@ -132,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "loop_s_on_median": on,
         "overhead": (on - off) / off,
         "mfu_logged_median": statistics.median(mfus),
+        "trainer_peak_flops_per_s": trainer_peak.flops_per_s,  # read once, before the runs
         # The logged step time is the interval's wall time: the in-process input pipeline's time
         # (goodput's data_wait) is in it, while benchmarks.train times the step on one fixed batch.
         "data_wait_share_median": statistics.median(wait_shares),
@@ -146,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         out.update(
             bench_train_mfu=bench_mfu,
             bench_train_step_time_s=row["step_time_s"],
+            bench_peak_flops_per_s=peak["peak_flops_per_s"],  # median of readings between its steps
+            loop_step_s_off_median=off / max(args.steps - 1, 1),
             bench_disturbed=peak["disturbed"],
             mfu_ratio=out["mfu_logged_median"] / bench_mfu,
             mfu_ratio_without_data_wait=out["mfu_logged_without_data_wait_median"] / bench_mfu,
