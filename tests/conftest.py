@@ -32,6 +32,17 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
         os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
     ).strip()
 
+
+def env_optimised(env: dict | None = None) -> dict:
+    """``env`` (default ``os.environ``) without the test run's ``-O0``, for a subprocess whose run time
+    outweighs its compile time: the generalize short run trains 20 steps and samples ~3,500 tokens
+    (measured alone: 115.8 CPU s at -O0, 70.2 s at XLA's default level)."""
+    env = dict(os.environ if env is None else env)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "xla_backend_optimization_level" not in f]
+    env["XLA_FLAGS"] = " ".join(flags)
+    return env
+
+
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_MESHES = pathlib.Path(os.environ.get("SATO_SHARED_MESHES", REPO_ROOT.parent / "shared" / "meshes"))
 IN_CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")

@@ -8,13 +8,13 @@ ones and 20 steps, so it proves the stages connect and the held-out loss falls, 
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from conftest import env_optimised
 from scipy.spatial import cKDTree
 
 from benchmarks.generalize import coarse_chamfer
@@ -81,7 +81,7 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         "--loss-plot",
         str(tmp_path / "loss.png"),
     ]
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env = {**env_optimised(), "JAX_PLATFORMS": "cpu"}  # run-bound: XLA's default optimisation
     done = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
 
