@@ -7,13 +7,15 @@ Prints one JSON object per line:
 
 * per config and device count, ``{"name": "train_step", "config", "devices", "tokens_per_s",
   "step_time_s" (median), "step_time_min_s", "step_time_max_s", "model_flops_per_step",
-  "xla_forward_flops_x3", "hardware_flops_per_step", "peak_flops_per_s" (median reading), "peak_readings", "peak_spread",
+  "xla_forward_flops_x3", "hardware_flops_per_step", "peak_flops_per_s" (best reading), "peak_median_flops_per_s",
+  "peak_readings", "peak_spread",
   "disturbed", "mfu", ...}``.
 
 The matmul peak (the best float32 [N, N] @ [N, N] rate of this process, 2·N³ FLOPs per product:
 ``sato_jax.training.device_peaks.measure_matmul_peak``, which the trainer's CPU MFU uses too) is
 read before the first timed step, between every two timed steps and after the last, so the peak
-and the steps see the same machine. ``mfu`` divides by the median reading; ``peak_spread`` is
+and the steps see the same machine. ``mfu`` divides by the best reading (the trainer's CPU peak is
+likewise the best of its products, read once per process); ``peak_spread`` is
 (max − min) / median of the readings, and a run whose readings spread more than 15 % is marked
 ``"disturbed": true``: another job shared the CPU, and its step time is not the machine's.
 
@@ -25,7 +27,7 @@ level at its own length, no remat recompute); ``xla_forward_flops_x3`` is 3 × X
 forward pass on the step's batch [B, W] tokens and [B, P, 6] points, for comparison.
 ``hardware_flops_per_step`` is XLA's count for the whole compiled train step (backward, AdamW and
 any rematerialization included).
-``mfu = model_flops_per_step / step_time_s / peak_flops_per_s`` (median step, median peak).
+``mfu = model_flops_per_step / step_time_s / peak_flops_per_s`` (median step, best peak reading).
 
 Step time is the median (with min/max) of ``--steps`` (≥ 3) timed runs of the AOT-compiled,
 state-donating train step (the same jitted step as ``python -m sato_jax.train``) on one fixed
@@ -156,11 +158,14 @@ def bench_config(
 
 
 def peak_summary(readings: list[float]) -> dict:
-    """Median, spread and the disturbed flag of matmul-peak readings (FLOP/s)."""
+    """The peak (the best reading), the median, spread and disturbed flag of matmul-peak readings
+    (FLOP/s). The best reading, as the trainer's one reading is the best of its products: a peak is
+    what the machine can do, and a lower reading is the machine busy with something else."""
     median = statistics.median(readings)
     spread = (max(readings) - min(readings)) / median
     return {
-        "peak_flops_per_s": median,
+        "peak_flops_per_s": max(readings),
+        "peak_median_flops_per_s": median,
         "peak_readings": readings,
         "peak_spread": spread,
         "disturbed": spread > DISTURBED_SPREAD,
@@ -181,6 +186,20 @@ def run_worker(args) -> None:
             "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
         }
         emit(out)
+
+
+def worker_env(devices: int | None = None, hugepages: bool = True) -> dict:
+    """The environment of a benchmark worker process: the CPU backend, ``devices`` forced host
+    devices (None: JAX's default), and malloc on transparent huge pages unless ``hugepages`` is off
+    (see the module docstring; the tunable is read at process start, hence a fresh process)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    if devices is not None:
+        env["XLA_FLAGS"] = (
+            f"--xla_force_host_platform_device_count={devices} {os.environ.get('XLA_FLAGS', '')}"
+        )
+    if hugepages:
+        env["GLIBC_TUNABLES"] = ":".join(filter(None, [os.environ.get("GLIBC_TUNABLES"), HUGEPAGE_TUNABLE]))
+    return env
 
 
 def _device_count() -> int:
@@ -226,15 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     for flag, value in (("--batch", args.batch), ("--window", args.window), ("--points", args.points)):
         passthrough += [flag, str(value)]  # 0 (= the config's) too: the worker's defaults differ
     for devices in args.devices:
-        env = {
-            **os.environ,
-            "JAX_PLATFORMS": "cpu",
-            "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices} {os.environ.get('XLA_FLAGS', '')}",
-        }
-        if args.malloc_hugepages == "on":
-            env["GLIBC_TUNABLES"] = ":".join(
-                filter(None, [os.environ.get("GLIBC_TUNABLES"), HUGEPAGE_TUNABLE])
-            )
+        env = worker_env(devices, args.malloc_hugepages == "on")
         proc = subprocess.run(
             [sys.executable, "-m", "benchmarks.train", "--worker", *passthrough], env=env, text=True
         )

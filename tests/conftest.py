@@ -27,19 +27,27 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 # briefly (measured on test_model's fwd/bwd and remat tests: 39 % less CPU time); end-to-end runs
 # break even (the overfit test: 87.3 vs 87.8 CPU s). Results are compared within a run, never
 # against the optimised build's bits. Inherited by the CLIs the tests start.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-    ).strip()
+# Likewise XLA:CPU's legacy elemental emitters instead of its MLIR fusion emitters, which cost far
+# more compile time for these small programs (test_model_attention + test_sampling_grammar +
+# test_train_step + test_model's packed-segment tests, alone: 79 → 48 CPU s, same results).
+FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+for flag in FAST_COMPILE_FLAGS:
+    if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+
+
+def is_fast_compile_flag(flag: str) -> bool:
+    """Whether an XLA_FLAGS entry is one of the test run's compile-time settings (above)."""
+    return any(flag.startswith(f.split("=")[0] + "=") for f in FAST_COMPILE_FLAGS)
 
 
 def env_optimised(env: dict | None = None) -> dict:
-    """``env`` (default ``os.environ``) without the test run's ``-O0``, for a subprocess whose run time
-    outweighs its compile time: the generalize short run trains 20 steps and samples ~3,500 tokens
-    (measured alone: 115.8 CPU s at -O0, 70.2 s at XLA's default level)."""
+    """``env`` (default ``os.environ``) without the test run's compile-time settings (XLA's defaults),
+    for a subprocess whose run time outweighs its compile time: the generalize short run trains 20
+    steps and samples ~3,500 tokens (measured alone: 115.8 CPU s at -O0, 70.2 s at XLA's default
+    level; 114.1 s at the default level with the legacy emitters)."""
     env = dict(os.environ if env is None else env)
-    flags = [f for f in env.get("XLA_FLAGS", "").split() if "xla_backend_optimization_level" not in f]
-    env["XLA_FLAGS"] = " ".join(flags)
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if not is_fast_compile_flag(f))
     return env
 
 

@@ -149,11 +149,12 @@ def test_eval_benchmark_reports_median_min_max(tmp_path, monkeypatch, capsys):
         _assert_spread(row, "seconds")
 
 
-def test_peak_summary_uses_the_median_and_flags_a_spread_over_15_percent():
+def test_peak_summary_takes_the_best_reading_and_flags_a_spread_over_15_percent():
     steady = peak_summary([100.0, 104.0, 98.0, 101.0])
-    assert steady["peak_flops_per_s"] == 100.5 and not steady["disturbed"]
+    assert steady["peak_flops_per_s"] == 104.0 and steady["peak_median_flops_per_s"] == 100.5
+    assert not steady["disturbed"]
     noisy = peak_summary([100.0, 70.0, 101.0])
-    assert noisy["peak_flops_per_s"] == 100.0 and noisy["peak_spread"] == pytest.approx(0.31)
+    assert noisy["peak_flops_per_s"] == 101.0 and noisy["peak_spread"] == pytest.approx(0.31)
     assert noisy["disturbed"]
     # Either side of 15 %: a spread of 14 % is steady, 16 % is disturbed.
     assert not peak_summary([100.0, 86.0, 100.0])["disturbed"]
@@ -172,6 +173,9 @@ def test_train_benchmark_prints_strict_json_with_interleaved_peaks():
     assert len(row["peak_readings"]) == row["timed_steps"] + 1 == 4
     assert row["step_time_min_s"] <= row["step_time_s"] <= row["step_time_max_s"]
     assert isinstance(row["disturbed"], bool) and 0 < row["mfu"] < 1
+    # The MFU divides by the best peak reading (as the trainer's one reading is a best of products).
+    want = row["model_flops_per_step"] / row["step_time_s"] / max(row["peak_readings"])
+    assert row["mfu"] == pytest.approx(want, rel=1e-9)
 
 
 def test_train_benchmark_refuses_fewer_than_three_steps():
@@ -197,3 +201,14 @@ def test_schedule_days_scale_with_batch_and_inversely_with_chips_and_mfu(capsys)
     totals = [r for r in rows if r["name"] == "schedule_total"]
     assert len(totals) == 4 and all(t["days"] > 0 for t in totals)
     assert schedule.main(["--mfu", "0"]) == 2
+
+
+def test_logging_overhead_runs_each_side_equally_often_in_abba_order():
+    from benchmarks.logging_overhead import abba_order
+
+    assert abba_order(4) == [False, True, True, False, False, True, True, False]
+    order = abba_order(3)
+    assert order.count(False) == order.count(True) == 3
+    # A linear drift over the session: each side's mean position is the same for an even count.
+    positions = {side: [i for i, s in enumerate(abba_order(4)) if s is side] for side in (False, True)}
+    assert sum(positions[False]) == sum(positions[True])

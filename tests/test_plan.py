@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+from conftest import is_fast_compile_flag
 from train_helpers import SMALL_RUN
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -14,10 +15,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def _plan(*args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])}
-    # The test run's XLA:CPU -O0 (conftest.py) carries over, nothing else: the plan adds its own
-    # device count and dump flags (the compile it measures is cheaper; what the tests check is not
-    # the optimised build's bytes).
-    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if "optimization_level" in f)
+    # The test run's XLA:CPU compile settings (conftest.py) carry over, nothing else: the plan adds
+    # its own device count and dump flags (the compile it measures is cheaper; what the tests check
+    # is not the optimised build's bytes).
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if is_fast_compile_flag(f))
     return subprocess.run([sys.executable, "-m", "sato_jax.plan", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
 
