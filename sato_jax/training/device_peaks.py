@@ -120,10 +120,15 @@ class PeakPerDevice:
     source: str
 
 
+TRAINER_PEAK_PRODUCTS = 20  # ~1.8 s of products: one reading must outlast this VM's slow phases
+
+
 @functools.lru_cache(maxsize=4)
 def _measured_cpu_peak(device_count: int) -> float:
-    """The machine's float32 matmul peak, measured once per process (cached)."""
-    return measure_matmul_peak()
+    """The machine's float32 matmul peak, measured once per process (cached): the best of
+    ``TRAINER_PEAK_PRODUCTS`` products. Back-to-back best-of-5 readings on the idle 2-core VM ranged
+    124–185 GFLOP/s (slow phases last longer than five products); best-of-20 read 176–185."""
+    return measure_matmul_peak(repeats=TRAINER_PEAK_PRODUCTS)
 
 
 def peak_per_device(device_kind: str, platform: str, local_device_count: int) -> PeakPerDevice:
