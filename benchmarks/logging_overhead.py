@@ -43,6 +43,7 @@ import time
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
+from benchmarks.train import add_worker_flags, worker_env
 
 
 def _overrides(args, logging: bool) -> list[str]:
@@ -108,19 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=int, default=512)
     parser.add_argument("--points", type=int, default=1024)
     parser.add_argument("--skip-bench-train", action="store_true", help="no benchmarks.train comparison")
-    parser.add_argument(
-        "--malloc-hugepages",
-        choices=("on", "off"),
-        default="on",
-        help="run the worker with GLIBC_TUNABLES=glibc.malloc.hugetlb=1, as benchmarks.train runs its "
-        "workers (off = the environment as it is)",
-    )
-    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    add_worker_flags(parser)
     args = parser.parse_args(argv)
     require_repeats(parser, args.repeats, "--repeats")
     if not args.worker:
-        from benchmarks.train import worker_env
-
         argv = [*(sys.argv[1:] if argv is None else argv), "--worker"]
         env = worker_env(None, args.malloc_hugepages == "on")
         return subprocess.run(

@@ -202,6 +202,18 @@ def worker_env(devices: int | None = None, hugepages: bool = True) -> dict:
     return env
 
 
+def add_worker_flags(parser) -> None:
+    """``--malloc-hugepages on|off`` (the worker's malloc, :func:`worker_env`) and the hidden ``--worker``."""
+    parser.add_argument(
+        "--malloc-hugepages",
+        choices=("on", "off"),
+        default="on",
+        help="run the worker processes with GLIBC_TUNABLES=glibc.malloc.hugetlb=1 (transparent huge "
+        "pages for malloc; see benchmarks/train.py's docstring); off = the environment as it is",
+    )
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+
+
 def _device_count() -> int:
     import jax
 
@@ -228,14 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         default=[1, 8],
         help="forced CPU device counts to compare (each in its own subprocess)",
     )
-    parser.add_argument(
-        "--malloc-hugepages",
-        choices=("on", "off"),
-        default="on",
-        help="run the workers with GLIBC_TUNABLES=glibc.malloc.hugetlb=1 (transparent huge pages for "
-        "malloc; see the module docstring); off = the environment as it is",
-    )
-    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    add_worker_flags(parser)
     args = parser.parse_args(argv)
     require_repeats(parser, args.steps, "--steps")
     if args.worker:
