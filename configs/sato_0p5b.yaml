@@ -27,6 +27,9 @@ model:
     mlp_ratio: 4.0
     query_sampling: fps
     max_input_points: 0  # use all 81,920 points as keys/values
+    # The cross-attention's K/V (and the 81,920 projected, normalised points) for 4 of the 16 heads
+    # at a time, one rematerialised scan step each: stage 1 on v5e-16 9.45 -> 6.35 GiB per chip.
+    cross_head_groups: 4
 data:
   window: 9216
   num_points: 81920

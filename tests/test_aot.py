@@ -69,16 +69,23 @@ def test_the_topology_is_four_v5e_chips_seen_from_a_cpu_host():
     assert "\n" not in str(err.value)
 
 
+# What each program's HLO holds: splash for every full pass; the one-query cross-attention of the
+# prefill's BOS and of every decode step is the materialised softmax (splash would pad it to 128).
+KERNELS = {"train": ["splash"], "prefill": ["dense", "splash"], "decode": ["dense"]}
+
+
 @pytest.mark.parametrize("program", ["train", "prefill", "decode"])
 def test_each_program_compiles_for_the_tpu_topology_with_the_mosaic_splash_kernel(compiled, program):
     """attention_impl auto on a TPU mesh is splash, compiled (a Mosaic ``tpu_custom_call``), not
-    interpreted (which would leave no custom call) and not the CPU host's blockwise fallback."""
+    interpreted (which would leave no custom call) and not the CPU host's blockwise fallback; one
+    query (decode) is never padded into a splash call."""
     _, _, mesh, runs = compiled[program]
     assert mesh.devices.flat[0].platform == "tpu"
     for _, executable, _ in runs:
         hlo = executable.as_text()
-        assert 'custom_call_target="tpu_custom_call"' in hlo and "splash_mha" in hlo
-        assert analysis.attention_kernels(hlo) == ["splash"]
+        has_splash = 'custom_call_target="tpu_custom_call"' in hlo and "splash_mha" in hlo
+        assert has_splash == ("splash" in KERNELS[program])
+        assert analysis.attention_kernels(hlo) == KERNELS[program]
     if program == "decode":  # one program per phase of the hourglass's super-step (k = 3)
         assert [item.name for item, _, _ in runs] == ["decode_phase0", "decode_phase1", "decode_phase2"]
 
@@ -90,7 +97,8 @@ def test_the_plan_reports_per_chip_figures_and_the_roofline(compiled, program):
     line = json.dumps(out, allow_nan=False)
     assert JSON_KEYS <= set(json.loads(line))
     assert out["devices"] == 4 and out["platform"] == "tpu" and out["accelerator"] == "TPU v5e"
-    assert out["hbm_gib_per_device"] == 16.0 and out["fits"] is True and out["attention_kernel"] == "splash"
+    assert out["hbm_gib_per_device"] == 16.0 and out["fits"] is True
+    assert out["attention_kernel"] == "+".join(KERNELS[program])
     assert 0 < out["peak_gib_per_device"] < 1 and out["peak_source"] == "xla"
     assert out["peak_sum_gib_per_device"] == pytest.approx(
         out["argument_gib_per_device"] + out["output_gib_per_device"] + out["temp_gib_per_device"]
@@ -112,6 +120,20 @@ def test_the_plan_reports_per_chip_figures_and_the_roofline(compiled, program):
         assert out["global_batch"] == 4 and out["per_device_batch"] == 1
         text = plan_cli.format_plan(out)
         assert "TPU topology v5e:2x2" in text and "compiled: splash" in text and "roofline" in text
+
+
+def test_packed_rows_train_through_splash_with_segment_ids_on_a_tpu_mesh():
+    """data.pack on a TPU mesh: the segment-masked self- and cross-attention of every block lower to
+    splash's Mosaic kernel, none to the blockwise fallback (lowered only: the tiny step's compile
+    is the fixture's)."""
+    from sato_jax.aot import programs
+    from sato_jax.training.device_mesh import build_device_mesh
+
+    cfg = load_config(os.path.join(REPO_ROOT, "configs/tiny.yaml"), OVERRIDES + ["data.pack=true"])
+    mesh = build_device_mesh(cfg.mesh, devices=topology_devices(TOPOLOGY))
+    text = programs.lower_train_step(cfg, mesh).lowered.as_text(debug_info=True)
+    assert "tpu_custom_call" in text and "splash_mha" in text
+    assert "blockwise_attention" not in text
 
 
 def test_the_kernel_choice_follows_the_mesh_platform_not_the_host_backend():

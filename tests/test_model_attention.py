@@ -161,3 +161,33 @@ def test_a_query_that_sees_no_key_gets_zero_and_zero_gradient_from_every_kernel(
         np.testing.assert_array_equal(out, 0)
         for grad in grads:
             np.testing.assert_array_equal(grad, 0)
+
+
+def test_cross_attention_in_head_groups_equals_all_heads_at_once_with_gradients():
+    """CrossAttention(head_groups=G) projects K/V for H/G heads per scan step: same output and the
+    same gradients for the queries, the condition tokens and every kernel (dense and blockwise;
+    and packed segments)."""
+    from sato_jax.model.attention import CrossAttention
+
+    x, cond, d_out = _rand((2, 5, 16), 20), _rand((2, 40, 12), 21), _rand((2, 5, 16), 22)
+    q_seg = jnp.asarray([[1, 1, 2, 2, 2]] * 2)
+    k_seg = jnp.asarray([[1] * 15 + [2] * 25])
+    layers = {g: CrossAttention(16, 12, 4, head_groups=g) for g in (1, 2, 4)}
+    params = layers[1].init(jax.random.PRNGKey(0), x, cond)
+    for impl in ("dense", AttentionKernel("blockwise", block_q=4, block_kv=8)):
+        for segments in (None, (q_seg, k_seg)):
+            runs = {}
+            for groups in (1, 2, 4):
+                layer = layers[groups].clone(attention_impl=impl)
+                runs[groups] = _out_and_grads(
+                    lambda p, x, c, layer=layer, segments=segments: layer.apply(p, x, c, segments),
+                    (params, x, cond),
+                    d_out,
+                )
+            reference = jax.tree.leaves(runs[1])
+            for groups in (2, 4):
+                for got, want in zip(jax.tree.leaves(runs[groups]), reference, strict=True):
+                    np.testing.assert_allclose(got, want, atol=2e-5, rtol=1e-5, err_msg=f"{impl} {groups}")
+    assert float(jnp.abs(runs[1][1][2]).sum()) > 0  # the condition tokens do get a gradient
+    with np.testing.assert_raises_regex(ValueError, "head_groups=3 does not divide heads=4"):
+        CrossAttention(16, 12, 4, head_groups=3).init(jax.random.PRNGKey(0), x, cond)

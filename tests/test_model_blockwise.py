@@ -278,6 +278,15 @@ with jax.set_mesh(mesh):
     ref, ref_vjp = grads(lambda *a: dense_attention(*a, True, 50))
     err = float(jnp.abs(out - ref).max())
     gerr = max(float(jnp.abs(a - b).max()) for a, b in zip(vjp(do), ref_vjp(do)))
+    # Packed rows: the segment ids travel into the per-shard kernel with the batch split.
+    from sato_jax.model.attention import attend
+    seg = jax.device_put(jnp.asarray(np.repeat([[1, 2, 0]], [90, 80, 30], axis=1).repeat(2, 0)),
+                         NamedSharding(mesh, P(("data", "fsdp"), None)))
+    packed = lambda impl: lambda *a: attend(*a, implementation=impl, q_segments=seg, k_segments=seg)
+    out, vjp = grads(packed("splash"))
+    ref, ref_vjp = grads(packed("dense"))
+    err = max(err, float(jnp.abs(out - ref).max()))
+    gerr = max([gerr] + [float(jnp.abs(a - b).max()) for a, b in zip(vjp(do), ref_vjp(do))])
 assert err < 1e-5 and gerr < 1e-5, (err, gerr)
 print("ok")
 """
@@ -316,3 +325,34 @@ def test_blockwise_propagates_nan_inputs_like_dense():
         ref = dense_attention(q, k, v, causal=causal)
         np.testing.assert_array_equal(np.isnan(np.asarray(out)), np.isnan(np.asarray(ref)))
     assert np.isnan(np.asarray(blockwise_attention(q, k, v, causal=False))).all()
+
+
+@pytest.mark.parametrize("causal, window", [(True, None), (True, 50), (False, None)])
+def test_splash_with_packed_segment_ids_equals_dense_segmented_attention(causal, window):
+    """attend(..., "splash") with packed rows' segment ids (Pallas interpret mode) == the dense
+    kernel's segment mask, outputs and gradients, all finite; without a causal mask the row
+    padding's queries (segment 0, no condition tokens of their own) get 0 and zero gradient."""
+    from sato_jax.model.attention import attend
+
+    t, s = (200, 200) if causal else (200, 130)
+    q, d_out = _rand((2, t, 2, 64), 12), _rand((2, t, 2, 64), 13)
+    k, v = _rand((2, s, 2, 64), 14), _rand((2, s, 2, 64), 15)
+    q_seg = jnp.asarray(np.repeat([[1, 2, 3, 0]], [70, 60, 50, 20], axis=1).repeat(2, axis=0))
+    k_seg = q_seg if causal else jnp.asarray(np.repeat([[1, 2, 3]], [40, 50, 40], axis=1))
+    kw = dict(causal=causal, sliding_window=window, q_segments=q_seg, k_segments=k_seg)
+
+    def ours(q, k, v):
+        return attend(q, k, v, implementation="splash", **kw)
+
+    def dense(q, k, v):
+        return attend(q, k, v, implementation="dense", **kw)
+
+    (out, ref), grads = _vjp_pair(ours, dense, (q, k, v), d_out)
+    assert _max_err(out, ref) < 1e-5
+    for got, want in grads:
+        assert np.isfinite(np.asarray(got)).all() and _max_err(got, want) < 1e-5
+    if not causal:
+        np.testing.assert_array_equal(np.asarray(out)[:, 180:], 0)
+        np.testing.assert_array_equal(np.asarray(grads[0][0])[:, 180:], 0)
+    jaxpr = str(jax.make_jaxpr(ours)(q, k, v))
+    assert "pallas_call" in jaxpr and "while" not in jaxpr  # splash itself, not the blockwise loop

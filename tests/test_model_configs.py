@@ -89,6 +89,10 @@ def test_config_validation_names_the_bad_model_key():
         load_config(None, ["model.attention_impl=cudnn", "model.compute_dtype=float32"])
     with pytest.raises(ConfigError, match="max_input_points"):
         load_config(None, ["model.encoder.max_input_points=8", "model.encoder.num_latents=16"])
+    with pytest.raises(
+        ConfigError, match=r"encoder.cross_head_groups=3 must be >= 1 and divide encoder.heads=4"
+    ):
+        load_config(None, ["model.encoder.heads=4", "model.encoder.cross_head_groups=3"])
 
 
 @pytest.mark.parametrize("sampling", ["fps", "learned"])

@@ -28,3 +28,37 @@ def test_fourier_features_shape_and_raw_input_first():
     feats = fourier_features(pts, 8)
     assert feats.shape == (2, 5, 6 * 17)
     np.testing.assert_allclose(feats[..., :6], pts)
+
+
+def test_cross_head_groups_keep_the_parameters_outputs_and_gradients_of_the_encoder():
+    """encoder.cross_head_groups > 1 projects and normalises the points inside each head group's
+    scan step: the same parameter tree (a checkpoint of either loads into the other), the same
+    condition tokens and the same gradients, for every query sampling."""
+    import dataclasses
+
+    import flax.linen as nn
+    import jax
+
+    from sato_jax.model.config import EncoderConfig
+    from sato_jax.model.encoder import PointEncoder
+
+    points = _rand((2, 64, 6), 3)
+    for sampling in ("fps", "random", "learned"):
+        cfg = EncoderConfig(width=32, heads=4, num_latents=8, num_layers=1, query_sampling=sampling)
+        encoders = {g: PointEncoder(dataclasses.replace(cfg, cross_head_groups=g)) for g in (1, 4)}
+        params = encoders[1].init(jax.random.PRNGKey(1), points)
+        assert jax.tree.structure(encoders[4].init(jax.random.PRNGKey(1), points)) == jax.tree.structure(
+            params
+        )
+        d_out = _rand((2, 8, 32), 4)
+        runs = {}
+        for groups, encoder in encoders.items():
+            out, vjp = jax.jit(lambda p, encoder=encoder: jax.vjp(lambda p: encoder.apply(p, points), p))(
+                params
+            )
+            runs[groups] = (out, vjp(d_out))
+        np.testing.assert_allclose(runs[4][0], runs[1][0], atol=1e-5, err_msg=sampling)
+        for got, want in zip(jax.tree.leaves(runs[4][1]), jax.tree.leaves(runs[1][1]), strict=True):
+            np.testing.assert_allclose(got, want, atol=1e-5, rtol=1e-5, err_msg=sampling)
+        point_grad = nn.unbox(runs[4][1][0])["params"]["point_proj"]["kernel"]
+        assert float(jnp.abs(point_grad).sum()) > 0, sampling  # the fused projection is trained

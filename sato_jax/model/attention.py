@@ -115,12 +115,17 @@ def attend(
     ``q_segments`` [B, T] / ``k_segments`` [B or 1, S] int32 (packed rows, ``data.pack``): a key is
     visible only to queries of its own segment, on top of the causal / window rule (``causal``
     without positions: positions 0..T−1; ``causal=False``: segments only). Segmented attention runs
-    the position-masked path (blockwise unless the kernel is "dense"). A query that sees no key
+    the position-masked path (blockwise unless the kernel is "dense"), except with splash, which
+    takes the segment ids itself (packed training on TPU). One query without positions (the decode
+    step's cross-attention) never runs splash: it would pad the query to 128 rows; the materialised
+    softmax ([1, S] scores) runs instead. A query that sees no key
     (a segment without keys, a cache with none visible) gets 0 from every kernel, with zero
     gradient.
     """
     kernel = as_kernel(implementation)
     impl = resolve_impl(kernel.impl, q.dtype)
+    if impl == "splash" and q.shape[1] == 1 and q_positions is None:
+        impl = "dense"  # one query (the decode step's cross-attention): splash would pad it to 128 rows
     if q_segments is not None or k_segments is not None:
         if q_segments is None or k_segments is None:
             raise ValueError("attend: give both q_segments and k_segments, or neither")
@@ -128,6 +133,16 @@ def attend(
             if causal and q.shape[1] != k.shape[1]:
                 raise ValueError(
                     f"causal attention without positions needs T == S, got {q.shape[1]} != {k.shape[1]}"
+                )
+            if impl == "splash":  # packed training rows on TPU: splash's own segment ids
+                return splash_attention(
+                    q,
+                    k,
+                    v,
+                    causal=causal,
+                    sliding_window=sliding_window,
+                    q_segments=jnp.broadcast_to(q_segments, q.shape[:2]),
+                    k_segments=jnp.broadcast_to(k_segments, (q.shape[0], k.shape[1])),
                 )
             # Causal: the row's own positions. Not causal: all at 0, so only the segments mask.
             q_positions = jnp.arange(q.shape[1], dtype=jnp.int32)[None] * int(causal)
@@ -296,9 +311,12 @@ class CrossAttention(nn.Module):
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
     attention_impl: AttentionKernel | str | None = None  # see attend(); None = "dense"
+    head_groups: int = 1  # K/V of heads/head_groups heads at a time (grouped_cross_attention)
 
     def setup(self):
         head_dim = self.width // self.heads
+        if self.heads % self.head_groups:
+            raise ValueError(f"head_groups={self.head_groups} does not divide heads={self.heads}")
         self.q = logical_param(
             self,
             "q",
@@ -314,22 +332,60 @@ class CrossAttention(nn.Module):
         """cond [B, M, Dc] → k, v [B, M, H, Dh]: computed once per sequence when sampling."""
         return project_each("bmc,chk->bmhk", cond.astype(self.dtype), self.kv.astype(self.dtype))
 
-    def __call__(self, x: jax.Array, cond, segments: tuple[jax.Array, jax.Array] | None = None) -> jax.Array:
+    def __call__(
+        self,
+        x: jax.Array,
+        cond,
+        segments: tuple[jax.Array, jax.Array] | None = None,
+        cond_of=None,
+    ) -> jax.Array:
         """x [B, T, D]; cond: tokens [B, M, Dc] or a precomputed (k, v) pair → [B, T, D].
 
         ``segments`` (packed rows): (query segment ids [B, T], condition-token segment ids [1, M])
-        int32; a token attends only to its own mesh's condition tokens.
+        int32; a token attends only to its own mesh's condition tokens. ``cond_of`` (with
+        ``head_groups`` > 1 only): a pure function making the tokens from ``cond`` [B, M, C]
+        (the encoder's point projection and norm), applied inside each head group's step so
+        that the [B, M, Dc] tokens are never held for the whole pass either.
         """
-        k, v = cond if isinstance(cond, tuple) else self.project_kv(cond)
         q = project("btd,dhk->bthk", x.astype(self.dtype), self.q.astype(self.dtype))
         q_seg, k_seg = (None, None) if segments is None else segments
-        o = attend(
-            q,
-            k.astype(q.dtype),
-            v.astype(q.dtype),
-            causal=False,
-            implementation=self.attention_impl,
-            q_segments=q_seg,
-            k_segments=k_seg,
-        )
+        attend_kw = dict(causal=False, implementation=self.attention_impl, q_segments=q_seg, k_segments=k_seg)
+        if cond_of is not None and self.head_groups == 1:
+            raise ValueError("CrossAttention: cond_of needs head_groups > 1")
+        if self.head_groups > 1 and not isinstance(cond, tuple):
+            kernel = self.kv.astype(self.dtype)
+            o = grouped_cross_attention(q, cond, kernel, self.head_groups, cond_of, **attend_kw)
+        else:
+            k, v = cond if isinstance(cond, tuple) else self.project_kv(cond)
+            o = attend(q, k.astype(q.dtype), v.astype(q.dtype), **attend_kw)
         return project("bthk,hkd->btd", o, self.out.astype(self.dtype))
+
+
+def grouped_cross_attention(
+    q: jax.Array, cond: jax.Array, kv_kernel: jax.Array, groups: int, cond_of=None, **attend_kw
+) -> jax.Array:
+    """Cross-attention whose keys / values are projected for H/groups heads at a time.
+
+    q [B, T, H, Dh]; cond [B, S, Dc] (or [B, S, C] with ``cond_of``: [B, S, C] → [B, S, Dc], applied
+    in every step); kv_kernel [2, Dc, H, Dh] → [B, T, H, Dh], equal to
+    ``attend(q, *project_each(cond, kv_kernel), causal=False)``: heads are independent, so each
+    group's attention is exact. One rematerialised ``lax.scan`` step per group: the forward and the
+    backward hold the [B, S, H/groups, Dh] K/V (and their gradients) of one group, not of every
+    head — at paper scale S is 81,920 points, where all heads' K/V were the step's largest buffers.
+    Group g holds heads g, g + groups, g + 2·groups, … so a split of the heads over the "tensor"
+    mesh axis stays a split of each group's heads.
+    """
+    batch, length, heads, head_dim = q.shape
+    per_group = heads // groups
+    q_groups = jnp.moveaxis(q.reshape(batch, length, per_group, groups, head_dim), 3, 0)
+    kernels = jnp.moveaxis(kv_kernel.reshape(*kv_kernel.shape[:2], per_group, groups, head_dim), 3, 0)
+
+    @jax.checkpoint
+    def one_group(carry, group):
+        q_group, kernel = group  # [B, T, H/groups, Dh], [2, Dc, H/groups, Dh]
+        tokens = cond if cond_of is None else cond_of(cond)
+        k, v = project_each("bmc,chk->bmhk", tokens.astype(kernel.dtype), kernel)
+        return carry, attend(q_group, k.astype(q.dtype), v.astype(q.dtype), **attend_kw)
+
+    _, out = jax.lax.scan(one_group, None, (q_groups, kernels))  # [groups, B, T, H/groups, Dh]
+    return jnp.moveaxis(out, 0, 3).reshape(batch, length, heads, head_dim)

@@ -13,9 +13,9 @@ import jax.numpy as jnp
 
 from sato_jax.model.attention import AttentionKernel, CrossAttention, SelfAttention
 from sato_jax.model.config import remat_policy_name
-from sato_jax.model.norms import RMSNorm
+from sato_jax.model.norms import SCALE_INIT, RMSNorm, rms_norm
 from sato_jax.model.partitioning import constrain
-from sato_jax.model.projection import fan_in_init, logical_param, project, project_each
+from sato_jax.model.projection import fan_in_init, layer_param, logical_param, project, project_each
 
 Dtype = Any
 ACT_AXES = ("batch", "length", "embed")
@@ -206,19 +206,44 @@ class EncoderBlock(nn.Module):
     dtype: Dtype = jnp.float32
     param_dtype: Dtype = jnp.float32
     attention_impl: AttentionKernel | str | None = None  # see attention.attend
+    cross_head_groups: int = 1  # cross blocks: K/V of heads/cross_head_groups heads at a time
 
     @nn.compact
-    def __call__(self, x: jax.Array, context: jax.Array | None = None) -> jax.Array:
-        """x [B, M, D] (queries); context [B, P, D] (point features, cross blocks only)."""
+    def __call__(
+        self, x: jax.Array, context: jax.Array | None = None, point_kernel: jax.Array | None = None
+    ) -> jax.Array:
+        """x [B, M, D] (queries); context (cross blocks only): point features [B, P, D], or with
+        ``point_kernel`` [C, D] the points' Fourier features [B, P, C], projected by it (the
+        encoder's ``point_proj``) and normalised inside each head group's step (needs
+        ``cross_head_groups`` > 1): the [B, P, D] features are then never held whole."""
         kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
         x = constrain(x, ("batch", "latents", "embed"))
         h = RMSNorm(name="attn_norm", **kw)(x)
         if self.cross:
-            ctx = RMSNorm(name="context_norm", **kw)(context)
+            if point_kernel is None:
+                ctx, cond_of = RMSNorm(name="context_norm", **kw)(context), None
+            else:
+                ctx = context
+                scale = layer_param(
+                    "context_norm", "scale", SCALE_INIT, (self.width,), ("embed",), self.param_dtype
+                )
+
+                def cond_of(feats):  # Dense(point_proj) then RMSNorm(context_norm), as unfused
+                    points = project(
+                        "...d,df->...f", feats.astype(self.dtype), point_kernel.astype(self.dtype)
+                    )
+                    return rms_norm(points, scale, dtype=self.dtype)
+
             attn = CrossAttention(
-                self.width, self.width, self.heads, name="attn", attention_impl=self.attention_impl, **kw
+                self.width,
+                self.width,
+                self.heads,
+                name="attn",
+                attention_impl=self.attention_impl,
+                head_groups=self.cross_head_groups,
+                **kw,
             )
-            x = x + attn(h, ctx)
+            x = x + attn(h, ctx, cond_of=cond_of)
         else:
             attn = SelfAttention(
                 self.width,

@@ -23,12 +23,21 @@ class EncoderConfig:
     query_sampling: Literal["fps", "random", "learned"] = "random"
     max_input_points: int = 0  # subsample the input cloud to this many (0 = use all)
     subsample_seed: int = 0  # seed of the fixed index subsets ("random" queries, max_input_points)
+    # The cross-attention to the points computes its keys / values for heads/cross_head_groups heads
+    # at a time (one rematerialised lax.scan step per group): the [B, P, H, Dh] K/V of all points
+    # (81,920 at paper scale) never exist for every head at once. Same numerics; 1 = all heads at once.
+    cross_head_groups: int = 1
 
     def validate(self):
         if self.width % self.heads:
             raise ValueError(f"encoder.width={self.width} is not divisible by encoder.heads={self.heads}")
         if self.num_latents < 1:
             raise ValueError("encoder.num_latents must be >= 1")
+        if self.cross_head_groups < 1 or self.heads % self.cross_head_groups:
+            raise ValueError(
+                f"encoder.cross_head_groups={self.cross_head_groups} must be >= 1 and divide "
+                f"encoder.heads={self.heads}"
+            )
         if self.num_layers < 0 or self.num_freqs < 0 or self.max_input_points < 0:
             raise ValueError("encoder.num_layers, num_freqs and max_input_points must be >= 0")
         if (

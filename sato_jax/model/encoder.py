@@ -25,7 +25,7 @@ from sato_jax.model.attention import AttentionKernel
 from sato_jax.model.blocks import EncoderBlock, ScannedEncoderBlock, remat_block, scan_block
 from sato_jax.model.config import EncoderConfig
 from sato_jax.model.norms import RMSNorm
-from sato_jax.model.projection import Dense, logical_param
+from sato_jax.model.projection import DENSE_INIT, Dense, layer_param, logical_param, project
 
 
 def fourier_features(points: jax.Array, num_freqs: int) -> jax.Array:
@@ -85,8 +85,23 @@ class PointEncoder(nn.Module):
             )
         if cfg.max_input_points and num_points > cfg.max_input_points:
             points = points[:, fixed_subset(num_points, cfg.max_input_points, cfg.subsample_seed + 1)]
-        feats = fourier_features(points, cfg.num_freqs)
-        x = Dense(cfg.width, ("fourier", "embed"), name="point_proj", **kw)(feats)  # [B, P', D]
+        feats = fourier_features(points, cfg.num_freqs)  # [B, P', C]
+        if cfg.cross_head_groups > 1:
+            # The cross block projects (and normalises) the points inside each head group's step:
+            # the [B, P', D] point features are never held whole. Queries: the projected rows.
+            point_kernel = layer_param(
+                "point_proj", "kernel", DENSE_INIT, (feats.shape[-1], cfg.width), ("fourier", "embed"),
+                self.param_dtype,
+            )  # fmt: skip
+
+            def point_features(rows):
+                return project("...d,df->...f", rows.astype(self.dtype), point_kernel.astype(self.dtype))
+
+            x, context = feats, (feats, point_kernel)
+        else:
+            point_features = Dense(cfg.width, ("fourier", "embed"), name="point_proj", **kw)
+            x = point_features(feats)  # [B, P', D]
+            context = (x,)
         if cfg.query_sampling == "learned":
             latents = logical_param(
                 self,
@@ -102,9 +117,11 @@ class PointEncoder(nn.Module):
         else:  # fps
             idx = farthest_point_indices(points[..., :3], cfg.num_latents)
             queries = jnp.take_along_axis(x, idx[..., None], axis=1)
+        if cfg.cross_head_groups > 1 and cfg.query_sampling != "learned":
+            queries = point_features(queries)  # x holds the Fourier features: project the picked rows
         layer_kw = dict(mlp=cfg.mlp, mlp_ratio=cfg.mlp_ratio, attention_impl=self.attention_impl, **kw)
         block = functools.partial(remat_block(EncoderBlock, self.remat), cfg.width, cfg.heads, **layer_kw)
-        h = block(cross=True, name="cross")(queries, x)
+        h = block(cross=True, cross_head_groups=cfg.cross_head_groups, name="cross")(queries, *context)
         if self.scan_layers and cfg.num_layers:
             scanned = scan_block(remat_block(ScannedEncoderBlock, self.remat), cfg.num_layers, 0)
             h, _ = scanned(cfg.width, cfg.heads, cross=False, name="layers", **layer_kw)(h)

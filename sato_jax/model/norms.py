@@ -22,9 +22,15 @@ class RMSNorm(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        scale = logical_param(
-            self, "scale", nn.initializers.ones, (x.shape[-1],), ("embed",), self.param_dtype
-        )
-        x32 = x.astype(jnp.float32)
-        y = x32 * jax.lax.rsqrt(jnp.mean(x32 * x32, axis=-1, keepdims=True) + self.eps)
-        return (y * scale.astype(jnp.float32)).astype(self.dtype)
+        scale = logical_param(self, "scale", SCALE_INIT, (x.shape[-1],), ("embed",), self.param_dtype)
+        return rms_norm(x, scale, self.eps, self.dtype)
+
+
+SCALE_INIT = nn.initializers.ones
+
+
+def rms_norm(x: jax.Array, scale: jax.Array, eps: float = 1e-6, dtype: Dtype = jnp.float32) -> jax.Array:
+    """x [..., D] → [..., D] in ``dtype``: x / rms(x) · scale, computed in float32 (scale [D])."""
+    x32 = x.astype(jnp.float32)
+    y = x32 * jax.lax.rsqrt(jnp.mean(x32 * x32, axis=-1, keepdims=True) + eps)
+    return (y * scale.astype(jnp.float32)).astype(dtype)

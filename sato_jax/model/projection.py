@@ -94,6 +94,30 @@ def project_each(spec: str, x: jax.Array, stacked_kernel: jax.Array) -> tuple[ja
     return tuple(project(spec, x, stacked_kernel[i]) for i in range(stacked_kernel.shape[0]))
 
 
+DENSE_INIT = fan_in_init(0, 1)  # Dense's kernel: [in, out], variance 1 / in
+
+
+class _NamedParam(nn.Module):
+    """One parameter ``param_name`` of a module named like a layer (see :func:`layer_param`)."""
+
+    param_name: str
+    initializer: Any
+    shape: tuple[int, ...]
+    axes: tuple
+    dtype: Any
+
+    @nn.compact
+    def __call__(self) -> jax.Array:
+        return logical_param(self, self.param_name, self.initializer, self.shape, self.axes, self.dtype)
+
+
+def layer_param(layer_name: str, param_name: str, init, shape, axes, dtype) -> jax.Array:
+    """The parameter a layer named ``layer_name`` would hold as ``param_name`` (same path, same
+    init), for a parent that applies the layer's math itself — inside a ``lax.scan``, where a Flax
+    layer cannot be called. Call it from the parent's compact method."""
+    return _NamedParam(param_name, init, tuple(shape), tuple(axes), dtype, name=layer_name)()
+
+
 class Dense(nn.Module):
     """y = x @ W for 2-D kernels with logical axes ``axes = (in, out)`` (no bias)."""
 
@@ -105,6 +129,6 @@ class Dense(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         kernel = logical_param(
-            self, "kernel", fan_in_init(0, 1), (x.shape[-1], self.features), self.axes, self.param_dtype
+            self, "kernel", DENSE_INIT, (x.shape[-1], self.features), self.axes, self.param_dtype
         )
         return project("...d,df->...f", x.astype(self.dtype), kernel.astype(self.dtype))

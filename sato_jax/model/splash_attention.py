@@ -21,11 +21,17 @@ def splash_attention(
     sliding_window: int | None = None,
     interpret: bool | None = None,
     block: int = 512,
+    q_segments: jax.Array | None = None,
+    k_segments: jax.Array | None = None,
 ) -> jax.Array:
     """``jax.experimental.pallas.ops.tpu.splash_attention``: q [B, T, H, Dh], k, v [B, S, H, Dh].
 
     Causal (optionally banded: ``LocalMask`` with W−1 keys to the left) or full masks; lengths
-    are padded to a multiple of 128 and padded keys excluded by segment ids. ``interpret``
+    are padded to a multiple of 128 and padded keys excluded by segment ids. ``q_segments`` [B, T] /
+    ``k_segments`` [B, S] int32 (packed rows; give both or neither): a key is visible only to the
+    queries of its segment, on top of the mask — splash's own ``SegmentIds``. Without a causal mask
+    a query whose segment has no key gets 0 with zero gradient (as :func:`attention.attend`'s other
+    kernels). ``interpret``
     (default: unless the program is compiled for TPU devices — the current mesh's platform,
     :func:`~sato_jax.model.platform.compile_platform`, not the host's backend) runs the kernel in
     the Pallas interpreter — for tests on CPU.
@@ -68,23 +74,52 @@ def splash_attention(
     def head_major(x, length):
         return jnp.pad(jnp.swapaxes(x, 1, 2), ((0, 0), (0, 0), (0, length - x.shape[1]), (0, 0)))
 
-    def local(qh, kh, vh):  # per shard: [B_local, H_local, T, Dh]
-        if tk == num_keys and tq == num_queries:
+    if (q_segments is None) != (k_segments is None):
+        raise ValueError("splash_attention: give both q_segments and k_segments, or neither")
+    if q_segments is None and tk == num_keys and tq == num_queries:
+        ids = None
+    elif q_segments is None:  # padding only: padded keys in segment 1, everything else in 0
+        padded_keys = (jnp.arange(tk) >= num_keys).astype(jnp.int32)
+        ids = (jnp.zeros((batch, tq), jnp.int32), jnp.broadcast_to(padded_keys, (batch, tk)))
+    else:
+        ids, seen = _packed_segment_ids(q_segments, k_segments, tq, tk, causal)
+
+    def local(qh, kh, vh, *segment_ids):  # per shard: [B_local, H_local, T, Dh], [B_local, T / S]
+        if not segment_ids:
             return jax.vmap(kernel)(qh, kh, vh)
-        rows = qh.shape[0]
-        segments = sk.SegmentIds(
-            q=jnp.zeros((rows, tq), jnp.int32),
-            kv=jnp.broadcast_to((jnp.arange(tk) >= num_keys).astype(jnp.int32), (rows, tk)),
-        )
+        segments = sk.SegmentIds(q=segment_ids[0], kv=segment_ids[1])
         return jax.vmap(kernel)(qh, kh, vh, segment_ids=segments)
 
+    args = (q * jnp.asarray(head_dim**-0.5, q.dtype), tq), (k, tk), (v, tk)
+    args = tuple(head_major(x, length) for x, length in args) + (() if ids is None else ids)
     if mesh_spec is not None:
         # A Pallas call is opaque to the SPMD partitioner: run it per shard (batch over data × fsdp,
         # heads over tensor, as the logical-axis rules shard the activations).
-        local = jax.shard_map(local, in_specs=(mesh_spec,) * 3, out_specs=mesh_spec, check_vma=False)
-    qh = head_major(q * jnp.asarray(head_dim**-0.5, q.dtype), tq)
-    out = local(qh, head_major(k, tk), head_major(v, tk))
-    return jnp.swapaxes(out[:, :, :num_queries], 1, 2).astype(q.dtype)
+        rows_spec = jax.sharding.PartitionSpec(mesh_spec[0], None)
+        specs = (mesh_spec,) * 3 + (() if ids is None else (rows_spec, rows_spec))
+        if ids is not None and jax.sharding.AxisType.Explicit in jax.sharding.get_abstract_mesh().axis_types:
+            # An explicit-axes mesh: shard_map takes its inputs only in the specs it names.
+            args = args[:3] + tuple(jax.reshard(x, rows_spec) for x in ids)
+        local = jax.shard_map(local, in_specs=specs, out_specs=mesh_spec, check_vma=False)
+    out = jnp.swapaxes(local(*args)[:, :, :num_queries], 1, 2).astype(q.dtype)
+    if q_segments is not None and not causal:
+        out = jnp.where(seen[:, :, None, None], out, jnp.zeros((), out.dtype))
+    return out
+
+
+def _packed_segment_ids(q_segments, k_segments, tq: int, tk: int, causal: bool):
+    """Splash's (q ids [B, tq], kv ids [B, tk]) int32 for packed rows, padded with an id no real
+    token has (int32 min), and, for a full mask, which queries see a key (``seen`` [B, T] bool;
+    causal: None, a query always sees itself). The kernel's rows that see no key come out finite
+    (the Pallas interpreter's check: tests/test_model_blockwise.py); they are zeroed after."""
+    pad = jnp.iinfo(jnp.int32).min
+    q_ids, k_ids = q_segments.astype(jnp.int32), k_segments.astype(jnp.int32)
+    padded = (
+        jnp.pad(q_ids, ((0, 0), (0, tq - q_ids.shape[1])), constant_values=pad),
+        jnp.pad(k_ids, ((0, 0), (0, tk - k_ids.shape[1])), constant_values=pad),
+    )
+    seen = None if causal else jnp.any(q_ids[:, :, None] == k_ids[:, None, :], axis=-1)
+    return padded, seen
 
 
 def _spec_size(spec, dim: int) -> int:
