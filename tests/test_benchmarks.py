@@ -212,3 +212,31 @@ def test_logging_overhead_runs_each_side_equally_often_in_abba_order():
     # A linear drift over the session: each side's mean position is the same for an even count.
     positions = {side: [i for i, s in enumerate(abba_order(4)) if s is side] for side in (False, True)}
     assert sum(positions[False]) == sum(positions[True])
+
+
+def test_tpu_compile_profile_reads_stage_durations_and_per_fusion_lowering_time(tmp_path, capsys):
+    """The libtpu log reader: stage durations in libtpu's units, each fusion's lowering time per
+    compiler thread (two threads overlapping), attributed by its op_name to a model part and phase."""
+    from benchmarks import tpu_compile_profile as profile
+
+    op = 'metadata={op_name="jit(train_step)/transpose(jvp(jit(_apply)))/decoder/level0/self_attn.project_qkv/dot_general"}'
+    log = "\n".join([
+        "I1224 02:12:29.689461   13475 deepsea_compiler_hlo_passes.cc:6241] HLO_PASSES stage duration: 7.5314550315s",
+        "I1224 02:12:30.000000   11 lowering_emitter.cc:6037] Started lowering fusion.1",
+        "I1224 02:12:30.500000   12 lowering_emitter.cc:6037] Started lowering fusion.2",
+        f"I1224 02:12:31.000000   12 lowering_emitter.cc:5588]  XLA TPU Compiler reporting instr:%fusion.2 = bf16[4] fusion(), {op}",
+        "I1224 02:12:32.500000   11 lowering_emitter.cc:6139] Finished lowering fusion.1",
+        "I1224 02:12:33.000000   12 lowering_emitter.cc:6139] Finished lowering fusion.2",
+        "I1224 02:15:34.155745   13552 deepsea_compiler_base.cc:3931] BACKEND_PASSES stage duration: 3m4.03652119075s",
+    ])  # fmt: skip
+    path = tmp_path / "libtpu.log"
+    path.write_text(log + "\n")
+    assert profile.main(["--log", str(path), "--top", "1"]) == 0
+    stages, fusions = _rows(capsys.readouterr().out)
+    assert stages["hlo_passes_s"] == 7.53 and stages["backend_passes_s"] == pytest.approx(184.04, abs=0.01)
+    assert fusions["fusions"] == 2 and fusions["lowering_cpu_s"] == 5.0  # 2.5 s each, overlapping
+    assert fusions["by_part"] == {"self-attention projections": 2.5, "unnamed": 2.5}
+    assert fusions["by_phase"] == {"backward": 2.5, "forward": 2.5}
+    assert fusions["top"][0][0] == 2.5 and len(fusions["top"]) == 1
+    (tmp_path / "empty.log").write_text("nothing\n")
+    assert profile.main(["--log", str(tmp_path / "empty.log")]) == 2

@@ -274,8 +274,15 @@ class HourglassDecoder(nn.Module):
 
     # --- pieces the cached sampler reuses -------------------------------------------------
     def embed_tokens(self, tokens: jax.Array) -> jax.Array:
-        """tokens [B, L] int32 → [B, L, D] in the compute dtype."""
-        x = jnp.take(self.embed, tokens, axis=0).astype(dtype_of(self.cfg.compute_dtype))
+        """tokens [B, L] int32 → [B, L, D] in the compute dtype.
+
+        The table is gathered whole (its ``embed`` axis unsplit, as FSDP gathers every weight for
+        use) before the lookup: from a table split on ``embed`` the lookup's [B, L, D] gradient
+        would have to go from batch- to embed-sharded for the scatter-add, which the SPMD
+        partitioner does by replicating it ("involuntary full rematerialization" of an f32
+        [B, 9216, 1024] at paper scale)."""
+        table = constrain(self.embed, ("vocab", None))
+        x = jnp.take(table, tokens, axis=0).astype(dtype_of(self.cfg.compute_dtype))
         return constrain(x, ("batch", "length", "embed"))
 
     def logits(self, x: jax.Array) -> jax.Array:

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 from jax.ad_checkpoint import checkpoint_name
 
+from sato_jax.model.platform import compile_platform
+
 Dtype = Any
 
 
@@ -83,15 +85,28 @@ def project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None) -> jax.A
     return checkpoint_name(_project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype), "projection")
 
 
-def project_each(spec: str, x: jax.Array, stacked_kernel: jax.Array) -> tuple[jax.Array, ...]:
+def project_each(
+    spec: str, x: jax.Array, stacked_kernel: jax.Array, stacked: bool | None = None
+) -> tuple[jax.Array, ...]:
     """``project(spec, x, kernel)`` for each kernel of a stack [S, ...] (e.g. q, k, v), as a tuple.
 
-    Separate projections rather than one einsum over the stack and a slice of its output:
-    autodiff turns each output slice into a zero-padded stack-sized gradient and sums them,
-    three full passes over a [S, B, T, ...] buffer (~5 % of the small-config step on XLA:CPU);
-    here d_x is a sum of S matmuls and only the small kernel gradient is stacked.
+    ``stacked`` (default: on a TPU mesh, :func:`~sato_jax.model.platform.compile_platform`): one
+    einsum over the whole stack, sliced — one wide matmul for the MXU, and one fusion for the TPU
+    compiler to lower instead of S (its compile time goes by the count of large fusions:
+    docs/tpu.md). Elsewhere separate projections: autodiff turns each output slice into a
+    zero-padded stack-sized gradient and sums them, three full passes over a [S, B, T, ...] buffer
+    (~5 % of the small-config step on XLA:CPU); separately, d_x is a sum of S matmuls and only the
+    small kernel gradient is stacked. Same values either way.
     """
-    return tuple(project(spec, x, stacked_kernel[i]) for i in range(stacked_kernel.shape[0]))
+    if stacked is None:
+        stacked = compile_platform() == "tpu"
+    if not stacked:
+        return tuple(project(spec, x, stacked_kernel[i]) for i in range(stacked_kernel.shape[0]))
+    inputs, out = spec.split("->")
+    x_spec, kernel_spec = inputs.split(",")
+    axis = next(c for c in "szyxwvu" if c not in spec)  # a letter for the stack axis
+    both = project(f"{x_spec},{axis}{kernel_spec}->{axis}{out}", x, stacked_kernel)
+    return tuple(both[i] for i in range(stacked_kernel.shape[0]))
 
 
 DENSE_INIT = fan_in_init(0, 1)  # Dense's kernel: [in, out], variance 1 / in
