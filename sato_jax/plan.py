@@ -347,7 +347,8 @@ def main(argv: list[str] | None = None) -> int:
         description="Per-device memory, cost and roofline of the real sharded train step (or the sampler's "
         "prefill / decode step), compiled (never run) from abstract shapes for N forced CPU devices or a TPU "
         "topology (libtpu's compiler on this host, no TPU needed).",
-        epilog="Exit status: 0 planned, 2 bad config or arguments (e.g. a mesh that does not fit the devices).",
+        epilog="Exit status: 0 planned, 2 bad config or arguments (e.g. a mesh that does not fit the devices), "
+        "3 the compiler refused the program for want of device memory (with --json: one line, fits false).",
     )
     add_config_arguments(parser, config_help="YAML config file, e.g. configs/stage1_tri.yaml", required=False)
     target = parser.add_mutually_exclusive_group()
@@ -425,6 +426,21 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except jax.errors.JaxRuntimeError as err:
+        # XLA:TPU refuses a program that needs more than the chip's HBM: that is the plan's answer
+        # ("does not fit"), not a crash; anything else the compiler raises stays a traceback.
+        message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        if "RESOURCE_EXHAUSTED" not in message:
+            raise
+        target = f"topology {args.topology}" if args.topology else f"{devices} CPU devices"
+        if args.json:
+            print(json.dumps({"name": f"{args.program}_plan", "program": args.program, "config": cfg.name,
+                              "topology": args.topology,
+                              "global_batch": cfg.train.batch_size if args.program == "train" else args.batch,
+                              "fits": False, "error": message}))  # fmt: skip
+        else:
+            print(f"error: the {args.program} program does not fit {target}: {message}", file=sys.stderr)
+        return 3
     temporaries = largest_temporaries(dump_dir, args.top, _MODULE[args.program])
     out["largest_temporaries"] = temporaries
     if temporaries is None:

@@ -159,6 +159,24 @@ def test_a_mesh_that_does_not_fit_the_topology_is_one_error_line_and_exit_2():
     assert line.startswith("error: mesh:") and "4 devices" in line
 
 
+def test_a_program_the_chip_cannot_hold_is_fits_false_and_exit_3_not_a_traceback():
+    """XLA:TPU refuses a program that needs more HBM than the chip has (the tiny step at 4,096
+    windows on one v5e chip): with --json one line, fits false and the compiler's reason; without,
+    one error line."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])}
+    args = [sys.executable, "-m", "sato_jax.plan", "--config", "configs/tiny.yaml", "--topology", "v5e:1x1",
+            "--set", "mesh.data=1", "--set", "train.batch_size=4096"]  # fmt: skip
+    proc = subprocess.run(
+        args + ["--json"], cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    (line,) = proc.stdout.strip().splitlines()
+    out = json.loads(line)
+    assert out["fits"] is False and out["global_batch"] == 4096 and out["topology"] == "v5e:1x1"
+    assert out["error"].startswith("RESOURCE_EXHAUSTED") and "exceeds available HBM" in out["error"]
+    assert "Traceback" not in proc.stderr
+
+
 def test_attention_kernels_are_read_from_the_hlo_text():
     cudnn = 'custom-call(%a), custom_call_target="__cudnn$fmhaSoftmax", metadata={op_name="jit(f)/x"}'
     blockwise = '%w = while(%t), metadata={op_name="jit(f)/attn/blockwise_attention/while"}'
