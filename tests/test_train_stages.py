@@ -23,6 +23,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 STAGE_SIZE = SMALL_RUN + [
     "model.heads=2",
     "model.encoder.heads=2",
+    "model.encoder.cross_head_groups=2",  # the paper configs' 4 needs 4 heads; keeps the grouped path
     "model.window=32",
     "model.remat=none",
     "model.compute_dtype=float32",
