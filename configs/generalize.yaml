@@ -1,6 +1,7 @@
 # Generalisation proof (issue #18): parametric families (box, prism, pyramid, tube, stairs, torus)
-# with continuous sizes and integer segment counts; the eval split holds 48 meshes whose continuous
-# parameters lie in held-out strata (never seen, inside the training ranges; docs/generalization.md).
+# with continuous sizes and integer segment counts; 48 held-out meshes whose continuous parameters lie
+# in held-out strata (never seen, inside the training ranges; docs/generalization.md) and 48
+# validation meshes (the outer quarters of those strata): the trainer's eval split and every choice.
 #   python -m benchmarks.generalize                 # train (budgeted) → generate held-out → score vs retrieval
 #   python -m sato_jax.train --config configs/generalize.yaml --workdir runs/generalize
 name: generalize
@@ -28,7 +29,8 @@ data:
   pack_slots: 3            # clouds encoded per row: a 4th slot raised the fill 1 % and the step 23 %
   parametric:
     num_train: 8192        # 1,365 meshes per family (x 4 quarter turns in the pipeline)
-    num_heldout: 48        # 8 per family
+    num_heldout: 48        # 8 per family: scored once per finished recipe
+    num_validation: 48     # 8 per family: the eval loss and every choice (sampling, checkpoint, K)
     seed: 0
     strata: 8
   filters:
@@ -42,8 +44,8 @@ train:
   warmup_steps: 50
   weight_decay: 0.0
   log_every: 20
-  eval_every: 100          # held-out loss curve (all 48 held-out meshes)
+  eval_every: 100          # validation loss curve (all 48 validation meshes)
   eval_batches: 3
 checkpoint:
   every: 300
-  keep: 4                  # steps 300..1200 kept: --curve scores each
+  keep: 4                  # steps 300..1200 kept: the benchmark compares the newest 3 on validation

@@ -32,6 +32,7 @@ SHORT_RUN = [
     "checkpoint.every=10",
     "data.parametric.num_train=60",
     "data.parametric.num_heldout=6",
+    "data.parametric.num_validation=6",
     "data.num_points=512",
     "model.width=64",
     "model.levels=[1,1,1]",
@@ -65,13 +66,22 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         "20000",
         "--f1-points",
         "20000",
-        "--retrieval-shortlist",
-        "4",
+        "--select-f1-points",
+        "20000",
+        "--select-shortlists",
+        "2,8",
+        "--select-temperatures",
+        "0.5",
+        "--select-top-p",
+        "1.0,0.9",
+        "--select-best-of",
+        "1,2",
+        "--select-checkpoints",
+        "2",
+        "--bootstrap-resamples",
+        "200",
         "--workers",
         "1",
-        "--curve",
-        "--best-of",
-        "2",
     ]
     cmd += [
         "--grid",
@@ -80,6 +90,8 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         "1",
         "--loss-plot",
         str(tmp_path / "loss.png"),
+        "--faces-plot",
+        str(tmp_path / "faces.png"),
     ]
     env = {**env_optimised(), "JAX_PLATFORMS": "cpu"}  # run-bound: XLA's default optimisation
     done = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=900)
@@ -87,27 +99,57 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
 
     rows = [json.loads(line) for line in done.stdout.splitlines()]
     split = rows[0]
-    assert split["name"] == "split_check" and split["heldout_meshes"] == 6 and split["train_meshes"] == 60
+    assert split["name"] == "split_check" and split["train_meshes"] == 60
+    assert split["heldout_meshes"] == 6 and split["validation_meshes"] == 6
     assert split["min_heldout_train_param_distance"] >= split["bound"] > 0
+    assert split["all_validation_in_validation_strata"] and split["min_validation_train_param_distance"] > 0
+
+    # every choice is made on validation, one row per candidate, before held-out is touched
+    names = [r["name"] for r in rows]
+    first_heldout = names.index("heldout")
+    assert max(i for i, n in enumerate(names) if n.startswith("select")) < first_heldout
+    shortlist_rows = [r for r in rows if r["name"] == "select_shortlist"]
+    assert [r["shortlist"] for r in shortlist_rows] == [2, 8] and sum(
+        r["chosen"] for r in shortlist_rows
+    ) == 1
+    assert shortlist_rows[-1]["picks_unlike_widest"] == 0
+    sampling_rows = [r for r in rows if r["name"] == "select_sampling"]
+    assert [(r["temperature"], r["top_p"]) for r in sampling_rows] == [(0.5, 1.0), (0.5, 0.9)]
+    assert [r["step"] for r in rows if r["name"] == "select_checkpoint"] == [20, 10]
+    best_of_rows = [r for r in rows if r["name"] == "select_best_of"]
+    assert [r["best_of"] for r in best_of_rows] == [1, 2]
+    chosen = next(r for r in rows if r["name"] == "selection")
+    best_sampling = max(sampling_rows, key=lambda r: r["validation_single_draw_median_f1"])
+    assert chosen["top_p"] == best_sampling["top_p"] or (
+        sampling_rows[0]["validation_single_draw_median_f1"]
+        == sampling_rows[1]["validation_single_draw_median_f1"]
+    )
+    assert chosen["best_of"] in (1, 2) and chosen["checkpoint_step"] in (10, 20)
+
     heldout = [r for r in rows if r["name"] == "heldout"]
     assert len(heldout) == 6 and len({r["family"] for r in heldout}) == 6
     for row in heldout:
         assert row["decoded"] and row["pred_faces"] > 0, row
         assert 0.0 <= row["model_f1"] <= 1.0 and 0.0 <= row["retrieval_f1"] <= 1.0
-        # best of 2: the kept draw is the one nearer to the input cloud
-        assert len(row["draw_chamfers"]) == 2 and row["picked_draw"] in (0, 1)
+        # best of K: the kept draw is the one nearest to the input cloud
+        assert len(row["draw_chamfers"]) == chosen["best_of"]
         chamfers = [np.inf if d is None else d for d in row["draw_chamfers"]]
         assert chamfers[row["picked_draw"]] == min(chamfers)
         if row["picked_draw"] == 0:
             assert row["single_f1"] == row["model_f1"]
-    assert [r["step"] for r in rows if r["name"] == "curve"] == [10, 20]
     summary = rows[-1]
     assert summary["name"] == "generalize_summary" and summary["decoded_fraction"] == 1.0
-    assert summary["best_of"] == 2 and summary["batch"] == 12 and summary["single_draw_median_f1"] is not None
+    assert summary["scored_split"] == "heldout" and summary["best_of"] == chosen["best_of"]
+    assert summary["batch"] == 6 * chosen["best_of"] and summary["single_draw_median_f1"] is not None
     assert summary["final_step"] == 20 and summary["train_capped"] is False
-    # The eval split is the held-out one: its loss must fall below where it started (the first eval,
-    # at step 5). Deterministic for the seed; at 80 steps it fell 7.49 → 6.86 over steps 20 → 80.
-    assert summary["final_heldout_loss"] < summary["first_heldout_loss"] - 0.1, summary
+    for key in ("single_draw_diff_ci", "best_of_diff_ci"):
+        low, high = summary[key]
+        assert low <= high and -1 <= low and high <= 1
+    # The eval split is validation: its loss must fall below where it started (the first eval,
+    # at step 5). Deterministic for the seed.
+    assert summary["eval_loss_split"] == "validation"
+    assert summary["final_validation_loss"] < summary["first_validation_loss"] - 0.1, summary
     for key in ("model_median_f1", "retrieval_median_f1", "tokens_per_s_batch", "self_f1_min"):
         assert summary[key] is not None
-    assert (tmp_path / "grid.png").stat().st_size > 0 and (tmp_path / "loss.png").stat().st_size > 0
+    for picture in ("grid.png", "loss.png", "faces.png"):
+        assert (tmp_path / picture).stat().st_size > 0

@@ -57,12 +57,15 @@ class ProceduralConfig:
 class ParametricConfig:
     """Parametric families with a disjoint held-out split (sato_jax.data.parametric).
 
-    Source items 0..num_train-1 are the train split, the next num_heldout the eval split
-    (held-out parameter strata); data.eval_fraction does not apply to this source.
+    Source items 0..num_train-1 are the train split, the next num_heldout the held-out split
+    (held-out parameter strata), the next num_validation the validation split (the outer quarters
+    of the held-out strata). The trainer's eval split is validation when num_validation > 0, else
+    held-out; data.eval_fraction does not apply to this source.
     """
 
     num_train: int = 4096
     num_heldout: int = 48
+    num_validation: int = 0
     seed: int = 0
     families: list[str] = dataclasses.field(default_factory=list)  # empty = all
     strata: int = 8  # K: each continuous parameter range cut into 2K strata
@@ -74,8 +77,11 @@ class ParametricConfig:
         unknown = [f for f in self.families if f not in FAMILIES]
         if unknown:
             raise ValueError(f"unknown parametric families {unknown}; known: {', '.join(FAMILIES)}")
-        if self.num_train < 1 or self.num_heldout < 0:
-            raise ValueError("parametric.num_train must be >= 1 and parametric.num_heldout >= 0")
+        if self.num_train < 1 or self.num_heldout < 0 or self.num_validation < 0:
+            raise ValueError(
+                "parametric.num_train must be >= 1, parametric.num_heldout and num_validation >= 0; got "
+                f"{self.num_train}, {self.num_heldout}, {self.num_validation}"
+            )
         if self.strata < 2:
             raise ValueError(f"parametric.strata must be >= 2, got {self.strata}")
 

@@ -8,10 +8,14 @@ scale away) and integer ones (segment counts).
 
 Split rule (per continuous parameter with range [lo, hi]): the range is cut into ``2K`` equal
 strata. Training values are drawn uniformly inside the even strata 0, 2, …, 2K-2; held-out
-values inside the central half of the interior odd strata 1, 3, …, 2K-3. So every held-out
+values inside the central half of the interior odd strata 1, 3, …, 2K-3; validation values in
+the outer quarters of those same odd strata (offset in [0, 1/4) or (3/4, 1)). So every held-out
 value lies strictly between two training strata (interpolation, never past the training range)
 and at least a quarter stratum, ``(hi - lo) / (8K)``, from any training value; a held-out
-parameter vector can therefore never equal a training one. Integer parameters share one range
+parameter vector can therefore never equal a training one. Validation values interpolate too
+and never equal a training or a held-out value (their offsets are disjoint), but they may lie
+arbitrarily close to either: validation is for choices (sampling, checkpoint, recipe), held-out
+for the one final score. Integer parameters share one range
 in both splits (a held-out mesh may have a segment count seen in training, never its sizes).
 :func:`check_split` verifies the rule on drawn parameters.
 
@@ -39,7 +43,7 @@ from sato_jax.data.primitives import (
 )
 from sato_jax.mesh import Mesh
 
-SPLITS = ("train", "heldout")
+SPLITS = ("train", "heldout", "validation")
 DEFAULT_STRATA = 8  # K: 2K strata per continuous parameter
 
 
@@ -148,8 +152,11 @@ def sample_params(family: str, rng: np.random.Generator, split: str, strata: int
             continue
         if split == "train":
             stratum, offset = 2 * int(rng.integers(0, strata)), rng.uniform(0.0, 1.0)
-        else:
+        elif split == "heldout":
             stratum, offset = 2 * int(rng.integers(0, strata - 1)) + 1, rng.uniform(0.25, 0.75)
+        else:  # validation: the outer quarters [0, 1/4) and (3/4, 1) of the same odd strata
+            stratum, u = 2 * int(rng.integers(0, strata - 1)) + 1, rng.uniform(0.0, 0.5)
+            offset = u if u < 0.25 else u + 0.5  # (exactly 0.75 has probability ~0; check_split rejects it)
         params[spec.name] = float(spec.lo + (spec.hi - spec.lo) * (stratum + offset) / (2 * strata))
     return params
 
@@ -171,10 +178,13 @@ def check_split(family: str, params: Mapping[str, float], split: str, strata: in
         if spec.integer:
             continue
         stratum, offset = stratum_position(spec, value, strata)
+        interior_odd = stratum % 2 == 1 and stratum < 2 * strata - 1
         if split == "train":
             ok = stratum % 2 == 0
+        elif split == "heldout":
+            ok = interior_odd and 0.25 <= offset <= 0.75
         else:
-            ok = stratum % 2 == 1 and stratum < 2 * strata - 1 and 0.25 <= offset <= 0.75
+            ok = interior_odd and (offset < 0.25 or offset > 0.75)
         if not ok:
             raise ValueError(
                 f"{family}.{spec.name}={value:.6f} lies in stratum {stratum} (offset {offset:.3f}): "

@@ -319,7 +319,7 @@ def make_dataset(
     if split == "train" and eval_every and len(splits["eval"]) == 0:  # found now, not at the first eval
         raise DataError(
             f"data: train.eval_every={eval_every} but the eval split is empty ({len(source)} source items, "
-            f"{how}); raise data.eval_fraction (data.parametric.num_heldout) or set train.eval_every=0"
+            f"{how}); raise data.eval_fraction (data.parametric.num_validation or num_heldout) or set train.eval_every=0"
         )
     ds = example_id_dataset(
         ids, split=split, seed=data.seed, process_index=process_index, process_count=process_count

@@ -50,26 +50,43 @@ class ProceduralSource:
 
 
 class ParametricSource:
-    """Parametric meshes (sato_jax.data.parametric): items 0..num_train-1 train, then held-out."""
+    """Parametric meshes (sato_jax.data.parametric): items 0..num_train-1 train, then held-out,
+    then validation."""
 
     def __init__(self, cfg: ParametricConfig):
         self.cfg = cfg
 
     def __len__(self) -> int:
-        return self.cfg.num_train + self.cfg.num_heldout
+        return self.cfg.num_train + self.cfg.num_heldout + self.cfg.num_validation
+
+    def _starts(self) -> dict[str, int]:
+        return {
+            "train": 0,
+            "heldout": self.cfg.num_train,
+            "validation": self.cfg.num_train + self.cfg.num_heldout,
+        }
 
     def splits(self) -> dict[str, np.ndarray]:
-        """The split is the source's own (disjoint parameter strata), not a permutation."""
-        return {
-            "train": np.arange(self.cfg.num_train, dtype=np.int64),
-            "eval": np.arange(self.cfg.num_train, len(self), dtype=np.int64),
+        """The split is the source's own (disjoint parameter strata), not a permutation.
+
+        {"train", "heldout", "validation"} → item ids (int64); "eval" (what the trainer evaluates) is
+        validation when the config has one, else held-out.
+        """
+        sizes = {"train": self.cfg.num_train, "heldout": self.cfg.num_heldout}
+        sizes["validation"] = self.cfg.num_validation
+        ids = {
+            name: np.arange(start, start + sizes[name], dtype=np.int64)
+            for name, start in self._starts().items()
         }
+        ids["eval"] = ids["validation"] if self.cfg.num_validation else ids["heldout"]
+        return ids
 
     def locate(self, index: int) -> tuple[str, int]:
         """(split, index within that split) of source item ``index``."""
         if not 0 <= index < len(self):
             raise IndexError(f"parametric source has {len(self)} items, asked for {index}")
-        return ("train", index) if index < self.cfg.num_train else ("heldout", index - self.cfg.num_train)
+        split = [name for name, start in self._starts().items() if index >= start][-1]
+        return split, index - self._starts()[split]
 
     def params(self, index: int) -> tuple[str, dict]:
         """(family, parameter vector) of source item ``index``."""
