@@ -466,9 +466,11 @@ def prepare_split(source, split: str, out_dir: pathlib.Path, num_points: int, se
 
 
 # ----------------------------------------------------------------------------- selection (validation)
-def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run) -> int:
-    """The smallest listed shortlist whose retrieval median F1 on validation every larger listed one
-    matches within ``--shortlist-tolerance`` (scored at ``--f1-points``); one row per size."""
+def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run) -> tuple[int, bool]:
+    """(shortlist, converged): the smallest listed shortlist whose retrieval median F1 on validation
+    every larger listed one matches within ``--shortlist-tolerance`` (scored at ``--f1-points``);
+    one row per size. ``converged`` is False when that is the widest listed (nothing wider was
+    measured, so the curve was not seen to flatten)."""
     listed = shortlists(
         val_points, keys, bank, args.select_shortlists[-1], source, args.seed, run, coarse_run
     )
@@ -497,7 +499,7 @@ def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run)
             picks_unlike_widest=changed,
             chosen=size == chosen,
         )
-    return chosen
+    return chosen, chosen != sizes[-1]
 
 
 def _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run) -> tuple[float, float]:
@@ -507,8 +509,9 @@ def _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, 
     return _median([scores[n]["f1"] for n in pairs]), _decoded(meshes)
 
 
-def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[float, float]:
-    """(temperature, top-p) of the best single-draw median F1 on validation (ties: the first listed)."""
+def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[float, float, tuple]:
+    """(temperature, top-p, (its median, decoded fraction)) of the best single-draw median F1 on
+    validation (ties: the first listed)."""
     best = None
     temperatures = [args.temperature] if args.temperature is not None else args.select_temperatures
     top_ps = [args.top_p] if args.top_p is not None else args.select_top_p
@@ -526,24 +529,30 @@ def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[floa
                 seconds=round(time.perf_counter() - t0, 1),
             )
             if best is None or median > best[0]:
-                best = (median, temperature, top_p)
-    return best[1], best[2]
+                best = (median, temperature, top_p, decoded)
+    return best[1], best[2], (best[0], best[3])
 
 
-def select_checkpoint(cfg, steps, newest_params, val, val_points, temperature, top_p, args, run) -> int:
+def select_checkpoint(
+    cfg, steps, newest_params, val, val_points, temperature, top_p, args, run, known=None
+) -> int:
     """The kept checkpoint (of the newest ``--select-checkpoints``) with the best single-draw median
-    F1 on validation at the chosen sampling (ties: the newer)."""
+    F1 on validation at the chosen sampling (ties: the newer). ``known``: {step: (median, decoded)}
+    already measured at this sampling (the sweep's), not sampled again."""
     from sato_jax.generate import quiet_checkpoint_io
     from sato_jax.sampling.checkpoint import load_params_for_inference
 
     best = None
     for step in sorted(steps)[::-1][: args.select_checkpoints]:
-        if step == max(steps):
-            params = newest_params
+        if known and step in known:
+            median, decoded = known[step]
         else:
-            with quiet_checkpoint_io():
-                params = load_params_for_inference(args.workdir, step=step)[1]
-        median, decoded = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
+            if step == max(steps):
+                params = newest_params
+            else:
+                with quiet_checkpoint_io():
+                    params = load_params_for_inference(args.workdir, step=step)[1]
+            median, decoded = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
         emit(
             name="select_checkpoint",
             step=int(step),
@@ -712,22 +721,27 @@ def main(argv: list[str] | None = None) -> int:
             val, val_points = prepare_split(
                 source, "validation", workdir / "validation_eval", cfg.data.num_points, args.seed
             )
-        shortlist = args.retrieval_shortlist or select_shortlist(
-            val, val_points, keys, bank, source, args, run, coarse_run
-        )
+        shortlist, converged = args.retrieval_shortlist, None
+        if shortlist is None:
+            shortlist, converged = select_shortlist(
+                val, val_points, keys, bank, source, args, run, coarse_run
+            )
         newest = steps[-1]
         sampling_step = args.checkpoint_step or newest
         params = newest_params
         if sampling_step != newest:
             with quiet_checkpoint_io():
                 params = load_params_for_inference(args.workdir, step=sampling_step)[1]
-        temperature, top_p = args.temperature, args.top_p
+        temperature, top_p, known = args.temperature, args.top_p, None
         if temperature is None or top_p is None:
-            temperature, top_p = select_sampling(cfg, params, sampling_step, val, val_points, args, run)
+            temperature, top_p, measured = select_sampling(
+                cfg, params, sampling_step, val, val_points, args, run
+            )
+            known = {sampling_step: measured}  # the checkpoint comparison does not sample it again
         step = args.checkpoint_step
         if step is None:
             step = select_checkpoint(
-                cfg, steps, newest_params, val, val_points, temperature, top_p, args, run
+                cfg, steps, newest_params, val, val_points, temperature, top_p, args, run, known=known
             )
             if step != sampling_step:
                 with quiet_checkpoint_io():
@@ -738,6 +752,7 @@ def main(argv: list[str] | None = None) -> int:
             name="selection",
             split="validation",
             retrieval_shortlist=shortlist,
+            shortlist_converged=converged,
             temperature=temperature,
             top_p=top_p,
             checkpoint_step=int(step),
@@ -891,6 +906,7 @@ def main(argv: list[str] | None = None) -> int:
         "top_p": top_p,
         "checkpoint_step": int(step),
         "retrieval_shortlist": shortlist,
+        "shortlist_converged": converged,
         "generated_tokens": result.generated_tokens,
         "generation_seconds": round(result.seconds, 2),
         "tokens_per_s_batch": round(result.generated_tokens / max(result.seconds, 1e-9), 1),

@@ -125,6 +125,8 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         == sampling_rows[1]["validation_single_draw_median_f1"]
     )
     assert chosen["best_of"] in (1, 2) and chosen["checkpoint_step"] in (10, 20)
+    # the widest listed shortlist is chosen only when nothing narrower matched it: not seen to flatten
+    assert chosen["shortlist_converged"] == (chosen["retrieval_shortlist"] != 8)
 
     heldout = [r for r in rows if r["name"] == "heldout"]
     assert len(heldout) == 6 and len({r["family"] for r in heldout}) == 6

@@ -67,6 +67,33 @@ def test_heldout_values_lie_between_training_strata_and_never_meet_a_training_va
         assert nearest >= 1 / (8 * strata) - 1e-12
 
 
+@pytest.mark.parametrize("strata", [2, 8])
+def test_validation_values_lie_in_the_outer_quarters_of_the_heldout_strata_and_meet_no_other_split(strata):
+    rng = np.random.default_rng(1)
+    for family, specs in parametric.FAMILY_PARAMS.items():
+        train = [parametric.sample_params(family, rng, "train", strata) for _ in range(300)]
+        held = [parametric.sample_params(family, rng, "heldout", strata) for _ in range(100)]
+        val = [parametric.sample_params(family, rng, "validation", strata) for _ in range(100)]
+        for p in val:
+            parametric.check_split(family, p, "validation", strata)
+            for other in ("train", "heldout"):  # the rules are disjoint: no vector passes two
+                with pytest.raises(ValueError, match="not a"):
+                    parametric.check_split(family, p, other, strata)
+        for p in held:
+            with pytest.raises(ValueError, match="not a validation value"):
+                parametric.check_split(family, p, "validation", strata)
+        for spec in specs:
+            if spec.integer:
+                continue
+            tv = np.array([p[spec.name] for p in train])
+            vv = np.array([p[spec.name] for p in val])
+            assert tv.min() < vv.min() and vv.max() < tv.max()  # interpolation, like held-out
+            offsets = np.array([parametric.stratum_position(spec, v, strata)[1] for v in vv])
+            assert ((offsets < 0.25) | (offsets > 0.75)).all()
+            assert (offsets < 0.25).any() and (offsets > 0.75).any()  # both quarters are used
+            assert not np.isin(vv, [p[spec.name] for p in held]).any()
+
+
 def test_check_split_names_the_parameter_that_breaks_the_rule():
     spec = parametric.FAMILY_PARAMS["box"][0]
     train_value = spec.lo + (spec.hi - spec.lo) * 0.5 / 16  # inside stratum 0 of 16
@@ -133,6 +160,25 @@ def test_parametric_source_keeps_its_own_split_train_then_heldout():
         parametric.check_split(*source.params(int(i)), "heldout")
 
 
+def test_with_a_validation_split_the_source_lists_three_splits_and_evaluates_on_validation():
+    source = make_source(_cfg("data.parametric.num_validation=5").data)
+    assert len(source) == 23
+    splits = source.splits()
+    np.testing.assert_array_equal(splits["heldout"], np.arange(12, 18))
+    np.testing.assert_array_equal(splits["validation"], np.arange(18, 23))
+    np.testing.assert_array_equal(splits["eval"], splits["validation"])
+    assert source.locate(17) == ("heldout", 5) and source.locate(18) == ("validation", 0)
+    assert source.name(18).startswith("parametric:box:validation:0:0")
+    for i in splits["validation"]:
+        parametric.check_split(*source.params(int(i)), "validation")
+    # adding validation leaves the train and held-out meshes as they were
+    before = make_source(_cfg().data)
+    for i in (0, 11, 12, 17):
+        assert source.params(i) == before.params(i)
+    with pytest.raises(IndexError, match="23 items"):
+        source.locate(23)
+
+
 def test_pipeline_eval_split_draws_only_heldout_meshes():
     it = make_dataset(_cfg("train.eval_every=1").data, split="eval", process_index=0, process_count=1)
     ids = np.concatenate([next(it)["example_id"] for _ in range(2)])
@@ -149,3 +195,5 @@ def test_parametric_config_rejects_a_path_an_unknown_family_and_bad_counts():
         _cfg("data.parametric.families=[blob]")
     with pytest.raises(ConfigError, match="num_train must be >= 1"):
         _cfg("data.parametric.num_train=0")
+    with pytest.raises(ConfigError, match="num_validation >= 0.*-1"):
+        _cfg("data.parametric.num_validation=-1")
