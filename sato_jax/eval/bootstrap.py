@@ -21,7 +21,9 @@ def paired_median_difference_ci(
     """
     first, second = np.asarray(first, dtype=np.float64), np.asarray(second, dtype=np.float64)
     if first.ndim != 1 or first.shape != second.shape or len(first) == 0:
-        raise ValueError(f"need two non-empty (N,) arrays of the same length, got {first.shape} and {second.shape}")
+        raise ValueError(
+            f"need two non-empty (N,) arrays of the same length, got {first.shape} and {second.shape}"
+        )
     if not (np.isfinite(first).all() and np.isfinite(second).all()):
         raise ValueError("paired_median_difference_ci: values must be finite (score a failure as 0, not NaN)")
     if resamples < 1 or not 0.0 < level < 1.0:
