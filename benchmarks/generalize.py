@@ -89,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--out",
         default=None,
-        help="folder for GT / generated / retrieved OBJ files (default: WORKDIR/heldout_eval)",
+        help="folder for GT / generated / retrieved OBJ files (default: WORKDIR/<final split>_eval)",
     )
     p.add_argument(
         "--final-split",
@@ -321,18 +321,16 @@ def candidate_chamfers(job) -> np.ndarray:
     """Exact Chamfer of one cloud to each of its shortlisted bank entries, (S,) float64; runs in a
     worker. Candidate (i, k)'s surface samples come from ``default_rng([seed, 11, i, k])``, so its
     distance does not depend on the shortlist it is in (a wider shortlist only adds candidates)."""
-    from sato_jax.data.pipeline import rotate_z
     from sato_jax.data.sources import ParametricSource
-    from sato_jax.mesh import Mesh, normalize_vertices
     from sato_jax.sampling.rerank import cloud_chamfer
 
     cloud_xyz, candidates, parametric_cfg, seed = job
     source = ParametricSource(parametric_cfg)
     out = np.zeros(len(candidates))
     for j, (i, k) in enumerate(candidates):
-        mesh = source.load(i)
-        turned = Mesh(normalize_vertices(rotate_z(mesh.vertices, k)), mesh.faces)
-        out[j] = cloud_chamfer(cloud_xyz, turned, RETRIEVAL_SAMPLES, np.random.default_rng([seed, 11, i, k]))
+        out[j] = cloud_chamfer(
+            cloud_xyz, turned_mesh(source, i, k), RETRIEVAL_SAMPLES, np.random.default_rng([seed, 11, i, k])
+        )
     return out
 
 
@@ -357,6 +355,8 @@ def retrieved_within(listed, size: int) -> list[tuple[int, int, float]]:
         out.append((*cands[j], float(dists[j])))
     return out
 
+    """Training/held-out/validation mesh ``i`` turned by ``k`` quarter turns and normalized, as the
+    pipeline augments it (normalizing after the turn equals turning after it for quarter turns)."""
 
 def turned_mesh(source, i: int, k: int):
     from sato_jax.data.pipeline import rotate_z
