@@ -355,10 +355,10 @@ def retrieved_within(listed, size: int) -> list[tuple[int, int, float]]:
         out.append((*cands[j], float(dists[j])))
     return out
 
-    """Training/held-out/validation mesh ``i`` turned by ``k`` quarter turns and normalized, as the
-    pipeline augments it (normalizing after the turn equals turning after it for quarter turns)."""
 
 def turned_mesh(source, i: int, k: int):
+    """Training/held-out/validation mesh ``i`` turned by ``k`` quarter turns and normalized, as the
+    pipeline augments it (normalizing after the turn equals turning after it for quarter turns)."""
     from sato_jax.data.pipeline import rotate_z
     from sato_jax.mesh import Mesh, normalize_vertices
 
