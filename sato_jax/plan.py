@@ -155,9 +155,9 @@ def report(cfg, args, mesh, runs) -> dict:
     import numpy as np
 
     from sato_jax.aot import analysis
-    from sato_jax.model.layer_stacking import loops_over_layers
     from sato_jax.training.device_mesh import data_parallel_size
     from sato_jax.training.device_peaks import device_peak
+    from sato_jax.training.throughput import step_counts_loop_bodies_once
 
     device = mesh.devices.flat[0]
     train = args.program == "train"
@@ -201,9 +201,10 @@ def report(cfg, args, mesh, runs) -> dict:
     scale = 1.0 / len(costs)  # decode: the mean over a super-step's phases = per token
     out["flops_per_device"] = sum(c["flops"] for c in costs) * scale
     out["bytes_accessed_per_device"] = sum(c["bytes_accessed"] for c in costs) * scale
-    # Scanned layers: XLA's cost analysis holds each loop body once, so the compiled FLOPs and bytes
-    # undercount the step (no HFU ceiling from them; the roofline's compute term uses model FLOPs).
-    out["compiled_counts_loop_bodies_once"] = train and loops_over_layers(cfg.model)
+    # Scanned layers or micro-batches: XLA's cost analysis holds each loop body once, so the compiled
+    # FLOPs and bytes undercount the step (no HFU ceiling from them; the roofline's compute term
+    # uses model FLOPs).
+    out["compiled_counts_loop_bodies_once"] = train and step_counts_loop_bodies_once(cfg)
     model_flops = _model_flops(cfg, args, mesh.size)
     out["model_flops_per_device"] = model_flops
     out["model_flops_count"] = "sato_jax.model.flops (3x forward, no remat recompute)" if train else (

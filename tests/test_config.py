@@ -73,15 +73,28 @@ def test_yaml_exponent_floats_are_numbers():
 
 
 @pytest.mark.parametrize("name", STAGES)
-def test_v5e_stage_configs_are_their_stage_on_a_v5e16_mesh_with_64_windows_per_step(name):
+def test_v5e_stage_configs_are_their_stage_on_a_v5e16_mesh_with_one_window_per_chip_per_micro_batch(name):
+    import dataclasses
+
     from sato_jax.model.mesh_axes import resolve_mesh_shape
 
     base, v5e = load_config(f"configs/{name}.yaml"), load_config(f"configs/{name}_v5e.yaml")
-    assert v5e.name == f"{name}_v5e" and v5e.model == base.model and v5e.model.scan_layers
+    # The same model: only how the backward pass keeps activations and how many heads' point K/V
+    # are held at a time differ (neither changes the parameters or the outputs).
+    assert (v5e.model.remat, v5e.model.encoder.cross_head_groups) == ("narrow_dots_saveable", 1)
+    same = dataclasses.replace(
+        v5e.model,
+        remat=base.model.remat,
+        encoder=dataclasses.replace(
+            v5e.model.encoder, cross_head_groups=base.model.encoder.cross_head_groups
+        ),
+    )
+    assert v5e.name == f"{name}_v5e" and same == base.model and v5e.model.scan_layers
     assert (
         v5e.data == base.data and v5e.train.schedule == base.train.schedule and v5e.train.lr == base.train.lr
     )
-    assert v5e.train.batch_size // v5e.train.grad_accum == 64  # 4 windows per chip on 16 chips
+    assert v5e.train.batch_size // v5e.train.grad_accum == 16  # one window per chip on 16 chips
+    assert v5e.train.batch_size >= 64  # the paper-sized global batch (stage II: 256)
     assert resolve_mesh_shape(v5e.mesh, 16) == (2, 8, 1)
     assert (v5e.train.init_from is None) == (name == "stage1_tri")
     if v5e.train.init_from:

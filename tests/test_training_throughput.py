@@ -53,7 +53,7 @@ def test_a_scanned_step_logs_no_hfu_because_xla_counts_each_loop_body_once():
     from sato_jax.config import load_config
     from sato_jax.model.layer_stacking import loops_over_layers
     from sato_jax.training.hooks import StepInfo
-    from sato_jax.training.throughput import ThroughputFields
+    from sato_jax.training.throughput import ThroughputFields, step_counts_loop_bodies_once
 
     def ten_matmuls(x, scanned: bool):
         if scanned:
@@ -70,6 +70,10 @@ def test_a_scanned_step_logs_no_hfu_because_xla_counts_each_loop_body_once():
     stage1 = load_config("configs/stage1_tri.yaml")
     assert stage1.model.scan_layers and loops_over_layers(stage1.model)
     assert not loops_over_layers(load_config("configs/tiny.yaml").model)
+    # The micro-batch loop is a scan too: its body is counted once as well.
+    assert step_counts_loop_bodies_once(stage1)
+    assert not step_counts_loop_bodies_once(load_config("configs/tiny.yaml"))
+    assert step_counts_loop_bodies_once(load_config("configs/tiny.yaml", ["train.grad_accum=2"]))
     fields = ThroughputFields(1e9, PeakPerDevice(1e12, "test"), 1, compiled_counts_loops_once=True)
     info = StepInfo(1, 1, {}, {}, 0, {}, 0.0, compiled=step.lower(x, True).compile())
     record = fields(info, {"step_time_s": 1.0, "tokens_per_s": 10.0})

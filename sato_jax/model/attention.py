@@ -30,7 +30,7 @@ from sato_jax.model.blockwise_attention import blockwise_attention
 from sato_jax.model.dense_attention import dense_attention
 from sato_jax.model.kv_cache import update_kv_cache
 from sato_jax.model.platform import compile_platform
-from sato_jax.model.projection import fan_in_init, logical_param, project, project_each
+from sato_jax.model.projection import GROUP_KV, fan_in_init, logical_param, project, project_each
 from sato_jax.model.rope import rope
 from sato_jax.model.splash_attention import splash_attention
 
@@ -384,7 +384,11 @@ def grouped_cross_attention(
     def one_group(carry, group):
         q_group, kernel = group  # [B, T, H/groups, Dh], [2, Dc, H/groups, Dh]
         tokens = cond if cond_of is None else cond_of(cond)
-        k, v = project_each("bmc,chk->bmhk", tokens.astype(kernel.dtype), kernel)
+        # K and V as two projections even on TPU: stacked over all points, one einsum made the
+        # step's compile ~14 s longer (docs/tpu.md, compile time).
+        k, v = project_each(
+            "bmc,chk->bmhk", tokens.astype(kernel.dtype), kernel, stacked=False, name=GROUP_KV
+        )
         return carry, attend(q_group, k.astype(q.dtype), v.astype(q.dtype), **attend_kw)
 
     _, out = jax.lax.scan(one_group, None, (q_groups, kernels))  # [groups, B, T, H/groups, Dh]

@@ -15,7 +15,15 @@ from sato_jax.model.attention import AttentionKernel, CrossAttention, SelfAttent
 from sato_jax.model.config import remat_policy_name
 from sato_jax.model.norms import SCALE_INIT, RMSNorm, rms_norm
 from sato_jax.model.partitioning import constrain
-from sato_jax.model.projection import fan_in_init, layer_param, logical_param, project, project_each
+from sato_jax.model.projection import (
+    GROUP_KV,
+    MLP_HIDDEN,
+    fan_in_init,
+    layer_param,
+    logical_param,
+    project,
+    project_each,
+)
 
 Dtype = Any
 ACT_AXES = ("batch", "length", "embed")
@@ -83,17 +91,25 @@ def _both(a, b):
 
 # The model's matmuls against weights are custom_vjp ``project`` calls and its attention kernels
 # custom_vjp too, invisible to the dot-based policies; they are matched by their checkpoint names
-# ("projection", "attention_out" / "attention_lse": the blockwise kernel's O and log-sum-exp).
+# ("projection", "attention_out" / "attention_lse": the blockwise kernel's O and log-sum-exp), and
+# the two widest projections by their own: the MLP's hidden pair (4·D per token, MLP_HIDDEN) and a
+# head group's K/V of all the encoder's points (GROUP_KV, attention.grouped_cross_attention).
+_PROJECTIONS = ("projection", MLP_HIDDEN, GROUP_KV)
 _POLICIES = {
     "full": lambda: None,  # save nothing but the block inputs
     "nothing_saveable": lambda: jax.checkpoint_policies.nothing_saveable,
     "everything_saveable": lambda: jax.checkpoint_policies.everything_saveable,
     "save_attention": lambda: _names("attention_out", "attention_lse"),
     "dots_saveable": lambda: _both(
-        jax.checkpoint_policies.dots_saveable, _names("projection", "attention_out", "attention_lse")
+        jax.checkpoint_policies.dots_saveable, _names(*_PROJECTIONS, "attention_out", "attention_lse")
     ),
     "dots_with_no_batch_dims_saveable": lambda: _both(
-        jax.checkpoint_policies.dots_with_no_batch_dims_saveable, _names("projection")
+        jax.checkpoint_policies.dots_with_no_batch_dims_saveable, _names(*_PROJECTIONS)
+    ),
+    # dots_saveable but for the MLP's hidden pair and the points' K/V, recomputed: about half the
+    # memory (stage 1 on v5e-16), and still no recompute of the other matmuls (docs/tpu.md).
+    "narrow_dots_saveable": lambda: _both(
+        jax.checkpoint_policies.dots_saveable, _names("projection", "attention_out", "attention_lse")
     ),
 }
 
@@ -117,10 +133,10 @@ class Mlp(nn.Module):
         wo = logical_param(self, "wo", fan_in_init(0, 1), (hidden, width), ("mlp", "embed"), self.param_dtype)
         x = x.astype(self.dtype)
         if self.kind == "swiglu":
-            gate, up = project_each("btd,df->btf", x, wi.astype(self.dtype))
+            gate, up = project_each("btd,df->btf", x, wi.astype(self.dtype), name=MLP_HIDDEN)
             h = swiglu(gate, up)
         elif self.kind == "gelu":
-            h = nn.gelu(project("btd,df->btf", x, wi[0].astype(self.dtype)))
+            h = nn.gelu(project("btd,df->btf", x, wi[0].astype(self.dtype), name=MLP_HIDDEN))
         else:
             raise ValueError(f"unknown mlp kind {self.kind!r} (expected 'swiglu' or 'gelu')")
         h = constrain(h, ("batch", "length", "mlp"))

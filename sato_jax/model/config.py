@@ -56,6 +56,7 @@ RematPolicy = Literal[
     "full",
     "dots_saveable",
     "dots_with_no_batch_dims_saveable",
+    "narrow_dots_saveable",
     "save_attention",
     "everything_saveable",
     "nothing_saveable",
@@ -97,7 +98,9 @@ class ModelConfig:
     # Rematerialisation of every encoder / decoder block in the backward pass: "none", "full"
     # (save only the block inputs), "save_attention" (also the blockwise kernel's O and
     # log-sum-exp), "dots_saveable" (every weight projection and attention output),
-    # "dots_with_no_batch_dims_saveable" (the weight projections); legacy true / false = full / none.
+    # "narrow_dots_saveable" (dots_saveable but for the MLP's hidden pair and the points' K/V,
+    # recomputed), "dots_with_no_batch_dims_saveable" (the weight projections); legacy true / false
+    # = full / none.
     remat: RematPolicy | bool = "none"
     # Run the identical blocks of each hourglass level, and the encoder's self-attention layers, as
     # one ``nn.scan`` each (MaxText's scan_layers): one traced / compiled block per level instead of

@@ -18,6 +18,9 @@ from jax.ad_checkpoint import checkpoint_name
 from sato_jax.model.platform import compile_platform
 
 Dtype = Any
+# Checkpoint names of the two widest projections, which the remat policy "narrow_dots_saveable"
+# recomputes (``blocks._POLICIES``): the MLP's hidden pair and a head group's K/V of the points.
+MLP_HIDDEN, GROUP_KV = "mlp_hidden", "group_kv"
 
 
 def fan_in_init(in_axis, out_axis):
@@ -71,7 +74,9 @@ def _project_bwd(spec, out_dtype, residuals, grad):
 _project.defvjp(_project_fwd, _project_bwd)
 
 
-def project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None) -> jax.Array:
+def project(
+    spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None, name: str = "projection"
+) -> jax.Array:
     """``jnp.einsum(spec, x, kernel)`` for an activation x and a weight kernel, same result.
 
     Its VJP is written out as two einsums, d_x = grad·kernel and d_kernel = x·grad, the latter
@@ -79,14 +84,19 @@ def project(spec: str, x: jax.Array, kernel: jax.Array, out_dtype=None) -> jax.A
     dot_general often makes it copy the larger one (e.g. the [tokens, 4·D] gradient of an MLP
     up-projection): 1.5× faster weight-gradient matmuls for a [4104, 256] × [256, 2048] projection.
     ``out_dtype``: ``preferred_element_type`` of the forward einsum (e.g. float32 logits).
-    The output is named "projection" for the remat policies (``blocks.remat_block``): the
-    custom_vjp hides the dot_general from ``jax.checkpoint_policies.dots_saveable``.
+    The output is named ``name`` ("projection" unless the caller says otherwise) for the remat
+    policies (``blocks.remat_block``): the custom_vjp hides the dot_general from
+    ``jax.checkpoint_policies.dots_saveable``.
     """
-    return checkpoint_name(_project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype), "projection")
+    return checkpoint_name(_project(_expand_ellipsis(spec, x.ndim), x, kernel, out_dtype), name)
 
 
 def project_each(
-    spec: str, x: jax.Array, stacked_kernel: jax.Array, stacked: bool | None = None
+    spec: str,
+    x: jax.Array,
+    stacked_kernel: jax.Array,
+    stacked: bool | None = None,
+    name: str = "projection",
 ) -> tuple[jax.Array, ...]:
     """``project(spec, x, kernel)`` for each kernel of a stack [S, ...] (e.g. q, k, v), as a tuple.
 
@@ -96,16 +106,16 @@ def project_each(
     docs/tpu.md). Elsewhere separate projections: autodiff turns each output slice into a
     zero-padded stack-sized gradient and sums them, three full passes over a [S, B, T, ...] buffer
     (~5 % of the small-config step on XLA:CPU); separately, d_x is a sum of S matmuls and only the
-    small kernel gradient is stacked. Same values either way.
+    small kernel gradient is stacked. Same values either way. ``name``: see :func:`project`.
     """
     if stacked is None:
         stacked = compile_platform() == "tpu"
     if not stacked:
-        return tuple(project(spec, x, stacked_kernel[i]) for i in range(stacked_kernel.shape[0]))
+        return tuple(project(spec, x, stacked_kernel[i], name=name) for i in range(stacked_kernel.shape[0]))
     inputs, out = spec.split("->")
     x_spec, kernel_spec = inputs.split(",")
     axis = next(c for c in "szyxwvu" if c not in spec)  # a letter for the stack axis
-    both = project(f"{x_spec},{axis}{kernel_spec}->{axis}{out}", x, stacked_kernel)
+    both = project(f"{x_spec},{axis}{kernel_spec}->{axis}{out}", x, stacked_kernel, name=name)
     return tuple(both[i] for i in range(stacked_kernel.shape[0]))
 
 

@@ -16,7 +16,7 @@ from sato_jax.training.goodput import GoodputHook, GoodputLedger, GoodputRecordH
 from sato_jax.training.hooks import CheckpointHook, EvalHook, Hook, LogHook
 from sato_jax.training.profiling import ProfileHook
 from sato_jax.training.setup import TrainContext
-from sato_jax.training.throughput import ThroughputFields
+from sato_jax.training.throughput import ThroughputFields, step_counts_loop_bodies_once
 
 GOODPUT_PARTS = {EvalHook: "eval", CheckpointHook: "checkpoint"}  # hooks whose run time is their part
 
@@ -47,7 +47,6 @@ def throughput_fields(ctx: TrainContext) -> ThroughputFields:
     """The utilisation fields of this run: its model FLOPs per step, the device peak, the mesh's size.
     Says the FLOPs and the peak (and where the peak comes from) in one line."""
     from sato_jax.model.flops import model_flops_per_step
-    from sato_jax.model.layer_stacking import loops_over_layers
 
     cfg, mesh = ctx.cfg, ctx.data_sharding.mesh
     device = mesh.devices.flat[0]
@@ -59,9 +58,12 @@ def throughput_fields(ctx: TrainContext) -> ThroughputFields:
         else peak.source
     )
     ctx.say(f"mfu: {flops / 1e9:.3g} GFLOP model FLOPs per step over {mesh.size} devices; peak {rate}")
-    loops_once = loops_over_layers(cfg.model)
+    loops_once = step_counts_loop_bodies_once(cfg)
     if loops_once:
-        ctx.say("hfu: not logged (model.scan_layers: XLA's cost analysis counts each scanned loop body once)")
+        ctx.say(
+            "hfu: not logged (model.scan_layers or train.grad_accum > 1: XLA's cost analysis counts "
+            "each loop body once)"
+        )
     return ThroughputFields(flops, peak, mesh.size, compiled_counts_loops_once=loops_once)
 
 

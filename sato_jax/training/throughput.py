@@ -35,6 +35,18 @@ def compiled_flops_per_device(compiled) -> float | None:
     return float(flops) if flops is not None and math.isfinite(flops) and flops > 0 else None
 
 
+def step_counts_loop_bodies_once(cfg) -> bool:
+    """True when the train step of ``cfg`` runs part of its work in a loop: scanned layers
+    (``model.scan_layers``) or the micro-batch loop (``train.grad_accum`` > 1, a ``lax.scan``).
+
+    XLA's ``cost_analysis()`` counts a ``while`` body once, not once per trip, so the compiled
+    FLOPs and bytes of such a step undercount it: no HFU from them.
+    """
+    from sato_jax.model.layer_stacking import loops_over_layers
+
+    return loops_over_layers(cfg.model) or cfg.train.grad_accum > 1
+
+
 def utilisation_fields(
     step_time_s: float,
     tokens_per_s: float,
