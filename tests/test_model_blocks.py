@@ -49,8 +49,9 @@ def test_narrow_dots_policy_keeps_q_recomputes_the_mlp_hidden_pair_and_gives_equ
     assert any(query in line for line in narrow) and not any(hidden in line for line in narrow)
     assert not any(hidden in line or query in line for line in nothing)
     loss, params, x = _block_loss("narrow_dots_saveable")
-    want_loss, _, _ = _block_loss("none")
+    want_loss, _, _ = _block_loss("full")  # rematerialise everything: the same gradients
     for got, want in zip(
-        jax.tree.leaves(jax.grad(loss)(params, x)), jax.tree.leaves(jax.grad(want_loss)(params, x))
+        jax.tree.leaves(jax.jit(jax.grad(loss))(params, x)),
+        jax.tree.leaves(jax.jit(jax.grad(want_loss))(params, x)),
     ):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
