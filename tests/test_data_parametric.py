@@ -44,23 +44,38 @@ def test_draws_are_a_pure_function_of_seed_split_and_index():
     np.testing.assert_array_equal(m1.faces, m2.faces)
 
 
+def _draws(family: str, strata: int, seed: int, splits: tuple[str, ...]) -> dict[str, list[dict]]:
+    """Parameter vectors of ``family`` per split (300 training, 100 of each other), one stream."""
+    rng = np.random.default_rng(seed)
+    return {
+        split: [
+            parametric.sample_params(family, rng, split, strata)
+            for _ in range(300 if split == "train" else 100)
+        ]
+        for split in splits
+    }
+
+
+def _interpolated_values(specs, train: list[dict], other: list[dict]):
+    """(spec, training values, other split's values) per continuous parameter, after checking the
+    other split interpolates: inside the training values' range, never beyond it."""
+    for spec in specs:
+        if spec.integer:
+            continue
+        tv, ov = np.array([p[spec.name] for p in train]), np.array([p[spec.name] for p in other])
+        assert tv.min() < ov.min() and ov.max() < tv.max(), spec.name
+        yield spec, tv, ov
+
+
 @pytest.mark.parametrize("strata", [2, 8])
 def test_heldout_values_lie_between_training_strata_and_never_meet_a_training_value(strata):
-    rng = np.random.default_rng(0)
     for family, specs in parametric.FAMILY_PARAMS.items():
-        train = [parametric.sample_params(family, rng, "train", strata) for _ in range(300)]
-        held = [parametric.sample_params(family, rng, "heldout", strata) for _ in range(100)]
+        train, held = _draws(family, strata, 0, ("train", "heldout")).values()
         for p in train:
             parametric.check_split(family, p, "train", strata)
         for p in held:
             parametric.check_split(family, p, "heldout", strata)
-        for spec in specs:
-            if spec.integer:
-                continue
-            tv = np.array([p[spec.name] for p in train])
-            hv = np.array([p[spec.name] for p in held])
-            # Interpolation: inside the training values' range, never beyond it.
-            assert tv.min() < hv.min() and hv.max() < tv.max()
+        for spec, tv, hv in _interpolated_values(specs, train, held):
             gap = np.abs(hv[:, None] - tv[None, :]).min() / (spec.hi - spec.lo)
             assert gap >= 1 / (8 * strata) - 1e-12
         nearest = min(parametric.normalized_param_distance(family, h, t) for h in held for t in train)
@@ -69,11 +84,8 @@ def test_heldout_values_lie_between_training_strata_and_never_meet_a_training_va
 
 @pytest.mark.parametrize("strata", [2, 8])
 def test_validation_values_lie_in_the_outer_quarters_of_the_heldout_strata_and_meet_no_other_split(strata):
-    rng = np.random.default_rng(1)
     for family, specs in parametric.FAMILY_PARAMS.items():
-        train = [parametric.sample_params(family, rng, "train", strata) for _ in range(300)]
-        held = [parametric.sample_params(family, rng, "heldout", strata) for _ in range(100)]
-        val = [parametric.sample_params(family, rng, "validation", strata) for _ in range(100)]
+        train, held, val = _draws(family, strata, 1, ("train", "heldout", "validation")).values()
         for p in val:
             parametric.check_split(family, p, "validation", strata)
             for other in ("train", "heldout"):  # the rules are disjoint: no vector passes two
@@ -82,12 +94,7 @@ def test_validation_values_lie_in_the_outer_quarters_of_the_heldout_strata_and_m
         for p in held:
             with pytest.raises(ValueError, match="not a validation value"):
                 parametric.check_split(family, p, "validation", strata)
-        for spec in specs:
-            if spec.integer:
-                continue
-            tv = np.array([p[spec.name] for p in train])
-            vv = np.array([p[spec.name] for p in val])
-            assert tv.min() < vv.min() and vv.max() < tv.max()  # interpolation, like held-out
+        for spec, _, vv in _interpolated_values(specs, train, val):  # interpolation, like held-out
             offsets = np.array([parametric.stratum_position(spec, v, strata)[1] for v in vv])
             assert ((offsets < 0.25) | (offsets > 0.75)).all()
             assert (offsets < 0.25).any() and (offsets > 0.75).any()  # both quarters are used

@@ -95,21 +95,20 @@ def _both(a, b):
 # the two widest projections by their own: the MLP's hidden pair (4·D per token, MLP_HIDDEN) and a
 # head group's K/V of all the encoder's points (GROUP_KV, attention.grouped_cross_attention).
 _PROJECTIONS = ("projection", MLP_HIDDEN, GROUP_KV)
+_ATTENTION = ("attention_out", "attention_lse")
 _POLICIES = {
     "full": lambda: None,  # save nothing but the block inputs
     "nothing_saveable": lambda: jax.checkpoint_policies.nothing_saveable,
     "everything_saveable": lambda: jax.checkpoint_policies.everything_saveable,
-    "save_attention": lambda: _names("attention_out", "attention_lse"),
-    "dots_saveable": lambda: _both(
-        jax.checkpoint_policies.dots_saveable, _names(*_PROJECTIONS, "attention_out", "attention_lse")
-    ),
+    "save_attention": lambda: _names(*_ATTENTION),
+    "dots_saveable": lambda: _both(jax.checkpoint_policies.dots_saveable, _names(*_PROJECTIONS, *_ATTENTION)),
     "dots_with_no_batch_dims_saveable": lambda: _both(
         jax.checkpoint_policies.dots_with_no_batch_dims_saveable, _names(*_PROJECTIONS)
     ),
     # dots_saveable but for the MLP's hidden pair and the points' K/V, recomputed: about half the
     # memory (stage 1 on v5e-16), and still no recompute of the other matmuls (docs/tpu.md).
     "narrow_dots_saveable": lambda: _both(
-        jax.checkpoint_policies.dots_saveable, _names("projection", "attention_out", "attention_lse")
+        jax.checkpoint_policies.dots_saveable, _names("projection", *_ATTENTION)
     ),
 }
 
