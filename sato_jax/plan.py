@@ -35,6 +35,7 @@ import glob
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 
@@ -379,7 +380,13 @@ def main(argv: list[str] | None = None) -> int:
         help="prefill / decode: tokens the static cache holds (default: model.window)",
     )
     parser.add_argument("--prompt-len", type=int, default=1, help="prefill: prompt tokens (default 1: BOS)")
-    parser.add_argument("--top", type=int, default=12, help="how many of the largest temporaries to list")
+    parser.add_argument(
+        "--top",
+        type=int,
+        default=12,
+        help="how many of the largest temporaries to list, from XLA's buffer-assignment dump (written to a "
+        "temporary folder, removed after); 0: no dump, so compile_s is the compile alone, as the trainer pays it",
+    )
     parser.add_argument("--json", action="store_true", help="print ONE line: a JSON object")
     args = parser.parse_args(argv)
     os.environ["JAX_PLATFORMS"] = "cpu"  # the host's backend; a topology's devices come from libtpu
@@ -396,9 +403,24 @@ def main(argv: list[str] | None = None) -> int:
             devices = max(1, cfg.mesh.data) * max(1, cfg.mesh.fsdp) * max(1, cfg.mesh.tensor)
         if devices < 1:
             parser.error("--devices must be >= 1")
-    dump_dir = tempfile.mkdtemp(prefix="sato_plan_")
-    flags = [f"--xla_dump_to={dump_dir}", f"--xla_dump_hlo_module_re=.*{_MODULE[args.program]}.*",
-             "--xla_dump_hlo_pass_re=^$"]  # fmt: skip
+    if args.top < 0:
+        parser.error("--top must be >= 0")
+    # The buffer-assignment dump (for --top) is written while the program compiles: ~46 MB of HLO
+    # text for the paper-scale step, inside compile_s (docs/tpu.md). --top 0 writes none.
+    dump_dir = tempfile.mkdtemp(prefix="sato_plan_") if args.top > 0 else None
+    try:
+        return _plan_main(args, cfg, devices, dump_dir)
+    finally:
+        if dump_dir is not None:
+            shutil.rmtree(dump_dir, ignore_errors=True)
+
+
+def _plan_main(args, cfg, devices: int | None, dump_dir: str | None) -> int:
+    """The rest of :func:`main` once the arguments are read: set XLA's flags, start JAX, plan, print."""
+    flags = []
+    if dump_dir is not None:
+        flags += [f"--xla_dump_to={dump_dir}", f"--xla_dump_hlo_module_re=.*{_MODULE[args.program]}.*",
+                  "--xla_dump_hlo_pass_re=^$"]  # fmt: skip
     if args.topology is None:
         flags.append(f"--xla_force_host_platform_device_count={devices}")
     os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *flags])
@@ -442,9 +464,12 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"error: the {args.program} program does not fit {target}: {message}", file=sys.stderr)
         return 3
-    temporaries = largest_temporaries(dump_dir, args.top, _MODULE[args.program])
+    temporaries = None if dump_dir is None else largest_temporaries(dump_dir, args.top, _MODULE[args.program])
     out["largest_temporaries"] = temporaries
-    if temporaries is None:
+    out["compile_s_includes_dump"] = dump_dir is not None
+    if dump_dir is None:
+        out["largest_temporaries_reason"] = "--top 0: no buffer-assignment dump, no temporaries listed"
+    elif temporaries is None:
         out["largest_temporaries_reason"] = (
             f"the {out['platform']} compiler wrote no buffer assignment to list temporaries from"
         )
