@@ -189,12 +189,37 @@ def _closed_loop_callback(unraisable) -> bool:
     return isinstance(err, RuntimeError) and "Event loop is closed" in str(err)
 
 
+def _drop_closed_loop_callbacks(previous):
+    def hook(unraisable):
+        if not _closed_loop_callback(unraisable):
+            previous(unraisable)
+
+    hook.drops_closed_loop_callbacks = True
+    return hook
+
+
+class DropUnretrievedTensorStoreErrors:
+    """A ``logging`` filter for asyncio's "Task exception was never retrieved" records whose
+    exception is a TensorStore read error: after a failed read Orbax may leave sibling read tasks
+    holding such errors, and which of them asyncio logs (and when) depends on thread timing. The
+    failure itself reaches the caller as an exception (the CLI's one error line); any other
+    unretrieved exception is still logged."""
+
+    def filter(self, record) -> bool:
+        if not str(record.msg).startswith("Task exception was never retrieved"):
+            return True
+        err = record.exc_info[1] if record.exc_info else None
+        return not (isinstance(err, ValueError) and "tensorstore_spec" in str(err))
+
+
 @contextlib.contextmanager
 def quiet_checkpoint_io():
     """Orbax / TensorStore speak through absl and Python logging (warnings about optional metadata
-    files) and, after a failed read, through tracebacks of callbacks into a closed asyncio loop:
-    while loading, only errors are logged, and those closed-loop callbacks are dropped for the rest
-    of the run, so a damaged checkpoint is the CLI's one error line."""
+    files) and, after a failed read, through tracebacks of callbacks into a closed asyncio loop and
+    asyncio's reports of read tasks whose error nobody retrieved: while loading, only errors are
+    logged, and those closed-loop callbacks and unretrieved TensorStore errors are dropped for the
+    rest of the run (installed once, however often this is entered), so a damaged checkpoint is the
+    CLI's one error line."""
     import logging
 
     from absl import logging as absl_logging
@@ -205,8 +230,11 @@ def quiet_checkpoint_io():
     absl_logging.set_verbosity(absl_logging.ERROR)
     for lg in loggers:
         lg.setLevel(logging.ERROR)
-    previous = sys.unraisablehook
-    sys.unraisablehook = lambda u: None if _closed_loop_callback(u) else previous(u)
+    asyncio_logger = logging.getLogger("asyncio")
+    if not any(isinstance(f, DropUnretrievedTensorStoreErrors) for f in asyncio_logger.filters):
+        asyncio_logger.addFilter(DropUnretrievedTensorStoreErrors())
+    if not getattr(sys.unraisablehook, "drops_closed_loop_callbacks", False):
+        sys.unraisablehook = _drop_closed_loop_callbacks(sys.unraisablehook)
     try:
         yield
     finally:
