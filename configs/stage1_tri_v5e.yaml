@@ -5,9 +5,9 @@
 # for the backward pass (remat narrow_dots_saveable: no recompute of the other matmuls) and the
 # points' K/V for all heads at once (cross_head_groups 1): 6.3 GiB per chip, and the TPU compiler
 # lowers smaller fusions (compile 169 -> 121 s at the median on a 2-core host; the same step read
-# 137-155 s in a slower phase of that VM), for a memory-bound roofline (MFU ceiling 71 % instead
-# of 100 %: docs/tpu.md; the old step: --set train.grad_accum=1 --set model.remat=full
-# --set model.encoder.cross_head_groups=4). Check it before reserving:
+# 137-155 s in a slower phase of that VM, 119-137 s, median 124, in another), for a memory-bound
+# roofline (MFU ceiling 71 % instead of 100 %: docs/tpu.md; the old step: --set train.grad_accum=1
+# --set model.remat=full --set model.encoder.cross_head_groups=4). Check it before reserving:
 #   python -m sato_jax.plan --config configs/stage1_tri_v5e.yaml --topology v5e:4x4
 base: stage1_tri.yaml
 name: stage1_tri_v5e
