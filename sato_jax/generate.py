@@ -12,7 +12,6 @@ input cloud (``sato_jax.sampling.rerank``). Prints faces, tokens and tokens/s pe
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import pathlib
 import sys
@@ -20,6 +19,7 @@ import sys
 import numpy as np
 
 from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, Mesh, write_mesh
+from sato_jax.training.checkpoint_noise import quiet_checkpoint_io
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -182,65 +182,6 @@ def budget_note(ended: bool, hit_budget: bool, max_tokens: int) -> str:
 def _fail(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return 2
-
-
-def _closed_loop_callback(unraisable) -> bool:
-    err = unraisable.exc_value
-    return isinstance(err, RuntimeError) and "Event loop is closed" in str(err)
-
-
-def _drop_closed_loop_callbacks(previous):
-    def hook(unraisable):
-        if not _closed_loop_callback(unraisable):
-            previous(unraisable)
-
-    hook.drops_closed_loop_callbacks = True
-    return hook
-
-
-class DropUnretrievedTensorStoreErrors:
-    """A ``logging`` filter for asyncio's "Task exception was never retrieved" records whose
-    exception is a TensorStore read error: after a failed read Orbax may leave sibling read tasks
-    holding such errors, and which of them asyncio logs (and when) depends on thread timing. The
-    failure itself reaches the caller as an exception (the CLI's one error line); any other
-    unretrieved exception is still logged."""
-
-    def filter(self, record) -> bool:
-        if not str(record.msg).startswith("Task exception was never retrieved"):
-            return True
-        err = record.exc_info[1] if record.exc_info else None
-        return not (isinstance(err, ValueError) and "tensorstore_spec" in str(err))
-
-
-@contextlib.contextmanager
-def quiet_checkpoint_io():
-    """Orbax / TensorStore speak through absl and Python logging (warnings about optional metadata
-    files) and, after a failed read, through tracebacks of callbacks into a closed asyncio loop and
-    asyncio's reports of read tasks whose error nobody retrieved: while loading, only errors are
-    logged, and those closed-loop callbacks and unretrieved TensorStore errors are dropped for the
-    rest of the run (installed once, however often this is entered), so a damaged checkpoint is the
-    CLI's one error line."""
-    import logging
-
-    from absl import logging as absl_logging
-
-    verbosity = absl_logging.get_verbosity()
-    loggers = [logging.getLogger(name) for name in ("absl", "orbax", "asyncio", "tensorstore")]
-    levels = [lg.level for lg in loggers]
-    absl_logging.set_verbosity(absl_logging.ERROR)
-    for lg in loggers:
-        lg.setLevel(logging.ERROR)
-    asyncio_logger = logging.getLogger("asyncio")
-    if not any(isinstance(f, DropUnretrievedTensorStoreErrors) for f in asyncio_logger.filters):
-        asyncio_logger.addFilter(DropUnretrievedTensorStoreErrors())
-    if not getattr(sys.unraisablehook, "drops_closed_loop_callbacks", False):
-        sys.unraisablehook = _drop_closed_loop_callbacks(sys.unraisablehook)
-    try:
-        yield
-    finally:
-        absl_logging.set_verbosity(verbosity)
-        for lg, level in zip(loggers, levels):
-            lg.setLevel(level)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -172,47 +172,6 @@ def test_cli_errors_name_the_problem(workdir, input_mesh, tmp_path, capsys):
         load_params_for_inference(str(empty))
 
 
-def _leave_a_task_error_unretrieved(err: Exception) -> None:
-    """A task that fails with ``err`` and is dropped unretrieved: asyncio logs it when collected."""
-    import asyncio
-    import gc
-
-    async def fail():
-        raise err
-
-    loop = asyncio.new_event_loop()
-    task = loop.create_task(fail())
-    loop.run_until_complete(asyncio.sleep(0))  # the task runs and fails; nobody awaits it
-    loop.close()
-    del task
-    gc.collect()
-
-
-def test_quiet_checkpoint_io_drops_unretrieved_tensorstore_errors_only_and_installs_once(caplog):
-    import logging
-    import sys
-
-    asyncio_logger = logging.getLogger("asyncio")
-    hook_before, filters_before = sys.unraisablehook, list(asyncio_logger.filters)
-    try:
-        with generate_cli.quiet_checkpoint_io():
-            _leave_a_task_error_unretrieved(ValueError("OUT_OF_RANGE: Error reading [tensorstore_spec='{}']"))
-        with generate_cli.quiet_checkpoint_io():
-            pass
-        _leave_a_task_error_unretrieved(ValueError("OUT_OF_RANGE: [tensorstore_spec='{}']"))  # after, too
-        assert not [r for r in caplog.records if "never retrieved" in r.getMessage()]
-        _leave_a_task_error_unretrieved(KeyError("some other bug"))
-        kept = [r for r in caplog.records if "never retrieved" in r.getMessage()]
-        assert len(kept) == 1 and isinstance(kept[0].exc_info[1], KeyError)
-        ours = [
-            f for f in asyncio_logger.filters if isinstance(f, generate_cli.DropUnretrievedTensorStoreErrors)
-        ]
-        assert len(ours) == 1 and sys.unraisablehook.drops_closed_loop_callbacks
-    finally:
-        sys.unraisablehook = hook_before
-        asyncio_logger.filters[:] = filters_before
-
-
 def test_checkpoints_written_to_checkpoint_dir_are_found_from_the_workdir(tmp_path):
     elsewhere = tmp_path / "bucket" / "ck"
     cfg, params = save_workdir(str(tmp_path / "run"), [f"checkpoint.dir={elsewhere}"])

@@ -100,7 +100,7 @@ def _wait_for_step(proc, workdir, step, timeout=300):
 
 
 @pytest.mark.slow
-def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp_path):
+def test_sigterm_sigkill_and_a_truncated_checkpoint_then_resume_reproduce_the_uninterrupted_losses(tmp_path):
     env = {
         **os.environ,
         "JAX_PLATFORMS": "cpu",
@@ -124,13 +124,30 @@ def test_sigterm_then_sigkill_then_resume_reproduce_the_uninterrupted_losses(tmp
     resumed.send_signal(signal.SIGKILL)
     out, _ = resumed.communicate(timeout=60)
     assert f"resumed from {cut_dir / 'checkpoints'} at step {stopped_at}" in out
-    complete = max(int(d) for d in os.listdir(cut_dir / "checkpoints") if d.isdigit())
-    assert complete >= stopped_at
+    complete = sorted(int(d) for d in os.listdir(cut_dir / "checkpoints") if d.isdigit())
+    assert complete[-1] >= stopped_at and len(complete) >= 2
 
-    # 3) --resume again: continues from the last complete checkpoint and finishes.
+    # 3) The newest complete checkpoint's array data cut short (a disk error, a truncated copy), then
+    # --resume again: that step is one warning line — none of Orbax's leftovers of the failed read
+    # (closed-loop callbacks, unretrieved read errors: ~1,400 lines before) — and the run continues
+    # from the newest one that restores (each one skipped is said) and finishes.
+    for root, _, files in os.walk(cut_dir / "checkpoints" / str(complete[-1]) / "state"):
+        for name in files:
+            if os.sep + "d" in root:
+                path = os.path.join(root, name)
+                data = open(path, "rb").read()
+                open(path, "wb").write(data[: len(data) // 2])
     final = subprocess.run(_train_cmd(cut_dir, "--resume"), timeout=300, **{k: v for k, v in run.items()})
     assert final.returncode == 0, final.stdout
-    assert f"at step {complete}" in final.stdout
+    resumed_at = int(re.search(r"resumed from .* at step (\d+)", final.stdout).group(1))
+    skipped = [
+        int(s)
+        for s in re.findall(r"warning: skipping checkpoint step (\d+) \(it does not restore:", final.stdout)
+    ]
+    assert skipped[:1] == [complete[-1]] and resumed_at in complete[:-1], final.stdout[-3000:]
+    assert skipped == [s for s in reversed(complete) if s > resumed_at], final.stdout[-3000:]
+    for leftover in ("Event loop is closed", "never retrieved", "Traceback"):
+        assert leftover not in final.stdout, final.stdout[-3000:]
 
     out, _ = full.communicate(timeout=300)
     assert full.returncode == 0, out

@@ -27,6 +27,7 @@ from sato_jax.mesh import MESH_SUFFIXES, Mesh, MeshLoadError, load_mesh, normali
 from sato_jax.sampling.condition import POINT_SUFFIXES, ConditionInputError
 from sato_jax.tokenizer import decode, encode
 from sato_jax.tokenizer.cli import tokenize_file
+from sato_jax.training.checkpoint_noise import quiet_checkpoint_io
 
 from . import views
 
@@ -59,7 +60,7 @@ def load_model(workdir: str, step: int | None = None) -> LoadedModel:
     """Restore WORKDIR's params as ``generate`` does; raises InferenceCheckpointError (one line)."""
     from sato_jax.sampling.checkpoint import load_params_for_inference
 
-    with generate_cli.quiet_checkpoint_io():
+    with quiet_checkpoint_io():
         cfg, params = load_params_for_inference(workdir, step)
     return LoadedModel(workdir, cfg, params)
 

@@ -21,6 +21,7 @@ from jax.experimental import multihost_utils
 
 from sato_jax.config import Config, ConfigError, dump_config
 from sato_jax.training import checkpointing
+from sato_jax.training.checkpoint_noise import quiet_checkpoint_io
 from sato_jax.training.example_ids import ExampleIdLog
 from sato_jax.training.goodput import PreviousSession, previous_session
 from sato_jax.training.metrics_log import MetricsLog, make_progress_bar
@@ -183,7 +184,8 @@ def _init_from(path: str, abstract_params, say: Callable[[str], None], model_cfg
     (converted when the source was trained in the other ``model.scan_layers`` layout)."""
     try:
         source = str(checkpointing.params_state_dir(path).parent)
-        params = checkpointing.load_params(source, abstract_params, model_cfg)
+        with quiet_checkpoint_io():
+            params = checkpointing.load_params(source, abstract_params, model_cfg)
     except (
         checkpointing.CheckpointNotFoundError,
         checkpointing.CheckpointMismatchError,
@@ -205,7 +207,10 @@ def _restore_newest_intact(
     reasons, skipped = [], []
     for step in sorted(manager.all_steps(), reverse=True):
         try:
-            restored = checkpointing.restore_checkpoint(manager, abstract_state, train_iter, step, model_cfg)
+            with quiet_checkpoint_io():  # a broken step is one warning line, not Orbax's leftovers
+                restored = checkpointing.restore_checkpoint(
+                    manager, abstract_state, train_iter, step, model_cfg
+                )
         except Exception as err:  # noqa: BLE001 - Orbax / TensorStore raise many types for broken files
             reason = " ".join(f"{type(err).__name__}: {err}".split())[:300]
             reasons.append(f"step {step}: {reason}")
