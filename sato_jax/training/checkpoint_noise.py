@@ -5,8 +5,8 @@ failed read, through two kinds of leftovers: callbacks that TensorStore's thread
 asyncio loop Orbax has already closed (``RuntimeError: Event loop is closed``, one traceback each —
 a truncated checkpoint gave ~1,400 lines of them on a resume), and sibling read tasks whose error
 nobody retrieved (asyncio's "Task / Future exception was never retrieved", logged whenever the
-object is collected, often long after the read). The failure itself reaches the caller as an exception, which the CLIs turn into one
-error line or one skip warning.
+object is collected, often long after the read). The failure itself reaches the caller as an
+exception, which the CLIs turn into one error line or one skip warning.
 """
 
 from __future__ import annotations
