@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+from train_helpers import truncate_checkpoint_arrays
 
 from sato_jax.data import preprocess
 from sato_jax.mesh import normalize_vertices
@@ -96,12 +97,7 @@ def test_a_damaged_checkpoint_is_one_error_line_naming_the_step_directory(tmp_pa
 
     save_workdir(str(tmp_path / "run"))
     state = tmp_path / "run" / "checkpoints" / "7" / "state"
-    for root, _, files in os.walk(state):
-        for name in files:
-            if os.sep + "d" in root:  # array data: halve every chunk file
-                path = os.path.join(root, name)
-                data = open(path, "rb").read()
-                open(path, "wb").write(data[: len(data) // 2])
+    truncate_checkpoint_arrays(state)
     np.save(tmp_path / "pts.npy", np.concatenate([_sphere(300), _sphere(300)], axis=1))
     argv = [
         "-m",

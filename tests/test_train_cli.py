@@ -11,7 +11,7 @@ import sys
 import time
 
 import pytest
-from train_helpers import SMALL_RUN
+from train_helpers import SMALL_RUN, truncate_checkpoint_arrays
 
 from sato_jax import train
 
@@ -131,12 +131,7 @@ def test_sigterm_sigkill_and_a_truncated_checkpoint_then_resume_reproduce_the_un
     # --resume again: that step is one warning line — none of Orbax's leftovers of the failed read
     # (closed-loop callbacks, unretrieved read errors: ~1,400 lines before) — and the run continues
     # from the newest one that restores (each one skipped is said) and finishes.
-    for root, _, files in os.walk(cut_dir / "checkpoints" / str(complete[-1]) / "state"):
-        for name in files:
-            if os.sep + "d" in root:
-                path = os.path.join(root, name)
-                data = open(path, "rb").read()
-                open(path, "wb").write(data[: len(data) // 2])
+    truncate_checkpoint_arrays(cut_dir / "checkpoints" / str(complete[-1]) / "state")
     final = subprocess.run(_train_cmd(cut_dir, "--resume"), timeout=300, **{k: v for k, v in run.items()})
     assert final.returncode == 0, final.stdout
     resumed_at = int(re.search(r"resumed from .* at step (\d+)", final.stdout).group(1))

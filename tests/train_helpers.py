@@ -1,10 +1,12 @@
-"""Shared settings of the training tests (not a test module).
+"""Shared settings and helpers of the training tests (not a test module).
 
 The loop, CLI and step tests train the same smallest real model, so they compile the same
 programs (once per test run: tests/conftest.py sets up one persistent compilation cache).
 """
 
 from __future__ import annotations
+
+import os
 
 # The smallest real model: one decoder level (a plain transformer block), no encoder self-attention.
 SMALL_MODEL = [
@@ -28,3 +30,16 @@ SMALL_RUN = SMALL_MODEL + [
     "train.eval_every=0",
     "checkpoint.every=0",
 ]
+
+
+def truncate_checkpoint_arrays(state_dir) -> None:
+    """Cut every array-data chunk file of an Orbax checkpoint's ``state`` (the files in its ``d/``
+    folders) to half its length: a checkpoint that is complete on disk but no longer restores."""
+    for root, _, files in os.walk(state_dir):
+        if os.path.basename(root) == "d":
+            for name in files:
+                path = os.path.join(root, name)
+                with open(path, "rb") as f:
+                    data = f.read()
+                with open(path, "wb") as f:
+                    f.write(data[: len(data) // 2])
