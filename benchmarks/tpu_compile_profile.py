@@ -52,6 +52,10 @@ PARTS = (
     ("logits and loss", "logits"),
     ("logits and loss", "loss"),
     ("embedding", "embed"),
+    ("optimizer (AdamW, NaN guard)", "optimizer_update"),
+    ("optimizer (AdamW, NaN guard)", "jit(_where)/select_n"),  # the guard's select before 2026-12-24
+    ("gradient norm", "grad_norm"),
+    ("micro-batch gradient sum", "grad_accumulate"),
 )
 
 

@@ -240,3 +240,17 @@ def test_tpu_compile_profile_reads_stage_durations_and_per_fusion_lowering_time(
     assert fusions["top"][0][0] == 2.5 and len(fusions["top"]) == 1
     (tmp_path / "empty.log").write_text("nothing\n")
     assert profile.main(["--log", str(tmp_path / "empty.log")]) == 2
+
+
+def test_tpu_compile_profile_names_the_steps_parts_outside_the_model():
+    """The train step's own scopes (optimizer, gradient norm, micro-batch sum) are parts of the
+    profile, not "other"; a model scope still wins over them."""
+    from benchmarks import tpu_compile_profile as profile
+
+    step = "jit(train_step)"
+    assert profile.part_of(f"{step}/optimizer_update/add", "fusion.1") == "optimizer (AdamW, NaN guard)"
+    assert profile.part_of(f"{step}/grad_norm/reduce_sum", "fusion.2") == "gradient norm"
+    accumulate = f"{step}/while/body/closed_call/grad_accumulate/add"
+    assert profile.part_of(accumulate, "fusion.3") == "micro-batch gradient sum"
+    assert profile.part_of(f"{step}/while/body/decoder/level0/mlp_block/dot_general", "f") == "decoder MLP"
+    assert profile.part_of(f"{step}/while/body/closed_call/add", "fusion.4") == "other"

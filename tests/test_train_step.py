@@ -136,6 +136,26 @@ def test_grad_accumulation_equals_the_full_batch_step(tiny_setup):
 
 
 @on_tiny_setup
+def test_the_guard_inside_the_optimizer_and_the_select_after_it_give_the_same_step(tiny_setup):
+    """make_train_step's two guard paths: FiniteGuarded (flag into the update) and any optax optimizer
+    (select between old and new state) — the same state after a finite step."""
+    cfg, mesh, state, batch, steps = tiny_setup
+    guarded = make_optimizer(cfg.train)
+    plain = optax.GradientTransformation(guarded.init, lambda g, s, p=None: guarded.update(g, s, p))
+    plain_step = jax.jit(make_train_step(sato_model_parts(cfg.model, mesh).apply, plain, make_lr_schedule(cfg.train)))
+    with jax.set_mesh(mesh):
+        batch = {k: jax.device_put(v, batch_sharding(mesh)) for k, v in batch.items()}
+        want, want_metrics = plain_step(state, batch)
+        got, got_metrics = steps[1](state, batch)
+    assert bool(got_metrics["finite"]) and int(got["step"]) == int(want["step"]) == 1
+    moved = 0
+    for a, b, before in zip(jax.tree.leaves(got), jax.tree.leaves(want), jax.tree.leaves(state)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-9)
+        moved += int(not np.array_equal(np.asarray(a), np.asarray(before)))
+    assert moved > len(jax.tree.leaves(state)) // 2  # the step did update the params and moments
+
+
+@on_tiny_setup
 def test_non_finite_loss_leaves_the_state_unchanged_and_reports_it(tiny_setup):
     cfg, mesh, state, batch, steps = tiny_setup
     params = state["params"]

@@ -27,6 +27,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from sato_jax.training.device_mesh import BATCH_AXES
 from sato_jax.training.loss import masked_cross_entropy_sum
+from sato_jax.training.optimizer import FiniteGuarded
 from sato_jax.training.sharding import batch_sharding, replicated
 
 ApplyFn = Callable[
@@ -121,7 +122,8 @@ def make_train_step(
             def accumulate(carry, micro_batch):
                 loss_acc, count_acc, grads_acc = carry
                 loss_sum, count, grads = _loss_and_grads(apply_fn, params, micro_batch)
-                grads_acc = jax.tree.map(lambda a, g: a + g.astype(a.dtype), grads_acc, grads)
+                with jax.named_scope("grad_accumulate"):
+                    grads_acc = jax.tree.map(lambda a, g: a + g.astype(a.dtype), grads_acc, grads)
                 return (loss_acc + loss_sum, count_acc + count, grads_acc), None
 
             zeros = jax.tree.map(lambda p: jnp.zeros(p.shape, jnp.float32), params)
@@ -132,17 +134,26 @@ def make_train_step(
         denom = jnp.maximum(count, 1.0)
         grads = jax.tree.map(lambda g: g / denom.astype(g.dtype), grads)
         loss = loss_sum / denom
-        grad_norm = optax.global_norm(grads).astype(jnp.float32)
+        with jax.named_scope("grad_norm"):
+            grad_norm = optax.global_norm(grads).astype(jnp.float32)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
 
         with jax.named_scope("optimizer_update"):
-            updates, opt_state = optimizer.update(grads, state["opt_state"], params)
-            candidate = {
-                "step": state["step"] + 1,
-                "params": optax.apply_updates(params, updates),
-                "opt_state": opt_state,
-            }
-        new_state = jax.tree.map(lambda new, old: jnp.where(finite, new, old), candidate, state)
+            if isinstance(optimizer, FiniteGuarded):  # the guard inside the update: no select after
+                updates, opt_state = optimizer.update(grads, state["opt_state"], params, finite=finite)
+                new_state = {
+                    "step": state["step"] + finite.astype(state["step"].dtype),
+                    "params": optax.apply_updates(params, updates),  # updates are 0 if not finite
+                    "opt_state": opt_state,
+                }
+            else:
+                updates, opt_state = optimizer.update(grads, state["opt_state"], params)
+                candidate = {
+                    "step": state["step"] + 1,
+                    "params": optax.apply_updates(params, updates),
+                    "opt_state": opt_state,
+                }
+                new_state = jax.tree.map(lambda new, old: jnp.where(finite, new, old), candidate, state)
         metrics = {
             "loss": loss,
             "grad_norm": grad_norm,
