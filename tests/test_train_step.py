@@ -142,7 +142,9 @@ def test_the_guard_inside_the_optimizer_and_the_select_after_it_give_the_same_st
     cfg, mesh, state, batch, steps = tiny_setup
     guarded = make_optimizer(cfg.train)
     plain = optax.GradientTransformation(guarded.init, lambda g, s, p=None: guarded.update(g, s, p))
-    plain_step = jax.jit(make_train_step(sato_model_parts(cfg.model, mesh).apply, plain, make_lr_schedule(cfg.train)))
+    plain_step = jax.jit(
+        make_train_step(sato_model_parts(cfg.model, mesh).apply, plain, make_lr_schedule(cfg.train))
+    )
     with jax.set_mesh(mesh):
         batch = {k: jax.device_put(v, batch_sharding(mesh)) for k, v in batch.items()}
         want, want_metrics = plain_step(state, batch)

@@ -60,7 +60,7 @@ def test_the_update_follows_optax_clip_then_adamw_step_after_step(clip_norm):
         # Alternate gradients under and far over the clip norm, through warm-up and decay.
         scale = 5.0 if step % 2 else 0.05
         grads = jax.tree.map(
-            lambda x: jnp.asarray(rng.normal(size=x.shape) * scale, jnp.float32), ours_params
+            lambda x, scale=scale: jnp.asarray(rng.normal(size=x.shape) * scale, jnp.float32), ours_params
         )
         ours_updates, ours_state = ours_update(grads, ours_state, ours_params)
         reference_updates, reference_state = reference_update(grads, reference_state, reference_params)

@@ -91,7 +91,12 @@ def make_optimizer(train_cfg: TrainConfig) -> FiniteGuarded:
     clip_norm = train_cfg.clip_norm
     if clip_norm > 0:
         reference = optax.chain(optax.clip_by_global_norm(clip_norm), reference)
-    b1, b2, eps, weight_decay = train_cfg.adam_b1, train_cfg.adam_b2, train_cfg.adam_eps, train_cfg.weight_decay
+    b1, b2, eps, weight_decay = (
+        train_cfg.adam_b1,
+        train_cfg.adam_b2,
+        train_cfg.adam_eps,
+        train_cfg.weight_decay,
+    )
 
     def update(grads, state, params=None, *, finite: Any = True, **extra_args):
         del extra_args
