@@ -107,6 +107,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     workdir = args.workdir or os.path.join("runs", cfg.name)
+    from sato_jax.training.compilation_cache import use_compilation_cache
+
+    cache_dir = use_compilation_cache(cfg.train, workdir)  # before anything compiles
+    if cache_dir and jax.process_index() == 0:
+        print(f"compilation cache: {cache_dir}", flush=True)
     try:
         with StopRequest() as stop:
             summary = run_training(

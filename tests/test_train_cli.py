@@ -109,6 +109,10 @@ def test_sigterm_sigkill_and_a_truncated_checkpoint_then_resume_reproduce_the_un
     run = dict(cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     full_dir, cut_dir = tmp_path / "full", tmp_path / "cut"
     full = subprocess.Popen(_train_cmd(full_dir), **run)
+    # The interrupted run keeps its compiled programs in its workdir (train.compilation_cache, the
+    # default; not the test session's shared JAX_COMPILATION_CACHE_DIR): each restart loads them.
+    workdir_cache_env = {k: v for k, v in env.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    run = {**run, "env": workdir_cache_env}
 
     # 1) SIGTERM (preemption): saves at the end of the current step and exits 0.
     cut = subprocess.Popen(_train_cmd(cut_dir), **run)
@@ -132,8 +136,11 @@ def test_sigterm_sigkill_and_a_truncated_checkpoint_then_resume_reproduce_the_un
     # (closed-loop callbacks, unretrieved read errors: ~1,400 lines before) — and the run continues
     # from the newest one that restores (each one skipped is said) and finishes.
     truncate_checkpoint_arrays(cut_dir / "checkpoints" / str(complete[-1]) / "state")
-    final = subprocess.run(_train_cmd(cut_dir, "--resume"), timeout=300, **{k: v for k, v in run.items()})
+    logged = {**run, "env": {**workdir_cache_env, "JAX_LOG_COMPILES": "1"}}  # JAX then logs cache hits
+    final = subprocess.run(_train_cmd(cut_dir, "--resume"), timeout=300, **logged)
     assert final.returncode == 0, final.stdout
+    assert f"compilation cache: {cut_dir / 'compilation_cache'}" in final.stdout
+    assert "Persistent compilation cache hit for 'jit_train_step'" in final.stdout, final.stdout[-3000:]
     resumed_at = int(re.search(r"resumed from .* at step (\d+)", final.stdout).group(1))
     skipped = [
         int(s)

@@ -33,6 +33,9 @@ class TrainConfig:
     # accepted to say what went wrong: YAML 1.1 reads an unquoted 20:25 as the base-60 number 1225.
     profile_steps: str | int = ""
     profile_all_processes: bool = False  # trace on every process, not only process 0
+    # JAX's persistent compilation cache in WORKDIR/compilation_cache: a restart loads the compiled
+    # step instead of compiling it again (JAX_COMPILATION_CACHE_DIR, when set, wins)
+    compilation_cache: bool = True
 
     def profile_range(self) -> tuple[int, int] | None:
         """``profile_steps`` "A:B" as (A, B), steps A to B inclusive; None when unset.
