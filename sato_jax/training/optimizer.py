@@ -4,9 +4,9 @@ The optimizer is optax's ``chain(clip_by_global_norm, adamw)`` — its state tre
 written as one update that also carries the train step's NaN guard (:class:`FiniteGuarded`): a step
 whose loss or gradient is not finite changes nothing, by scalars (gradient 0, the moments' decays 1,
 the learning rate 0) inside the same per-parameter expression, instead of a select between the old
-and the new params, moments and counters afterwards. Same numbers; for the TPU compiler one
-parameter's update is one small fusion instead of optax's and the select's (the stage-1 step's
-optimizer tail compiles in ~60 % of the time: docs/tpu.md).
+and the new params, moments and counters afterwards. The same numbers to float rounding; for the TPU compiler one
+parameter's update is one fusion without the select, which is what cost (the stage-1 step's
+optimizer fusions lower in ~37 % of their CPU time for v5e:4x4: docs/tpu.md).
 """
 
 from __future__ import annotations
