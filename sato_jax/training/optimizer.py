@@ -132,7 +132,10 @@ def make_optimizer(train_cfg: TrainConfig) -> FiniteGuarded:
         outer = jax.tree.structure(params)
         triples = jax.tree.map(one, grads, adam.mu, adam.nu, params, decayed)
         updates, mu, nu = jax.tree.transpose(outer, jax.tree.structure((0, 0, 0)), triples)
-        counted = lambda count, inc: jnp.where(finite, inc, count)  # noqa: E731
+
+        def counted(count, incremented):
+            return jnp.where(finite, incremented, count)
+
         adam = adam._replace(count=counted(adam.count, count_inc), mu=mu, nu=nu)
         schedule_state = schedule_state._replace(
             count=counted(schedule_state.count, optax.safe_increment(schedule_state.count))
