@@ -135,26 +135,41 @@ def test_grad_accumulation_equals_the_full_batch_step(tiny_setup):
     assert any(moved), "one step must change the params"
 
 
-@on_tiny_setup
-def test_the_guard_inside_the_optimizer_and_the_select_after_it_give_the_same_step(tiny_setup):
-    """make_train_step's two guard paths: FiniteGuarded (flag into the update) and any optax optimizer
-    (select between old and new state) — the same state after a finite step."""
-    cfg, mesh, state, batch, steps = tiny_setup
+def test_the_guard_inside_the_optimizer_and_the_select_after_it_give_the_same_step():
+    """make_train_step's two guard paths — FiniteGuarded (the flag into the update) and any other
+    optax optimizer (a select between old and new state) — the same state, finite or not; on a toy
+    apply function (the real model's NaN case: the test below)."""
+    cfg = load_config(None, ["train.warmup_steps=0", "train.lr=0.01", "train.weight_decay=0.1"])
     guarded = make_optimizer(cfg.train)
     plain = optax.GradientTransformation(guarded.init, lambda g, s, p=None: guarded.update(g, s, p))
-    plain_step = jax.jit(
-        make_train_step(sato_model_parts(cfg.model, mesh).apply, plain, make_lr_schedule(cfg.train))
-    )
-    with jax.set_mesh(mesh):
-        batch = {k: jax.device_put(v, batch_sharding(mesh)) for k, v in batch.items()}
-        want, want_metrics = plain_step(state, batch)
-        got, got_metrics = steps[1](state, batch)
-    assert bool(got_metrics["finite"]) and int(got["step"]) == int(want["step"]) == 1
-    moved = 0
-    for a, b, before in zip(jax.tree.leaves(got), jax.tree.leaves(want), jax.tree.leaves(state)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-9)
-        moved += int(not np.array_equal(np.asarray(a), np.asarray(before)))
-    assert moved > len(jax.tree.leaves(state)) // 2  # the step did update the params and moments
+    assert not isinstance(plain, type(guarded))
+
+    def apply(params, tokens, points):  # logits [B, L, 16] from an embedding and the clouds' mean
+        return params["embed"][tokens] + points.mean(axis=(1, 2))[:, None, None] * params["scale"]
+
+    rng = np.random.default_rng(3)
+    params = {"embed": jnp.asarray(rng.normal(size=(16, 16)), jnp.float32), "scale": jnp.ones((16,))}
+    state = {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": guarded.init(params)}
+    batch = {
+        "inputs": rng.integers(0, 16, (2, 5)).astype(np.int32),
+        "targets": rng.integers(0, 16, (2, 5)).astype(np.int32),
+        "loss_mask": np.ones((2, 5), bool),
+        "points": rng.normal(size=(2, 7, 6)).astype(np.float32),
+    }
+    schedule = make_lr_schedule(cfg.train)
+    for points_scale in (1.0, np.nan):  # a finite step, then one whose loss is NaN
+        batch["points"] = batch["points"] * points_scale
+        got, got_metrics = jax.jit(make_train_step(apply, guarded, schedule))(state, batch)
+        want, want_metrics = jax.jit(make_train_step(apply, plain, schedule))(state, batch)
+        assert bool(got_metrics["finite"]) == bool(want_metrics["finite"]) == (points_scale == 1.0)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-9)
+        if points_scale == 1.0:
+            assert int(got["step"]) == 1 and not np.array_equal(got["params"]["embed"], params["embed"])
+            state = got
+        else:
+            for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(state)):
+                assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
 
 
 @on_tiny_setup
