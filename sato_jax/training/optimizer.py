@@ -66,7 +66,7 @@ def _decay_mask(params):
 class FiniteGuarded(optax.GradientTransformationExtraArgs):
     """An optax transformation whose ``update(grads, state, params, finite=...)`` takes the step's
     NaN-guard flag (bool[]): when it is False the updates are zeros and the state comes back equal
-    to the input. :func:`sato_jax.training.train_step.make_train_step` passes the flag to such an
+    to the input (as floats: an entry that is exactly -0.0 may come back +0.0, from adding a zero). :func:`sato_jax.training.train_step.make_train_step` passes the flag to such an
     optimizer and selects the old state itself for any other."""
 
 

@@ -106,7 +106,8 @@ def make_train_step(
     The gradient is that of the mean cross-entropy over all counted targets of the global batch
     (micro-batches are summed before dividing, so ``grad_accum`` does not change the result beyond
     float rounding). NaN guard: if the loss or the gradient norm is not finite the returned state
-    is the input state, unchanged, and ``metrics["finite"]`` is False.
+    is the input state, unchanged (with :class:`FiniteGuarded`, the project's optimizer, by zero
+    updates inside it: equal as floats), and ``metrics["finite"]`` is False.
 
     metrics (float32 scalars unless noted): ``loss``, ``grad_norm`` (before clipping), ``lr`` (used for
     this update), ``tokens`` (counted targets), ``finite`` (bool).
