@@ -4,9 +4,9 @@ The optimizer is optax's ``chain(clip_by_global_norm, adamw)`` — its state tre
 written as one update that also carries the train step's NaN guard (:class:`FiniteGuarded`): a step
 whose loss or gradient is not finite changes nothing, by scalars (gradient 0, the moments' decays 1,
 the learning rate 0) inside the same per-parameter expression, instead of a select between the old
-and the new params, moments and counters afterwards. The same numbers to float rounding; for the TPU compiler one
-parameter's update is one fusion without the select, which is what cost (the stage-1 step's
-optimizer fusions lower in ~37 % of their CPU time for v5e:4x4: docs/tpu.md).
+and the new params, moments and counters afterwards. The same numbers to float rounding; for the
+TPU compiler one parameter's update is one fusion without the select, which is what cost (the
+stage-1 step's optimizer fusions lower in ~37 % of their CPU time for v5e:4x4: docs/tpu.md).
 """
 
 from __future__ import annotations
@@ -66,8 +66,9 @@ def _decay_mask(params):
 class FiniteGuarded(optax.GradientTransformationExtraArgs):
     """An optax transformation whose ``update(grads, state, params, finite=...)`` takes the step's
     NaN-guard flag (bool[]): when it is False the updates are zeros and the state comes back equal
-    to the input (as floats: an entry that is exactly -0.0 may come back +0.0, from adding a zero). :func:`sato_jax.training.train_step.make_train_step` passes the flag to such an
-    optimizer and selects the old state itself for any other."""
+    to the input (as floats: an entry that is exactly -0.0 may come back +0.0, from adding a zero).
+    :func:`sato_jax.training.train_step.make_train_step` passes the flag to such an optimizer and
+    selects the old state itself for any other."""
 
 
 def make_optimizer(train_cfg: TrainConfig) -> FiniteGuarded:
@@ -76,8 +77,8 @@ def make_optimizer(train_cfg: TrainConfig) -> FiniteGuarded:
 
     State: exactly ``optax.chain(optax.clip_by_global_norm(c), optax.adamw(..., mask=))``'s (or
     ``optax.adamw``'s without clipping), so checkpoints written before this form restore; with
-    ``finite`` True the updates equal that chain's, operation for operation
-    (``tests/test_training_optimizer.py``).
+    ``finite`` True the updates are that chain's operations in its order, equal to float rounding
+    (XLA may contract a multiply-add differently: ``tests/test_training_optimizer.py``).
     """
     schedule = make_lr_schedule(train_cfg)
     reference = optax.adamw(

@@ -140,21 +140,16 @@ def make_train_step(
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
 
         with jax.named_scope("optimizer_update"):
-            if isinstance(optimizer, FiniteGuarded):  # the guard inside the update: no select after
-                updates, opt_state = optimizer.update(grads, state["opt_state"], params, finite=finite)
-                new_state = {
-                    "step": state["step"] + finite.astype(state["step"].dtype),
-                    "params": optax.apply_updates(params, updates),  # updates are 0 if not finite
-                    "opt_state": opt_state,
-                }
-            else:
-                updates, opt_state = optimizer.update(grads, state["opt_state"], params)
-                candidate = {
-                    "step": state["step"] + 1,
-                    "params": optax.apply_updates(params, updates),
-                    "opt_state": opt_state,
-                }
-                new_state = jax.tree.map(lambda new, old: jnp.where(finite, new, old), candidate, state)
+            guarded = isinstance(optimizer, FiniteGuarded)  # the guard inside the update
+            extra = {"finite": finite} if guarded else {}
+            updates, opt_state = optimizer.update(grads, state["opt_state"], params, **extra)
+            new_state = {
+                "step": state["step"] + (finite.astype(state["step"].dtype) if guarded else 1),
+                "params": optax.apply_updates(params, updates),  # guarded: zero updates if not finite
+                "opt_state": opt_state,
+            }
+            if not guarded:  # any other optax optimizer: the old state selected back
+                new_state = jax.tree.map(lambda new, old: jnp.where(finite, new, old), new_state, state)
         metrics = {
             "loss": loss,
             "grad_norm": grad_norm,
