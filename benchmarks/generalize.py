@@ -28,7 +28,8 @@
 
 stdout: JSON lines — ``split_check``, ``select_shortlist`` / ``select_sampling`` /
 ``select_checkpoint`` / ``select_best_of`` rows (validation), one ``heldout`` row per scored mesh,
-``family`` rows, last ``generalize_summary``. ``--grid`` / ``--loss-plot`` / ``--faces-plot`` write
+``family`` rows, last ``generalize_summary``. A held-out row's ``*_vertex_error_cells`` is the median
+distance from each output vertex to the nearest ground-truth vertex in grid cells (F1's τ is 1.5). ``--grid`` / ``--loss-plot`` / ``--faces-plot`` write
 the pictures. ``--final-split validation`` scores the validation split in step 4 instead (explore
 without touching held-out).
 """
@@ -377,6 +378,20 @@ def _score(job):
         return key, {"f1": round(g.f1, 4), "cd": round(g.cd, 6), "nc": round(g.nc, 4), "hd": round(g.hd, 5)}
     except ValueError as err:  # an empty / degenerate prediction scores as a failure
         return key, {"f1": 0.0, "cd": None, "nc": None, "hd": None, "error": str(err)}
+
+
+def vertex_error_cells(pred, gt) -> float | None:
+    """Median distance from each vertex of ``pred`` to the nearest vertex of ``gt``, in grid cells
+    (1 / 512 of the normalized extent): how precisely the model places vertices. F1's τ = 0.003 is
+    1.5 cells, so a median well above that is what F1 cannot forgive. None: no prediction."""
+    from scipy.spatial import cKDTree
+
+    from sato_jax.tokenizer.vocab import GRID
+
+    if pred is None:
+        return None
+    distances = cKDTree(np.asarray(gt.vertices, np.float64)).query(np.asarray(pred.vertices, np.float64))[0]
+    return round(float(np.median(distances) * GRID), 3)
 
 
 def score_pairs(pairs: dict, sample_counts: tuple[int, int], seed: int, run) -> dict:
@@ -817,8 +832,10 @@ def main(argv: list[str] | None = None) -> int:
             "picked_draw": int(picks[n]),
             "draw_chamfers": [round(float(d), 6) if np.isfinite(d) else None for d in distances[n]],
             **{f"model_{k}": v for k, v in scores[("ours", n)].items()},
+            "model_vertex_error_cells": vertex_error_cells(ours[n], h["gt"]),
             "single_f1": single_m["f1"],
             "single_decoded": single[n] is not None,
+            "single_vertex_error_cells": vertex_error_cells(single[n], h["gt"]),
             **{f"retrieval_{k}": v for k, v in scores[("retrieval", n)].items()},
             "self_f1": scores[("self", n)]["f1"],
             "retrieval_chamfer": h["retrieval_chamfer"],
@@ -840,6 +857,7 @@ def main(argv: list[str] | None = None) -> int:
             model_median_cd=_median([r["model_cd"] for r in sub]),
             retrieval_median_cd=_median([r["retrieval_cd"] for r in sub]),
             model_median_nc=_median([r["model_nc"] for r in sub]),
+            single_draw_median_vertex_error_cells=_median([r["single_vertex_error_cells"] for r in sub]),
             retrieval_median_nc=_median([r["retrieval_nc"] for r in sub]),
             decoded_fraction=_decoded([ours[n] for n, r in enumerate(rows) if r["family"] == family]),
         )

@@ -17,8 +17,8 @@ import pytest
 from conftest import env_optimised
 from scipy.spatial import cKDTree
 
-from benchmarks.generalize import coarse_chamfer
-from sato_jax.mesh import chamfer_distance
+from benchmarks.generalize import coarse_chamfer, vertex_error_cells
+from sato_jax.mesh import Mesh, chamfer_distance
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHORT_RUN = [
@@ -55,6 +55,18 @@ def test_coarse_chamfer_matches_kdtree_chamfer_to_1e3_and_ranks_the_query_itself
     assert chamfer_distance(bank[3].astype(np.float64), bank[3].astype(np.float64)) == 0.0
 
 
+def test_vertex_error_is_the_median_nearest_ground_truth_vertex_distance_in_grid_cells():
+    rng = np.random.default_rng(0)
+    gt = Mesh(rng.random((40, 3)) - 0.5, np.array([[0, 1, 2]]))
+    assert vertex_error_cells(gt, gt) == 0.0
+    shift = np.array([3.0, 0.0, 4.0]) / 512  # 5 cells away from its own vertex
+    moved = Mesh(gt.vertices + shift, gt.faces)
+    nearest = cKDTree(gt.vertices).query(moved.vertices)[0] * 512  # another gt vertex may be nearer
+    assert vertex_error_cells(moved, gt) == pytest.approx(np.median(nearest), abs=1e-3)
+    assert 0 < vertex_error_cells(moved, gt) <= 5.0 + 1e-9
+    assert vertex_error_cells(None, gt) is None
+
+
 @pytest.mark.slow
 def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(tmp_path):
     workdir = tmp_path / "run"
@@ -70,10 +82,12 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         "20000",
         "--select-shortlists",
         "2,8",
+        # two temperatures under one top-p: one sampling program for both rows (top-p 1 switches the
+        # filters off, a second compile of ~15 s)
         "--select-temperatures",
-        "0.5",
+        "0.5,0.7",
         "--select-top-p",
-        "1.0,0.9",
+        "0.9",
         "--select-best-of",
         "1,2",
         "--select-checkpoints",
@@ -114,13 +128,13 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     ) == 1
     assert shortlist_rows[-1]["picks_unlike_widest"] == 0
     sampling_rows = [r for r in rows if r["name"] == "select_sampling"]
-    assert [(r["temperature"], r["top_p"]) for r in sampling_rows] == [(0.5, 1.0), (0.5, 0.9)]
+    assert [(r["temperature"], r["top_p"]) for r in sampling_rows] == [(0.5, 0.9), (0.7, 0.9)]
     assert [r["step"] for r in rows if r["name"] == "select_checkpoint"] == [20, 10]
     best_of_rows = [r for r in rows if r["name"] == "select_best_of"]
     assert [r["best_of"] for r in best_of_rows] == [1, 2]
     chosen = next(r for r in rows if r["name"] == "selection")
     best_sampling = max(sampling_rows, key=lambda r: r["validation_single_draw_median_f1"])
-    assert chosen["top_p"] == best_sampling["top_p"] or (
+    assert chosen["temperature"] == best_sampling["temperature"] or (
         sampling_rows[0]["validation_single_draw_median_f1"]
         == sampling_rows[1]["validation_single_draw_median_f1"]
     )
@@ -139,6 +153,8 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         assert chamfers[row["picked_draw"]] == min(chamfers)
         if row["picked_draw"] == 0:
             assert row["single_f1"] == row["model_f1"]
+            assert row["single_vertex_error_cells"] == row["model_vertex_error_cells"]
+        assert row["model_vertex_error_cells"] >= 0 and row["single_vertex_error_cells"] >= 0
     summary = rows[-1]
     assert summary["name"] == "generalize_summary" and summary["decoded_fraction"] == 1.0
     assert summary["scored_split"] == "heldout" and summary["best_of"] == chosen["best_of"]
