@@ -27,7 +27,7 @@ SHORT_RUN = [
     "train.lr=3e-3",
     "train.warmup_steps=10",
     "train.log_every=10",
-    "train.eval_every=5",
+    "train.eval_every=10",
     "train.eval_batches=1",
     "checkpoint.every=10",
     "data.parametric.num_train=60",
@@ -164,7 +164,7 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         low, high = summary[key]
         assert low <= high and -1 <= low and high <= 1
     # The eval split is validation: its loss must fall below where it started (the first eval,
-    # at step 5). Deterministic for the seed.
+    # at step 10). Deterministic for the seed.
     assert summary["eval_loss_split"] == "validation"
     assert summary["final_validation_loss"] < summary["first_validation_loss"] - 0.1, summary
     for key in ("model_median_f1", "retrieval_median_f1", "tokens_per_s_batch", "self_f1_min"):
