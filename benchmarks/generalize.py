@@ -28,10 +28,10 @@
 
 stdout: JSON lines — ``split_check``, ``select_shortlist`` / ``select_sampling`` /
 ``select_checkpoint`` / ``select_best_of`` rows (validation), one ``heldout`` row per scored mesh,
-``family`` rows, last ``generalize_summary``. A held-out row's ``*_vertex_error_cells`` is the median
-distance from each output vertex to the nearest ground-truth vertex in grid cells (F1's τ is 1.5). ``--grid`` / ``--loss-plot`` / ``--faces-plot`` write
-the pictures. ``--final-split validation`` scores the validation split in step 4 instead (explore
-without touching held-out).
+``family`` rows, last ``generalize_summary``. A held-out row's ``*_vertex_error_cells`` is the
+median distance from each output vertex to the nearest ground-truth vertex in grid cells (F1's τ is
+1.5). ``--grid`` / ``--loss-plot`` / ``--faces-plot`` write the pictures. ``--final-split
+validation`` scores the validation split in step 4 instead (explore without touching held-out).
 """
 
 from __future__ import annotations
@@ -857,8 +857,8 @@ def main(argv: list[str] | None = None) -> int:
             model_median_cd=_median([r["model_cd"] for r in sub]),
             retrieval_median_cd=_median([r["retrieval_cd"] for r in sub]),
             model_median_nc=_median([r["model_nc"] for r in sub]),
-            single_draw_median_vertex_error_cells=_median([r["single_vertex_error_cells"] for r in sub]),
             retrieval_median_nc=_median([r["retrieval_nc"] for r in sub]),
+            single_draw_median_vertex_error_cells=_median([r["single_vertex_error_cells"] for r in sub]),
             decoded_fraction=_decoded([ours[n] for n, r in enumerate(rows) if r["family"] == family]),
         )
         emit(family_rows[family])

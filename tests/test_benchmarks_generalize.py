@@ -56,14 +56,14 @@ def test_coarse_chamfer_matches_kdtree_chamfer_to_1e3_and_ranks_the_query_itself
 
 
 def test_vertex_error_is_the_median_nearest_ground_truth_vertex_distance_in_grid_cells():
-    rng = np.random.default_rng(0)
-    gt = Mesh(rng.random((40, 3)) - 0.5, np.array([[0, 1, 2]]))
+    # a tetrahedron's corners, far apart (over 200 cells): each moved vertex stays nearest its own
+    gt = Mesh(
+        np.array([[-0.4, -0.4, -0.4], [0.4, -0.4, -0.4], [0, 0.4, -0.4], [0, 0, 0.4]]), np.array([[0, 1, 2]])
+    )
     assert vertex_error_cells(gt, gt) == 0.0
-    shift = np.array([3.0, 0.0, 4.0]) / 512  # 5 cells away from its own vertex
-    moved = Mesh(gt.vertices + shift, gt.faces)
-    nearest = cKDTree(gt.vertices).query(moved.vertices)[0] * 512  # another gt vertex may be nearer
-    assert vertex_error_cells(moved, gt) == pytest.approx(np.median(nearest), abs=1e-3)
-    assert 0 < vertex_error_cells(moved, gt) <= 5.0 + 1e-9
+    offsets = np.array([[3.0, 0.0, 4.0], [0.0, 1.0, 0.0], [0.0, 0.0, -2.0], [6.0, 8.0, 0.0]]) / 512
+    moved = Mesh(gt.vertices + offsets, gt.faces)  # 5, 1, 2 and 10 cells away: median 3.5
+    assert vertex_error_cells(moved, gt) == pytest.approx(3.5, abs=1e-3)
     assert vertex_error_cells(None, gt) is None
 
 
