@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 from benchmarks.jsonl import emit
-from benchmarks.trainer_run import run_trainer
+from benchmarks.trainer_run import add_hugepage_flag, run_trainer
 
 COARSE_POINTS = 128
 RETRIEVAL_SAMPLES = 8192  # surface samples of a shortlisted candidate for its exact Chamfer
@@ -180,6 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--chunk-tokens", type=int, default=128, help="sampler tokens per jitted chunk")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_hugepage_flag(p, "the trainer")
     return p
 
 
@@ -215,7 +216,12 @@ def check_args(parser, args) -> None:
 def train(args) -> tuple[float, bool]:
     """Run the trainer under the --train-minutes cap; (seconds, stopped by the cap)."""
     return run_trainer(
-        args.config, args.workdir, args.overrides, no_progress=args.no_progress, minutes=args.train_minutes
+        args.config,
+        args.workdir,
+        args.overrides,
+        no_progress=args.no_progress,
+        minutes=args.train_minutes,
+        hugepages=args.malloc_hugepages == "on",
     )
 
 
@@ -935,6 +941,7 @@ def main(argv: list[str] | None = None) -> int:
         "score_seconds": round(score_seconds, 1),
         "train_seconds": None if train_seconds is None else round(train_seconds, 1),
         "train_capped": capped,
+        "train_malloc_hugepages": None if args.skip_train else args.malloc_hugepages == "on",
         "total_seconds": round(time.perf_counter() - started, 1),
         "final_step": None if train_curve is None else int(train_curve[-1, 0]),
         "final_train_loss": None if train_curve is None else round(float(train_curve[-1, 1]), 4),

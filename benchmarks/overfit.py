@@ -28,7 +28,7 @@ import sys
 import numpy as np
 
 from benchmarks.jsonl import emit
-from benchmarks.trainer_run import run_trainer
+from benchmarks.trainer_run import add_hugepage_flag, run_trainer
 
 MODES = ("tri", "quad")
 
@@ -74,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--chunk-tokens", type=int, default=256, help="sampler tokens per jitted chunk")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_hugepage_flag(p, "the trainer")
     return p
 
 
@@ -103,7 +104,13 @@ def quad_fraction(faces: np.ndarray) -> float:
 
 # ----------------------------------------------------------------------------- stages
 def train(args) -> float:
-    return run_trainer(args.config, args.workdir, args.overrides, no_progress=args.no_progress)[0]
+    return run_trainer(
+        args.config,
+        args.workdir,
+        args.overrides,
+        no_progress=args.no_progress,
+        hugepages=args.malloc_hugepages == "on",
+    )[0]
 
 
 def training_meshes(cfg, limit: int | None):

@@ -53,9 +53,9 @@ import time
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
+from benchmarks.trainer_run import add_hugepage_flag, hugepage_env
 from sato_jax.training.device_peaks import measure_matmul_peak
 
-HUGEPAGE_TUNABLE = "glibc.malloc.hugetlb=1"
 DISTURBED_SPREAD = 0.15  # peak readings spreading more than this (relative to their median): disturbed
 
 
@@ -197,20 +197,12 @@ def worker_env(devices: int | None = None, hugepages: bool = True) -> dict:
         env["XLA_FLAGS"] = (
             f"--xla_force_host_platform_device_count={devices} {os.environ.get('XLA_FLAGS', '')}"
         )
-    if hugepages:
-        env["GLIBC_TUNABLES"] = ":".join(filter(None, [os.environ.get("GLIBC_TUNABLES"), HUGEPAGE_TUNABLE]))
-    return env
+    return hugepage_env(env) if hugepages else env
 
 
 def add_worker_flags(parser) -> None:
     """``--malloc-hugepages on|off`` (the worker's malloc, :func:`worker_env`) and the hidden ``--worker``."""
-    parser.add_argument(
-        "--malloc-hugepages",
-        choices=("on", "off"),
-        default="on",
-        help="run the worker processes with GLIBC_TUNABLES=glibc.malloc.hugetlb=1 (transparent huge "
-        "pages for malloc; see benchmarks/train.py's docstring); off = the environment as it is",
-    )
+    add_hugepage_flag(parser)
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
 
 

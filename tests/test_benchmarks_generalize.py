@@ -160,6 +160,7 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     assert summary["scored_split"] == "heldout" and summary["best_of"] == chosen["best_of"]
     assert summary["batch"] == 6 * chosen["best_of"] and summary["single_draw_median_f1"] is not None
     assert summary["final_step"] == 20 and summary["train_capped"] is False
+    assert summary["train_malloc_hugepages"] is True
     for key in ("single_draw_diff_ci", "best_of_diff_ci"):
         low, high = summary[key]
         assert low <= high and -1 <= low and high <= 1
