@@ -37,7 +37,9 @@ data:
     min_faces: 1
     max_faces: 200        # triangles counted (a torus of 60 quads = 120)
 train:
-  steps: 1200             # ~55 min on an idle 2-core CPU (2.6 s per packed step of 16 x 512 tokens, ~38 meshes)
+  steps: 1800             # 54 min on an idle 2-core CPU (run 6: 1.75 s per packed step of 16 x 512 tokens, ~38
+                          # meshes, with malloc on huge pages as benchmarks.generalize runs the trainer; without
+                          # them ~2.05 s: export GLIBC_TUNABLES=glibc.malloc.hugetlb=1 when training by hand)
   batch_size: 16
   lr: 2.0e-3
   min_lr: 1.0e-4
@@ -48,4 +50,4 @@ train:
   eval_batches: 3
 checkpoint:
   every: 300
-  keep: 4                  # steps 300..1200 kept: the benchmark compares the newest 3 on validation
+  keep: 4                  # steps 900..1800 kept: the benchmark compares the newest 3 on validation

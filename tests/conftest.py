@@ -19,6 +19,8 @@ import tempfile
 
 import pytest
 
+from benchmarks.trainer_run import hugepage_env
+
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="sato_jax_test_jit_cache.")
     os.environ["SATO_TEST_CACHE_OWNER"] = str(os.getpid())
@@ -34,6 +36,13 @@ FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusio
 for flag in FAST_COMPILE_FLAGS:
     if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+
+
+# malloc on transparent huge pages for every process of the run (benchmarks/trainer_run.py: XLA:CPU
+# mallocs each program's temporaries, and glibc maps the large ones afresh in 4 KiB pages). glibc
+# reads the tunable at process start, so it is set here, before pytest-xdist starts its workers:
+# they and every CLI a test starts inherit it. The same results; fewer page faults.
+os.environ["GLIBC_TUNABLES"] = hugepage_env()["GLIBC_TUNABLES"]
 
 
 def is_fast_compile_flag(flag: str) -> bool:
