@@ -11,7 +11,7 @@ import time
 # XLA:CPU mallocs every step's temporaries and glibc serves the large ones with fresh mmaps of 4 KiB
 # pages; this tunable (read at process start) lets malloc use transparent huge pages (kernel THP
 # mode "madvise" or "always"). The generalisation config's packed step: 20.9M → 2.4M minor faults
-# in 61 steps, 2.05 → 1.75 s per step (docs/generalization.md, run 6).
+# in 61 steps, 2.06 → 1.74 s per step at the median (docs/generalization.md, run 6).
 HUGEPAGE_TUNABLE = "glibc.malloc.hugetlb=1"
 
 

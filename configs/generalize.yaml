@@ -39,7 +39,7 @@ data:
 train:
   steps: 1800             # 54 min on an idle 2-core CPU (run 6: 1.75 s per packed step of 16 x 512 tokens, ~38
                           # meshes, with malloc on huge pages as benchmarks.generalize runs the trainer; without
-                          # them ~2.05 s: export GLIBC_TUNABLES=glibc.malloc.hugetlb=1 when training by hand)
+                          # them ~2.06 s: export GLIBC_TUNABLES=glibc.malloc.hugetlb=1 when training by hand)
   batch_size: 16
   lr: 2.0e-3
   min_lr: 1.0e-4
