@@ -30,8 +30,12 @@ stdout: JSON lines — ``split_check``, ``select_shortlist`` / ``select_sampling
 ``select_checkpoint`` / ``select_best_of`` rows (validation), one ``heldout`` row per scored mesh,
 ``family`` rows, last ``generalize_summary``. A held-out row's ``*_vertex_error_cells`` is the
 median distance from each output vertex to the nearest ground-truth vertex in grid cells (F1's τ is
-1.5). ``--grid`` / ``--loss-plot`` / ``--faces-plot`` write the pictures. ``--final-split
-validation`` scores the validation split in step 4 instead (explore without touching held-out).
+1.5). The ``select_sampling`` / ``select_checkpoint`` rows carry per-family validation medians (F1
+and vertex error) and the ``select_shortlist`` rows retrieval's, so ``--checkpoint-plot`` draws each
+family's validation curve over the checkpoints against its retrieval level — where a family stands
+and whether it is still rising. ``--grid`` / ``--loss-plot`` / ``--faces-plot`` /
+``--checkpoint-plot`` write the pictures. ``--final-split validation`` scores the validation split
+in step 4 instead (explore without touching held-out).
 """
 
 from __future__ import annotations
@@ -131,11 +135,15 @@ def build_parser() -> argparse.ArgumentParser:
     select.add_argument(
         "--select-checkpoints",
         type=int,
-        default=3,
-        help="newest kept checkpoints compared (1: the newest only)",
+        default=4,
+        help="newest kept checkpoints compared (1: the newest only; configs/generalize.yaml keeps 4) — "
+        "also the points of --checkpoint-plot",
     )
     select.add_argument(
-        "--select-shortlists", type=_ints, default=[32, 64, 128, 256, 512], help="comma list, increasing"
+        "--select-shortlists",
+        type=_ints,
+        default=[32, 64, 128, 256, 512, 1024],
+        help="comma list, increasing",
     )
     select.add_argument(
         "--shortlist-tolerance",
@@ -177,6 +185,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loss-plot", default=None, help="write the train / validation loss curve here (PNG)")
     p.add_argument(
         "--faces-plot", default=None, help="write median F1 against face count, per family, here (PNG)"
+    )
+    p.add_argument(
+        "--checkpoint-plot",
+        default=None,
+        help="write the validation single-draw median F1 per family against the checkpoint step, with "
+        "retrieval's validation median per family, here (PNG)",
     )
     p.add_argument("--chunk-tokens", type=int, default=128, help="sampler tokens per jitted chunk")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -412,6 +426,28 @@ def _median(values) -> float | None:
     return round(float(np.median(finite)), 6) if finite else None
 
 
+def _by_family(items, values, reduce=None) -> dict:
+    """{family: ``reduce`` (default: the median) of ``values``} over ``items`` (dicts with a
+    ``family``), families in order of first appearance."""
+    reduce = reduce or _median
+    families = dict.fromkeys(item["family"] for item in items)
+    return {
+        family: reduce([v for item, v in zip(items, values) if item["family"] == family])
+        for family in families
+    }
+
+
+def _fraction(flags) -> float:
+    return round(float(np.mean(flags)), 4)
+
+
+def _same_triangle_count(pred, gt) -> bool:
+    """Whether ``pred`` has as many triangles as the ground truth, a quad counting two (a quad
+    mesh's faces can pair its triangles differently and still be the same surface). False: nothing
+    decoded."""
+    return pred is not None and len(pred.triangles()) == len(gt.triangles())
+
+
 def _decoded(meshes) -> float:
     return round(float(np.mean([m is not None for m in meshes])), 4)
 
@@ -487,11 +523,12 @@ def prepare_split(source, split: str, out_dir: pathlib.Path, num_points: int, se
 
 
 # ----------------------------------------------------------------------------- selection (validation)
-def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run) -> tuple[int, bool]:
-    """(shortlist, converged): the smallest listed shortlist whose retrieval median F1 on validation
-    every larger listed one matches within ``--shortlist-tolerance`` (scored at ``--f1-points``);
-    one row per size. ``converged`` is False when that is the widest listed (nothing wider was
-    measured, so the curve was not seen to flatten)."""
+def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run) -> tuple[int, bool, dict]:
+    """(shortlist, converged, {family: retrieval median F1 at it}): the smallest listed shortlist
+    whose retrieval median F1 on validation every larger listed one matches within
+    ``--shortlist-tolerance`` (scored at ``--f1-points``); one row per size. ``converged`` is False
+    when that is the widest listed (nothing wider was measured, so the curve was not seen to
+    flatten)."""
     listed = shortlists(
         val_points, keys, bank, args.select_shortlists[-1], source, args.seed, run, coarse_run
     )
@@ -503,6 +540,10 @@ def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run)
     scores = score_pairs(pairs, (args.eval_points, args.f1_points), args.seed, run)
     medians = {
         size: _median([scores[(n, i, k)]["f1"] for n, (i, k, _) in enumerate(picks[size])])
+        for size in args.select_shortlists
+    }
+    family_medians = {
+        size: _by_family(val, [scores[(n, i, k)]["f1"] for n, (i, k, _) in enumerate(picks[size])])
         for size in args.select_shortlists
     }
     sizes = args.select_shortlists
@@ -517,21 +558,36 @@ def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run)
             name="select_shortlist",
             shortlist=size,
             validation_retrieval_median_f1=medians[size],
+            validation_family_retrieval_median_f1=family_medians[size],
             picks_unlike_widest=changed,
             chosen=size == chosen,
         )
-    return chosen, chosen != sizes[-1]
+    return chosen, chosen != sizes[-1], family_medians[chosen]
 
 
-def _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run) -> tuple[float, float]:
+def _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run) -> dict:
+    """One draw per validation cloud, scored: {median F1, decoded fraction, per family the median F1,
+    the median vertex error in grid cells and the fraction of draws with the ground truth's triangle
+    count} — the fields of the ``select_sampling`` / ``select_checkpoint`` rows."""
     meshes, _ = sample_draws(cfg, params, val_points, 1, temperature, top_p, args)
     pairs = {n: (meshes[n], v["gt"]) for n, v in enumerate(val)}
     scores = score_pairs(pairs, (args.select_eval_points, args.select_f1_points), args.seed, run)
-    return _median([scores[n]["f1"] for n in pairs]), _decoded(meshes)
+    f1 = [scores[n]["f1"] for n in pairs]
+    return dict(
+        validation_single_draw_median_f1=_median(f1),
+        decoded_fraction=_decoded(meshes),
+        validation_family_single_draw_median_f1=_by_family(val, f1),
+        validation_family_vertex_error_cells=_by_family(
+            val, [vertex_error_cells(meshes[n], v["gt"]) for n, v in enumerate(val)]
+        ),
+        validation_family_same_triangle_count=_by_family(
+            val, [_same_triangle_count(meshes[n], v["gt"]) for n, v in enumerate(val)], _fraction
+        ),
+    )
 
 
 def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[float, float, tuple]:
-    """(temperature, top-p, (its median, decoded fraction)) of the best single-draw median F1 on
+    """(temperature, top-p, its ``_single_draw_median`` dict) of the best single-draw median F1 on
     validation (ties: the first listed)."""
     best = None
     temperatures = [args.temperature] if args.temperature is not None else args.select_temperatures
@@ -539,52 +595,48 @@ def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[floa
     for top_p in top_ps:
         for temperature in temperatures:
             t0 = time.perf_counter()
-            median, decoded = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
+            measured = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
             emit(
                 name="select_sampling",
                 step=step,
                 temperature=temperature,
                 top_p=top_p,
-                validation_single_draw_median_f1=median,
-                decoded_fraction=decoded,
+                **measured,
                 seconds=round(time.perf_counter() - t0, 1),
             )
+            median = measured["validation_single_draw_median_f1"]
             if best is None or median > best[0]:
-                best = (median, temperature, top_p, decoded)
-    return best[1], best[2], (best[0], best[3])
+                best = (median, temperature, top_p, measured)
+    return best[1], best[2], best[3]
 
 
 def select_checkpoint(
     cfg, steps, newest_params, val, val_points, temperature, top_p, args, run, known=None
 ) -> int:
-    """The kept checkpoint (of the newest ``--select-checkpoints``) with the best single-draw median
-    F1 on validation at the chosen sampling (ties: the newer). ``known``: {step: (median, decoded)}
-    already measured at this sampling (the sweep's), not sampled again."""
+    """(the kept checkpoint, of the newest ``--select-checkpoints``, with the best single-draw median
+    F1 on validation at the chosen sampling (ties: the newer); {step: its ``_single_draw_median``
+    dict}, the curve). ``known``: {step: dict} already measured at this sampling (the sweep's), not
+    sampled again."""
     from sato_jax.generate import quiet_checkpoint_io
     from sato_jax.sampling.checkpoint import load_params_for_inference
 
-    best = None
+    best, curve = None, {}
     for step in sorted(steps)[::-1][: args.select_checkpoints]:
         if known and step in known:
-            median, decoded = known[step]
+            measured = known[step]
         else:
             if step == max(steps):
                 params = newest_params
             else:
                 with quiet_checkpoint_io():
                     params = load_params_for_inference(args.workdir, step=step)[1]
-            median, decoded = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
-        emit(
-            name="select_checkpoint",
-            step=int(step),
-            temperature=temperature,
-            top_p=top_p,
-            validation_single_draw_median_f1=median,
-            decoded_fraction=decoded,
-        )
+            measured = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
+        emit(name="select_checkpoint", step=int(step), temperature=temperature, top_p=top_p, **measured)
+        curve[int(step)] = measured
+        median = measured["validation_single_draw_median_f1"]
         if best is None or median > best[0]:
             best = (median, int(step))
-    return best[1]
+    return best[1], curve
 
 
 def best_of_picks(distances: np.ndarray, k: int) -> np.ndarray:
@@ -675,6 +727,49 @@ def write_faces_plot(path, rows, families, split: str) -> None:
     pictures.save_png(fig, path)
 
 
+def write_checkpoint_plot(
+    path, curve: dict, retrieval: dict | None, temperature: float, top_p: float
+) -> None:
+    """Per family against the checkpoint step (``curve``: {step: ``_single_draw_median`` dict}), the
+    validation single draw's median F1 (each family's retrieval median on validation dashed where
+    measured: ``retrieval`` {family: F1}, the chosen shortlist's), its median vertex error in grid
+    cells (F1's tolerance, 1.5 cells, dotted) and the fraction of draws with the right triangle
+    count — each panel whose field the curve holds."""
+    from sato_jax.eval import pictures
+
+    steps = sorted(curve)
+    families = list(curve[steps[-1]]["validation_family_single_draw_median_f1"])
+    panels = (
+        ("validation_family_single_draw_median_f1", "median F1", "dashed: retrieval"),
+        ("validation_family_vertex_error_cells", "median vertex error, grid cells", "dotted: F1's tolerance"),
+        ("validation_family_same_triangle_count", "draws with the right triangle count", ""),
+    )
+    panels = tuple(panel for panel in panels if panel[0] in curve[steps[-1]])
+    colors = pictures.plt.get_cmap("tab10")
+    fig, axes = pictures.plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
+    axes = axes[0]
+    for ax, (key, label, note) in zip(axes, panels):
+        for c, family in enumerate(families):
+            values = [curve[s][key].get(family) for s in steps]
+            ax.plot(steps, [np.nan if v is None else v for v in values], "o-", color=colors(c), label=family)
+            if key.endswith("median_f1") and retrieval and retrieval.get(family) is not None:
+                ax.axhline(retrieval[family], color=colors(c), linestyle="--", linewidth=1)
+        ax.set_title(f"{label}{'; ' + note if note else ''}", fontsize=9)
+        ax.set_xlabel("checkpoint step", fontsize=8)
+        ax.set_xticks(steps)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        if key.endswith("_cells"):
+            ax.set_yscale("log")
+            ax.axhline(1.5, color="black", linestyle=":", linewidth=1)
+        else:
+            ax.set_ylim(0, 1.02)
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.suptitle(f"validation single draw per family (T {temperature}, top-p {top_p})", fontsize=10)
+    fig.tight_layout()
+    pictures.save_png(fig, path)
+
+
 # ----------------------------------------------------------------------------- main
 def _error(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
@@ -742,9 +837,9 @@ def main(argv: list[str] | None = None) -> int:
             val, val_points = prepare_split(
                 source, "validation", workdir / "validation_eval", cfg.data.num_points, args.seed
             )
-        shortlist, converged = args.retrieval_shortlist, None
+        shortlist, converged, val_retrieval = args.retrieval_shortlist, None, None
         if shortlist is None:
-            shortlist, converged = select_shortlist(
+            shortlist, converged, val_retrieval = select_shortlist(
                 val, val_points, keys, bank, source, args, run, coarse_run
             )
         newest = steps[-1]
@@ -759,9 +854,9 @@ def main(argv: list[str] | None = None) -> int:
                 cfg, params, sampling_step, val, val_points, args, run
             )
             known = {sampling_step: measured}  # the checkpoint comparison does not sample it again
-        step = args.checkpoint_step
+        step, checkpoint_curve = args.checkpoint_step, None
         if step is None:
-            step = select_checkpoint(
+            step, checkpoint_curve = select_checkpoint(
                 cfg, steps, newest_params, val, val_points, temperature, top_p, args, run, known=known
             )
             if step != sampling_step:
@@ -842,6 +937,7 @@ def main(argv: list[str] | None = None) -> int:
             "single_f1": single_m["f1"],
             "single_decoded": single[n] is not None,
             "single_vertex_error_cells": vertex_error_cells(single[n], h["gt"]),
+            "single_same_triangle_count": _same_triangle_count(single[n], h["gt"]),
             **{f"retrieval_{k}": v for k, v in scores[("retrieval", n)].items()},
             "self_f1": scores[("self", n)]["f1"],
             "retrieval_chamfer": h["retrieval_chamfer"],
@@ -865,6 +961,7 @@ def main(argv: list[str] | None = None) -> int:
             model_median_nc=_median([r["model_nc"] for r in sub]),
             retrieval_median_nc=_median([r["retrieval_nc"] for r in sub]),
             single_draw_median_vertex_error_cells=_median([r["single_vertex_error_cells"] for r in sub]),
+            single_draw_same_triangle_count=_fraction([r["single_same_triangle_count"] for r in sub]),
             decoded_fraction=_decoded([ours[n] for n, r in enumerate(rows) if r["family"] == family]),
         )
         emit(family_rows[family])
@@ -971,6 +1068,14 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.faces_plot:
         write_faces_plot(args.faces_plot, rows, families, split)
+    if args.checkpoint_plot:
+        if checkpoint_curve is None:
+            print(
+                "note: --checkpoint-plot needs the checkpoint comparison (no --checkpoint-step); not written",
+                file=sys.stderr,
+            )
+        else:
+            write_checkpoint_plot(args.checkpoint_plot, checkpoint_curve, val_retrieval, temperature, top_p)
     if args.loss_plot:
         from sato_jax.eval import pictures
 

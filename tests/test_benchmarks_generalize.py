@@ -18,6 +18,7 @@ from conftest import env_optimised
 from scipy.spatial import cKDTree
 
 from benchmarks.generalize import coarse_chamfer, vertex_error_cells
+from sato_jax.data.parametric import FAMILIES
 from sato_jax.mesh import Mesh, chamfer_distance
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -106,6 +107,8 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         str(tmp_path / "loss.png"),
         "--faces-plot",
         str(tmp_path / "faces.png"),
+        "--checkpoint-plot",
+        str(tmp_path / "checkpoints.png"),
     ]
     env = {**env_optimised(), "JAX_PLATFORMS": "cpu"}  # run-bound: XLA's default optimisation
     done = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=900)
@@ -129,7 +132,24 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     assert shortlist_rows[-1]["picks_unlike_widest"] == 0
     sampling_rows = [r for r in rows if r["name"] == "select_sampling"]
     assert [(r["temperature"], r["top_p"]) for r in sampling_rows] == [(0.5, 0.9), (0.7, 0.9)]
-    assert [r["step"] for r in rows if r["name"] == "select_checkpoint"] == [20, 10]
+    checkpoint_rows = [r for r in rows if r["name"] == "select_checkpoint"]
+    assert [r["step"] for r in checkpoint_rows] == [20, 10]
+    # per-family validation medians: one validation mesh per family here, so the overall median is
+    # the median of the six family values, and every family is in every row
+    for row in sampling_rows + checkpoint_rows:
+        family_f1 = row["validation_family_single_draw_median_f1"]
+        assert sorted(family_f1) == sorted(FAMILIES)
+        assert np.median(list(family_f1.values())) == pytest.approx(
+            row["validation_single_draw_median_f1"], abs=1e-5
+        )
+        assert sorted(row["validation_family_vertex_error_cells"]) == sorted(FAMILIES)
+        assert all(v in (0.0, 1.0) for v in row["validation_family_same_triangle_count"].values())
+    for row in shortlist_rows:
+        family_f1 = row["validation_family_retrieval_median_f1"]
+        assert sorted(family_f1) == sorted(FAMILIES)
+        assert np.median(list(family_f1.values())) == pytest.approx(
+            row["validation_retrieval_median_f1"], abs=1e-5
+        )
     best_of_rows = [r for r in rows if r["name"] == "select_best_of"]
     assert [r["best_of"] for r in best_of_rows] == [1, 2]
     chosen = next(r for r in rows if r["name"] == "selection")
@@ -155,6 +175,10 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
             assert row["single_f1"] == row["model_f1"]
             assert row["single_vertex_error_cells"] == row["model_vertex_error_cells"]
         assert row["model_vertex_error_cells"] >= 0 and row["single_vertex_error_cells"] >= 0
+        assert isinstance(row["single_same_triangle_count"], bool)
+    for family_row in (r for r in rows if r["name"] == "family"):
+        flags = [r["single_same_triangle_count"] for r in heldout if r["family"] == family_row["family"]]
+        assert family_row["single_draw_same_triangle_count"] == pytest.approx(np.mean(flags))
     summary = rows[-1]
     assert summary["name"] == "generalize_summary" and summary["decoded_fraction"] == 1.0
     assert summary["scored_split"] == "heldout" and summary["best_of"] == chosen["best_of"]
@@ -170,5 +194,5 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     assert summary["final_validation_loss"] < summary["first_validation_loss"] - 0.1, summary
     for key in ("model_median_f1", "retrieval_median_f1", "tokens_per_s_batch", "self_f1_min"):
         assert summary[key] is not None
-    for picture in ("grid.png", "loss.png", "faces.png"):
+    for picture in ("grid.png", "loss.png", "faces.png", "checkpoints.png"):
         assert (tmp_path / picture).stat().st_size > 0
