@@ -30,10 +30,10 @@ stdout: JSON lines — ``split_check``, ``select_shortlist`` / ``select_sampling
 ``select_checkpoint`` / ``select_best_of`` rows (validation), one ``heldout`` row per scored mesh,
 ``family`` rows, last ``generalize_summary``. A held-out row's ``*_vertex_error_cells`` is the
 median distance from each output vertex to the nearest ground-truth vertex in grid cells (F1's τ is
-1.5). The ``select_sampling`` / ``select_checkpoint`` rows carry per-family validation medians (F1
-and vertex error) and the ``select_shortlist`` rows retrieval's, so ``--checkpoint-plot`` draws each
-family's validation curve over the checkpoints against its retrieval level — where a family stands
-and whether it is still rising. ``--grid`` / ``--loss-plot`` / ``--faces-plot`` /
+1.5). The ``select_sampling`` / ``select_checkpoint`` rows carry per-family validation figures
+(F1, vertex error, triangle-count match) and the ``select_shortlist`` rows retrieval's, so
+``--checkpoint-plot`` draws each family's validation curve over the checkpoints against its
+retrieval level — where a family stands and whether it is still rising. ``--grid`` / ``--loss-plot`` / ``--faces-plot`` /
 ``--checkpoint-plot`` write the pictures. ``--final-split validation`` scores the validation split
 in step 4 instead (explore without touching held-out).
 """
@@ -189,8 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--checkpoint-plot",
         default=None,
-        help="write the validation single-draw median F1 per family against the checkpoint step, with "
-        "retrieval's validation median per family, here (PNG)",
+        help="write per family, against the compared checkpoints, the validation single draw's median "
+        "F1 (retrieval's validation median dashed), median vertex error and triangle-count match here "
+        "(PNG; needs the checkpoint comparison, i.e. no --checkpoint-step)",
     )
     p.add_argument("--chunk-tokens", type=int, default=128, help="sampler tokens per jitted chunk")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -586,7 +587,7 @@ def _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, 
     )
 
 
-def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[float, float, tuple]:
+def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[float, float, dict]:
     """(temperature, top-p, its ``_single_draw_median`` dict) of the best single-draw median F1 on
     validation (ties: the first listed)."""
     best = None
