@@ -17,7 +17,7 @@ import pytest
 from conftest import env_optimised
 from scipy.spatial import cKDTree
 
-from benchmarks.generalize import coarse_chamfer, vertex_error_cells
+from benchmarks.generalize import _same_triangle_count, coarse_chamfer, vertex_error_cells
 from sato_jax.data.parametric import FAMILIES
 from sato_jax.mesh import Mesh, chamfer_distance
 
@@ -69,6 +69,16 @@ def test_vertex_error_is_the_median_nearest_ground_truth_vertex_distance_in_grid
 
 
 @pytest.mark.slow
+def test_triangle_count_match_counts_a_quad_as_two_triangles_whatever_its_pairing():
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+    quad = Mesh(square, np.array([[0, 1, 2, 3]]))
+    two_triangles = Mesh(square, np.array([[0, 1, 3, -1], [1, 2, 3, -1]]))  # the other diagonal
+    one_triangle = Mesh(square, np.array([[0, 1, 2, -1]]))
+    assert _same_triangle_count(two_triangles, quad) and _same_triangle_count(quad, two_triangles)
+    assert not _same_triangle_count(one_triangle, quad)
+    assert not _same_triangle_count(None, quad)  # nothing decoded
+
+
 def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(tmp_path):
     workdir = tmp_path / "run"
     cmd = [sys.executable, "-m", "benchmarks.generalize", "--workdir", str(workdir), "--no-progress"]
