@@ -33,9 +33,9 @@ median distance from each output vertex to the nearest ground-truth vertex in gr
 1.5). The ``select_sampling`` / ``select_checkpoint`` rows carry per-family validation figures
 (F1, vertex error, triangle-count match) and the ``select_shortlist`` rows retrieval's, so
 ``--checkpoint-plot`` draws each family's validation curve over the checkpoints against its
-retrieval level — where a family stands and whether it is still rising. ``--grid`` / ``--loss-plot`` / ``--faces-plot`` /
-``--checkpoint-plot`` write the pictures. ``--final-split validation`` scores the validation split
-in step 4 instead (explore without touching held-out).
+retrieval level — where a family stands and whether it is still rising. ``--grid`` /
+``--loss-plot`` / ``--faces-plot`` / ``--checkpoint-plot`` write the pictures. ``--final-split
+validation`` scores the validation split in step 4 instead (explore without touching held-out).
 """
 
 from __future__ import annotations
@@ -213,6 +213,8 @@ def check_args(parser, args) -> None:
             parser.error(f"--{name.replace('_', '-')} needs at least one value")
     if min(args.select_best_of) < 1 or (args.best_of is not None and args.best_of < 1):
         parser.error("best-of K must be >= 1")
+    if args.checkpoint_plot and args.checkpoint_step is not None:
+        parser.error("--checkpoint-plot draws the checkpoint comparison, which --checkpoint-step skips")
     if min(args.select_shortlists) < 1 or (
         args.retrieval_shortlist is not None and args.retrieval_shortlist < 1
     ):
@@ -539,14 +541,9 @@ def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run)
         for n, (i, k, _) in enumerate(picks[size]):
             pairs.setdefault((n, i, k), (turned_mesh(source, i, k), val[n]["gt"]))
     scores = score_pairs(pairs, (args.eval_points, args.f1_points), args.seed, run)
-    medians = {
-        size: _median([scores[(n, i, k)]["f1"] for n, (i, k, _) in enumerate(picks[size])])
-        for size in args.select_shortlists
-    }
-    family_medians = {
-        size: _by_family(val, [scores[(n, i, k)]["f1"] for n, (i, k, _) in enumerate(picks[size])])
-        for size in args.select_shortlists
-    }
+    f1 = {size: [scores[(n, i, k)]["f1"] for n, (i, k, _) in enumerate(picks[size])] for size in picks}
+    medians = {size: _median(values) for size, values in f1.items()}
+    family_medians = {size: _by_family(val, values) for size, values in f1.items()}
     sizes = args.select_shortlists
     chosen = next(
         s
@@ -566,7 +563,7 @@ def select_shortlist(val, val_points, keys, bank, source, args, run, coarse_run)
     return chosen, chosen != sizes[-1], family_medians[chosen]
 
 
-def _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run) -> dict:
+def _score_single_draws(cfg, params, val, val_points, temperature, top_p, args, run) -> dict:
     """One draw per validation cloud, scored: {median F1, decoded fraction, per family the median F1,
     the median vertex error in grid cells and the fraction of draws with the ground truth's triangle
     count} — the fields of the ``select_sampling`` / ``select_checkpoint`` rows."""
@@ -588,7 +585,7 @@ def _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, 
 
 
 def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[float, float, dict]:
-    """(temperature, top-p, its ``_single_draw_median`` dict) of the best single-draw median F1 on
+    """(temperature, top-p, its ``_score_single_draws`` dict) of the best single-draw median F1 on
     validation (ties: the first listed)."""
     best = None
     temperatures = [args.temperature] if args.temperature is not None else args.select_temperatures
@@ -596,7 +593,7 @@ def select_sampling(cfg, params, step, val, val_points, args, run) -> tuple[floa
     for top_p in top_ps:
         for temperature in temperatures:
             t0 = time.perf_counter()
-            measured = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
+            measured = _score_single_draws(cfg, params, val, val_points, temperature, top_p, args, run)
             emit(
                 name="select_sampling",
                 step=step,
@@ -615,7 +612,7 @@ def select_checkpoint(
     cfg, steps, newest_params, val, val_points, temperature, top_p, args, run, known=None
 ) -> int:
     """(the kept checkpoint, of the newest ``--select-checkpoints``, with the best single-draw median
-    F1 on validation at the chosen sampling (ties: the newer); {step: its ``_single_draw_median``
+    F1 on validation at the chosen sampling (ties: the newer); {step: its ``_score_single_draws``
     dict}, the curve). ``known``: {step: dict} already measured at this sampling (the sweep's), not
     sampled again."""
     from sato_jax.generate import quiet_checkpoint_io
@@ -631,7 +628,7 @@ def select_checkpoint(
             else:
                 with quiet_checkpoint_io():
                     params = load_params_for_inference(args.workdir, step=step)[1]
-            measured = _single_draw_median(cfg, params, val, val_points, temperature, top_p, args, run)
+            measured = _score_single_draws(cfg, params, val, val_points, temperature, top_p, args, run)
         emit(name="select_checkpoint", step=int(step), temperature=temperature, top_p=top_p, **measured)
         curve[int(step)] = measured
         median = measured["validation_single_draw_median_f1"]
@@ -731,7 +728,7 @@ def write_faces_plot(path, rows, families, split: str) -> None:
 def write_checkpoint_plot(
     path, curve: dict, retrieval: dict | None, temperature: float, top_p: float
 ) -> None:
-    """Per family against the checkpoint step (``curve``: {step: ``_single_draw_median`` dict}), the
+    """Per family against the checkpoint step (``curve``: {step: ``_score_single_draws`` dict}), the
     validation single draw's median F1 (each family's retrieval median on validation dashed where
     measured: ``retrieval`` {family: F1}, the chosen shortlist's), its median vertex error in grid
     cells (F1's tolerance, 1.5 cells, dotted) and the fraction of draws with the right triangle
@@ -1069,14 +1066,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.faces_plot:
         write_faces_plot(args.faces_plot, rows, families, split)
-    if args.checkpoint_plot:
-        if checkpoint_curve is None:
-            print(
-                "note: --checkpoint-plot needs the checkpoint comparison (no --checkpoint-step); not written",
-                file=sys.stderr,
-            )
-        else:
-            write_checkpoint_plot(args.checkpoint_plot, checkpoint_curve, val_retrieval, temperature, top_p)
+    if args.checkpoint_plot:  # check_args refused it with --checkpoint-step: the curve was measured
+        write_checkpoint_plot(args.checkpoint_plot, checkpoint_curve, val_retrieval, temperature, top_p)
     if args.loss_plot:
         from sato_jax.eval import pictures
 

@@ -50,4 +50,4 @@ train:
   eval_batches: 3
 checkpoint:
   every: 300
-  keep: 4                  # steps 900..1800 kept: the benchmark compares the newest 3 on validation
+  keep: 4                  # steps 900..1800 kept: the benchmark compares all 4 on validation

@@ -79,6 +79,16 @@ def test_triangle_count_match_counts_a_quad_as_two_triangles_whatever_its_pairin
     assert not _same_triangle_count(None, quad)  # nothing decoded
 
 
+def test_checkpoint_plot_with_a_fixed_checkpoint_is_refused_before_any_work(tmp_path, capsys):
+    from benchmarks.generalize import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--workdir", str(tmp_path / "none"), "--skip-train", "--checkpoint-step", "10",
+              "--checkpoint-plot", str(tmp_path / "c.png")])  # fmt: skip
+    assert exit_info.value.code == 2 and "--checkpoint-plot" in capsys.readouterr().err
+    assert not (tmp_path / "c.png").exists()
+
+
 def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(tmp_path):
     workdir = tmp_path / "run"
     cmd = [sys.executable, "-m", "benchmarks.generalize", "--workdir", str(workdir), "--no-progress"]
