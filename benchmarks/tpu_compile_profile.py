@@ -9,12 +9,17 @@ must be set before libtpu loads, hence the subprocess), then reads the log: the 
 durations (``HLO_PASSES``, ``BACKEND_PASSES``, ``CODE_GENERATION``, ``END_TO_END``), and the time each
 fusion spent being lowered ("Started lowering X" … "Finished lowering X", per compiler thread),
 summed by what the fusion computes (its ``op_name`` metadata: the model's named scopes). The sums
-are CPU seconds over the compiler's threads (two on a 2-core host), not wall time. ``--log FILE``
-reads a log written before instead of compiling; ``--save-log FILE`` keeps the compile's log.
+are CPU seconds over the compiler's threads (two on a 2-core host), not wall time. Each fusion's
+emitted code size too ("SEQUENTIAL_TRY_END ... status=OK ... overlay_bundles=N": the bundles of TPU
+instructions its lowering produced), which its lowering time follows (docs/tpu.md), and whether it
+is an async collective fusion (a matmul fused with the FSDP all-gather / reduce-scatter it overlaps).
+``--log FILE`` reads a log written before instead of compiling; ``--save-log FILE`` keeps the log.
 
 Prints JSON lines: ``{"name": "tpu_compile_stages", ...seconds per stage, "plan": the plan's own
-line}``, ``{"name": "tpu_compile_fusions", "fusions", "lowering_cpu_s", "by_part": {...},
-"by_phase": {...}, "top": [[seconds, fusion, op_name], ...]}``.
+line}``, ``{"name": "tpu_compile_fusions", "fusions", "lowering_cpu_s", "bundles",
+"ms_per_kilobundle", "seconds_bundles_correlation", "async_collective": {"fusions",
+"lowering_cpu_s", "bundles"}, "by_part": {...}, "by_part_bundles": {...}, "by_phase": {...},
+"top": [[seconds, fusion, op_name, bundles], ...]}``.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import collections
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 
@@ -38,6 +44,8 @@ LOG_ENV = {
 _LINE = re.compile(r"^I\d{4} (\d\d):(\d\d):(\d\d\.\d+)\s+(\d+) (\S+?\.cc):\d+\] (.*)$")
 _STAGE = re.compile(r"(HLO_PASSES|BACKEND_PASSES|CODE_GENERATION|END_TO_END) stage duration: (.*)$")
 _OP_NAME = re.compile(r'op_name="([^"]*)"')
+_TRY_END = re.compile(r"SEQUENTIAL_TRY_END: hlo=(\S+) .*status=OK .*overlay_bundles=(\d+)")
+_CALLS = re.compile(r"for %(\S+) = .*?calls=%([A-Za-z_]+)")
 # What a fusion computes, by the first of these its op_name holds (the model's named scopes).
 PARTS = (
     ("splash", "splash"),
@@ -83,8 +91,9 @@ def phase_of(op_name: str) -> str:
 
 
 def read_log(lines) -> dict:
-    """Stage durations and per-fusion lowering seconds from libtpu's log lines."""
+    """Stage durations, per-fusion lowering seconds, emitted bundles and kind from libtpu's log lines."""
     stages, started, seconds, op_names = {}, {}, collections.Counter(), {}
+    bundles, async_collective = {}, set()
     for line in lines:
         stage = _STAGE.search(line)
         if stage:
@@ -95,6 +104,13 @@ def read_log(lines) -> dict:
             continue
         hours, minutes, secs, thread = match.group(1), match.group(2), match.group(3), match.group(4)
         stamp, message = 3600 * int(hours) + 60 * int(minutes) + float(secs), match.group(6)
+        tried = _TRY_END.search(message)
+        if tried:  # a failed attempt (RESOURCE_EXHAUSTED) is retried; the OK one is what was emitted
+            bundles[tried.group(1)] = int(tried.group(2))
+            continue
+        calls = _CALLS.search(message)
+        if calls and calls.group(2) == "async_collective_fusion":
+            async_collective.add(calls.group(1))
         if message.startswith("Started lowering "):
             started[(thread, message.split()[2])] = stamp
         elif message.startswith("Finished lowering "):
@@ -104,22 +120,58 @@ def read_log(lines) -> dict:
         elif "reporting instr:%" in message:
             op = _OP_NAME.search(message)
             op_names[message.split("instr:%", 1)[1].split(" ", 1)[0]] = op.group(1) if op else ""
-    return {"stages": stages, "seconds": seconds, "op_names": op_names}
+    return {
+        "stages": stages,
+        "seconds": seconds,
+        "op_names": op_names,
+        "bundles": bundles,
+        "async_collective": async_collective,
+    }
+
+
+def _correlation(xs: list[float], ys: list[float]) -> float | None:
+    """Pearson's r of two equally long lists (None for fewer than 3 pairs or no spread)."""
+    if len(xs) < 3:
+        return None
+    try:
+        return round(statistics.correlation(xs, ys), 3)
+    except statistics.StatisticsError:  # a constant list
+        return None
 
 
 def summarise(log: dict, top: int) -> dict:
-    by_part, by_phase = collections.Counter(), collections.Counter()
+    by_part, by_phase, by_part_bundles = collections.Counter(), collections.Counter(), collections.Counter()
+    async_fusions = async_seconds = async_bundles = 0
     for fusion, secs in log["seconds"].items():
         op = log["op_names"].get(fusion, "")
         by_part[part_of(op, fusion)] += secs
+        by_part_bundles[part_of(op, fusion)] += log["bundles"].get(fusion, 0)
         by_phase[phase_of(op)] += secs
+        if fusion in log["async_collective"]:
+            async_fusions, async_seconds = async_fusions + 1, async_seconds + secs
+            async_bundles += log["bundles"].get(fusion, 0)
     ranked = sorted(log["seconds"].items(), key=lambda item: -item[1])[:top]
+    sized = [f for f in log["seconds"] if f in log["bundles"]]
+    total_bundles = sum(log["bundles"][f] for f in sized)
+    sized_seconds = sum(log["seconds"][f] for f in sized)
     return {
         "fusions": len(log["seconds"]),
         "lowering_cpu_s": round(sum(log["seconds"].values()), 2),
+        # Code size: the fusions whose emitted bundles the log gives (all of them with libtpu 0.0.42).
+        "bundles": total_bundles,
+        "ms_per_kilobundle": round(1e6 * sized_seconds / total_bundles, 1) if total_bundles else None,
+        "seconds_bundles_correlation": _correlation(
+            [log["bundles"][f] for f in sized], [log["seconds"][f] for f in sized]
+        ),
+        "async_collective": {
+            "fusions": async_fusions,
+            "lowering_cpu_s": round(async_seconds, 2),
+            "bundles": async_bundles,
+        },
         "by_part": {k: round(v, 2) for k, v in by_part.most_common()},
+        "by_part_bundles": dict(by_part_bundles.most_common()),
         "by_phase": {k: round(v, 2) for k, v in by_phase.most_common()},
-        "top": [[round(s, 2), f, log["op_names"].get(f, "")] for f, s in ranked],
+        "top": [[round(s, 2), f, log["op_names"].get(f, ""), log["bundles"].get(f)] for f, s in ranked],
     }
 
 

@@ -216,7 +216,8 @@ def test_logging_overhead_runs_each_side_equally_often_in_abba_order():
 
 def test_tpu_compile_profile_reads_stage_durations_and_per_fusion_lowering_time(tmp_path, capsys):
     """The libtpu log reader: stage durations in libtpu's units, each fusion's lowering time per
-    compiler thread (two threads overlapping), attributed by its op_name to a model part and phase."""
+    compiler thread (two threads overlapping), attributed by its op_name to a model part and phase;
+    its emitted bundles (the attempt that succeeded) and whether it is an async collective fusion."""
     from benchmarks import tpu_compile_profile as profile
 
     op = 'metadata={op_name="jit(train_step)/transpose(jvp(jit(_apply)))/decoder/level0/self_attn.project_qkv/dot_general"}'
@@ -227,6 +228,14 @@ def test_tpu_compile_profile_reads_stage_durations_and_per_fusion_lowering_time(
         f"I1224 02:12:31.000000   12 lowering_emitter.cc:5588]  XLA TPU Compiler reporting instr:%fusion.2 = bf16[4] fusion(), {op}",
         "I1224 02:12:32.500000   11 lowering_emitter.cc:6139] Finished lowering fusion.1",
         "I1224 02:12:33.000000   12 lowering_emitter.cc:6139] Finished lowering fusion.2",
+        "I1224 02:12:33.100000   11 lowering_emitter.cc:3962] New LLO allocation 0x7f found for %fusion.1 = "
+        "bf16[4] fusion(%p), kind=kOutput, calls=%async_collective_fusion.1, metadata={}",
+        "I1224 02:12:33.200000   11 lowering_emitter.cc:5485] SEQUENTIAL_TRY_END: hlo=fusion.1 attempt=1 "
+        "retry_count=0 bounds=[N/A] retry_opt=false status=RESOURCE_EXHAUSTED vmem=0 overlay_bundles=9999",
+        "I1224 02:12:33.300000   11 lowering_emitter.cc:5485] SEQUENTIAL_TRY_END: hlo=fusion.1 attempt=2 "
+        "retry_count=1 bounds=[N/A] retry_opt=false status=OK vmem=12 overlay_bundles=3000 cycles=0",
+        "I1224 02:12:33.400000   12 lowering_emitter.cc:5485] SEQUENTIAL_TRY_END: hlo=fusion.2 attempt=1 "
+        "retry_count=0 bounds=[N/A] retry_opt=false status=OK vmem=12 overlay_bundles=1000 cycles=0",
         "I1224 02:15:34.155745   13552 deepsea_compiler_base.cc:3931] BACKEND_PASSES stage duration: 3m4.03652119075s",
     ])  # fmt: skip
     path = tmp_path / "libtpu.log"
@@ -238,6 +247,14 @@ def test_tpu_compile_profile_reads_stage_durations_and_per_fusion_lowering_time(
     assert fusions["by_part"] == {"self-attention projections": 2.5, "unnamed": 2.5}
     assert fusions["by_phase"] == {"backward": 2.5, "forward": 2.5}
     assert fusions["top"][0][0] == 2.5 and len(fusions["top"]) == 1
+    # Code size: the OK attempt's bundles (the failed first try of fusion.1 is not what was emitted).
+    assert fusions["bundles"] == 4000
+    assert fusions["by_part_bundles"] == {"unnamed": 3000, "self-attention projections": 1000}
+    assert fusions["ms_per_kilobundle"] == 1250.0  # 5 s over 4,000 bundles
+    assert fusions["async_collective"] == {"fusions": 1, "lowering_cpu_s": 2.5, "bundles": 3000}
+    assert fusions["seconds_bundles_correlation"] is None  # two fusions: too few to correlate
+    assert profile._correlation([1, 2, 3], [2, 4, 6]) == 1.0
+    assert profile._correlation([1, 1, 1], [1, 2, 3]) is None  # no spread
     (tmp_path / "empty.log").write_text("nothing\n")
     assert profile.main(["--log", str(tmp_path / "empty.log")]) == 2
 
