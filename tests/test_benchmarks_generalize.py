@@ -17,7 +17,8 @@ import pytest
 from conftest import env_optimised
 from scipy.spatial import cKDTree
 
-from benchmarks.generalize import _same_triangle_count, coarse_chamfer, vertex_error_cells
+from benchmarks.generalize.retrieval import coarse_chamfer
+from benchmarks.generalize.scoring import same_triangle_count, vertex_error_cells
 from sato_jax.data.parametric import FAMILIES
 from sato_jax.mesh import Mesh, chamfer_distance
 
@@ -74,13 +75,13 @@ def test_triangle_count_match_counts_a_quad_as_two_triangles_whatever_its_pairin
     quad = Mesh(square, np.array([[0, 1, 2, 3]]))
     two_triangles = Mesh(square, np.array([[0, 1, 3, -1], [1, 2, 3, -1]]))  # the other diagonal
     one_triangle = Mesh(square, np.array([[0, 1, 2, -1]]))
-    assert _same_triangle_count(two_triangles, quad) and _same_triangle_count(quad, two_triangles)
-    assert not _same_triangle_count(one_triangle, quad)
-    assert not _same_triangle_count(None, quad)  # nothing decoded
+    assert same_triangle_count(two_triangles, quad) and same_triangle_count(quad, two_triangles)
+    assert not same_triangle_count(one_triangle, quad)
+    assert not same_triangle_count(None, quad)  # nothing decoded
 
 
 def test_checkpoint_plot_with_a_fixed_checkpoint_is_refused_before_any_work(tmp_path, capsys):
-    from benchmarks.generalize import main
+    from benchmarks.generalize.cli import main
 
     with pytest.raises(SystemExit) as exit_info:
         main(["--workdir", str(tmp_path / "none"), "--skip-train", "--checkpoint-step", "10",

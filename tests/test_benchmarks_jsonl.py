@@ -94,6 +94,8 @@ def test_benchmarks_print_json_lines_only_through_emit():
     root = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
     skip = {"jsonl.py"}
     offenders = [
-        p.name for p in sorted(root.glob("*.py")) if p.name not in skip and "json.dumps" in p.read_text()
+        str(p.relative_to(root))
+        for p in sorted(root.rglob("*.py"))
+        if p.name not in skip and "json.dumps" in p.read_text()
     ]
     assert offenders == []
