@@ -217,3 +217,55 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
         assert summary[key] is not None
     for picture in ("grid.png", "loss.png", "faces.png", "checkpoints.png"):
         assert (tmp_path / picture).stat().st_size > 0
+
+    # The parameter sweep on the same workdir: one row per stratum of the torus's minor ratio at its
+    # centre, labelled by what the splits draw from it, then the summary over the labels.
+    cmd = [sys.executable, "-m", "benchmarks.generalize.sweep", "--workdir", str(workdir), "--draws", "1"]
+    cmd += ["--fix", "major_segments=6", "--fix", "minor_segments=4", "--no-progress"]
+    done = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    sweep = [json.loads(line) for line in done.stdout.splitlines()]
+    strata = [r for r in sweep if r["name"] == "param_sweep"]
+    assert [r["stratum"] for r in strata] == list(range(16))
+    assert [r["split"] for r in strata] == ["train", "heldout"] * 7 + ["train", "unused"]
+    values = [r["value"] for r in strata]
+    assert values == sorted(values) and 0.2 < values[0] and values[-1] < 0.5
+    assert all(r["params"]["major_segments"] == 6 and r["params"]["minor_segments"] == 4 for r in strata)
+    for r in strata:
+        decoded = [e is not None for e in r["extent_error_cells"]]
+        assert r["decoded_fraction"] == np.mean(decoded) and len(decoded) == 1
+    assert sweep[-1]["name"] == "param_sweep_summary" and sweep[-1]["strata"] == 16
+    assert set(sweep[-1]) >= {
+        "train_strata_median_vertex_error_cells",
+        "heldout_strata_median_extent_error_cells",
+    }
+
+
+def test_parameter_sweep_refuses_what_it_cannot_sweep_before_loading_anything(tmp_path, capsys):
+    from benchmarks.generalize.sweep import main
+
+    for argv, message in (
+        (["--family", "teapot"], "known families"),
+        (["--param", "major_segments"], "continuous parameters are minor_ratio"),
+        (["--fix", "major_segments=99"], "outside [6, 10]"),
+        (["--fix", "colour=3"], "expected NAME=VALUE"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["--workdir", str(tmp_path / "none"), *argv])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert main(["--workdir", str(tmp_path / "none")]) == 2  # no checkpoint: one line, exit 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_sweep_extent_error_is_the_largest_bounding_box_side_difference_in_cells():
+    from benchmarks.generalize.sweep import extent_error_cells, sweep_params
+
+    gt = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 0.5, 0], [0, 0, 0.25]], float), np.array([[0, 1, 2, 3]]))
+    thicker = Mesh(gt.vertices * [1, 1, 1.04], gt.faces)  # z side 0.25 -> 0.26: 0.01 = 5.12 cells
+    assert extent_error_cells(gt, gt) == 0.0
+    assert extent_error_cells(thicker, gt) == pytest.approx(5.12, abs=1e-3)
+    assert extent_error_cells(None, gt) is None
+    rows = sweep_params("torus", "minor_ratio", {"major_segments": 8}, strata=2)
+    assert [(s, label) for s, label, _ in rows] == [(0, "train"), (1, "heldout"), (2, "train"), (3, "unused")]
+    assert [round(v["minor_ratio"], 4) for _, _, v in rows] == [0.2375, 0.3125, 0.3875, 0.4625]
+    assert all(v["major_segments"] == 8 and v["minor_segments"] == 4 for _, _, v in rows)
