@@ -8,7 +8,8 @@ name: generalize
 model:
   width: 128
   heads: 4
-  levels: [1, 2, 1]
+  levels: [1, 3, 1]        # one more inner block (a third of the length): validation single draw 0.641 vs
+                           # 0.584 with [1, 2, 1] (run 8, docs/generalization.md), 1.78 s vs 1.75 s per step
   shortening: [3]
   mlp: swiglu
   window: 512              # >= the longest sequence (412 tokens) + 1: whole meshes, EOS included
