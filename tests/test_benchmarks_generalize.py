@@ -248,7 +248,9 @@ def test_parameter_sweep_refuses_what_it_cannot_sweep_before_loading_anything(tm
         (["--family", "teapot"], "known families"),
         (["--param", "major_segments"], "continuous parameters are minor_ratio"),
         (["--fix", "major_segments=99"], "outside [6, 10]"),
-        (["--fix", "colour=3"], "expected NAME=VALUE"),
+        (["--fix", "colour=3"], "NAME one of major_segments, minor_segments"),  # the family's order
+        (["--fix", "major_segments=8.5"], "major_segments is a whole number"),  # refused, not truncated
+        (["--fix", "minor_segments=five"], "'five' is not a number"),
     ):
         with pytest.raises(SystemExit) as exit_info:
             main(["--workdir", str(tmp_path / "none"), *argv])

@@ -114,13 +114,14 @@ def _check(parser, args) -> dict:
     for item in args.fix:
         name, sep, value = item.partition("=")
         if not sep or name not in specs or name == args.param:
-            parser.error(
-                f"--fix {item!r}: expected NAME=VALUE, NAME one of {', '.join(set(specs) - {args.param})}"
-            )
+            others = [other for other in specs if other != args.param]  # the family's own order
+            parser.error(f"--fix {item!r}: expected NAME=VALUE, NAME one of {', '.join(others)}")
         try:
             number = float(value)
         except ValueError:
             parser.error(f"--fix {item!r}: {value!r} is not a number")
+        if specs[name].integer and not number.is_integer():
+            parser.error(f"--fix {item!r}: {name} is a whole number (a segment count), not {value}")
         if not specs[name].lo <= number <= specs[name].hi:
             parser.error(f"--fix {item!r}: outside [{specs[name].lo}, {specs[name].hi}]")
         fixed[name] = number
