@@ -218,6 +218,22 @@ def test_short_generalize_run_lowers_heldout_loss_and_every_generation_decodes(t
     for picture in ("grid.png", "loss.png", "faces.png", "checkpoints.png"):
         assert (tmp_path / picture).stat().st_size > 0
 
+    # The pictures again from the run's lines and files alone (nothing sampled or scored): the same
+    # faces plot and loss curve byte for byte, a grid of the same size read back from the OBJ files.
+    from PIL import Image
+
+    from benchmarks.generalize.redraw import main as redraw
+
+    lines = tmp_path / "run.jsonl"
+    lines.write_text(done.stdout)
+    again = tmp_path / "again"
+    argv = ["--lines", str(lines), "--workdir", str(workdir), "--grid-per-family", "1"]
+    argv += ["--grid", str(again / "grid.png"), "--faces-plot", str(again / "faces.png")]
+    assert redraw([*argv, "--loss-plot", str(again / "loss.png")]) == 0
+    for picture in ("faces.png", "loss.png"):
+        assert (again / picture).read_bytes() == (tmp_path / picture).read_bytes(), picture
+    assert Image.open(again / "grid.png").size == Image.open(tmp_path / "grid.png").size
+
     # The parameter sweep on the same workdir: one row per stratum of the torus's minor ratio at its
     # centre, labelled by what the splits draw from it, then the summary over the labels.
     cmd = [sys.executable, "-m", "benchmarks.generalize.sweep", "--workdir", str(workdir), "--draws", "1"]
@@ -257,6 +273,28 @@ def test_parameter_sweep_refuses_what_it_cannot_sweep_before_loading_anything(tm
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
     assert main(["--workdir", str(tmp_path / "none")]) == 2  # no checkpoint: one line, exit 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_redraw_refuses_a_run_it_cannot_draw_with_one_line(tmp_path, capsys):
+    from benchmarks.generalize.redraw import main
+
+    with pytest.raises(SystemExit) as exit_info:  # no picture asked for
+        main(["--lines", str(tmp_path / "run.jsonl")])
+    assert exit_info.value.code == 2 and "nothing to draw" in capsys.readouterr().err
+    lines = tmp_path / "run.jsonl"
+    lines.write_text(json.dumps({"name": "split_check"}) + "\n")
+    assert main(["--lines", str(lines), "--faces-plot", str(tmp_path / "f.png")]) == 2
+    assert "no scored-mesh rows" in capsys.readouterr().err
+    row = {"name": "heldout", "index": 3, "family": "tube", "picked_draw": 0, "decoded": True}
+    lines.write_text(json.dumps(row) + "\n")
+    assert main(["--lines", str(lines), "--faces-plot", str(tmp_path / "f.png")]) == 2
+    assert "run.jsonl:1: a scored-mesh row without gt_faces, model_f1" in capsys.readouterr().err
+    row.update(gt_faces=32, model_f1=0.5, single_f1=0.4, retrieval_f1=0.3)
+    lines.write_text(json.dumps(row) + "\n")
+    argv = ["--lines", str(lines), "--workdir", str(tmp_path), "--grid", str(tmp_path / "g.png")]
+    assert main(argv) == 2  # the OBJ files are not there: named, nothing drawn
+    assert "heldout_eval/03_tube_gt.obj: missing" in capsys.readouterr().err
+    assert not (tmp_path / "g.png").exists()
 
 
 def test_sweep_extent_error_is_the_largest_bounding_box_side_difference_in_cells():

@@ -45,5 +45,7 @@ and their clouds), :mod:`~benchmarks.generalize.retrieval` (the baseline),
 :mod:`~benchmarks.generalize.selection` (each ``select_*`` choice on validation),
 :mod:`~benchmarks.generalize.stages` (all choices, then the one final scoring),
 :mod:`~benchmarks.generalize.report` (the final split's rows and summary),
-:mod:`~benchmarks.generalize.pictures`.
+:mod:`~benchmarks.generalize.pictures`. Beside a run, on its workdir: :mod:`~benchmarks.generalize.sweep`
+(one parameter across its strata, new meshes) and :mod:`~benchmarks.generalize.redraw` (a finished
+run's pictures from its lines and files, nothing rescored).
 """

@@ -9,7 +9,7 @@ import sys
 import time
 
 from benchmarks.generalize import report
-from benchmarks.generalize.pictures import write_checkpoint_plot, write_faces_plot, write_grid
+from benchmarks.generalize.pictures import grid_rows, write_checkpoint_plot, write_faces_plot, write_grid
 from benchmarks.generalize.retrieval import coarse_chamfer_chunks, retrieval_bank
 from benchmarks.generalize.scoring import worker_pool
 from benchmarks.generalize.splits import check_split, prepare_split
@@ -302,20 +302,15 @@ def main(argv: list[str] | None = None) -> int:
         started=started,
     )
     if args.grid:
-        shown = []
-        for family in family_rows:
-            shown += [n for n, h in enumerate(scored.items) if h["family"] == family][: args.grid_per_family]
+        items = scored.items
         write_grid(
             args.grid,
-            [
-                (
-                    f"{scored.items[n]['stem']}: F1 ours {rows[n]['model_f1']:.2f} / retr. {rows[n]['retrieval_f1']:.2f}",
-                    scored.items[n]["gt"],
-                    scored.ours[n],
-                    scored.retrieved[n],
-                )
-                for n in shown
-            ],
+            grid_rows(
+                rows,
+                [h["stem"] for h in items],
+                lambda n: (items[n]["gt"], scored.ours[n], scored.retrieved[n]),
+                args.grid_per_family,
+            ),
         )
     if args.faces_plot:
         write_faces_plot(args.faces_plot, rows, list(family_rows), split)

@@ -26,6 +26,19 @@ def write_grid(path, rows) -> None:
     pictures.save_png(fig, path)
 
 
+def grid_rows(rows, stems, meshes_of, per_family: int) -> list:
+    """The ``write_grid`` rows of the first ``per_family`` scored meshes of each family, families in
+    order of first appearance. rows: the final split's mesh rows; stems: aligned with them;
+    meshes_of(n) → (gt, ours or None where the draw did not decode, retrieved) of row n."""
+    shown = []
+    for family in dict.fromkeys(r["family"] for r in rows):
+        shown += [n for n, r in enumerate(rows) if r["family"] == family][:per_family]
+    titles = [
+        f"{stems[n]}: F1 ours {rows[n]['model_f1']:.2f} / retr. {rows[n]['retrieval_f1']:.2f}" for n in shown
+    ]
+    return [(title, *meshes_of(n)) for title, n in zip(titles, shown)]
+
+
 def write_faces_plot(path, rows, families, split: str) -> None:
     """Median F1 against the ground truth's face count, one panel per family and one for all:
     single draw, best-of-K and retrieval (the held-out rows' ``gt_faces`` / ``*_f1``)."""

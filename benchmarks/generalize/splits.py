@@ -53,6 +53,12 @@ def turned_mesh(source, i: int, k: int):
     return Mesh(normalize_vertices(rotate_z(mesh.vertices, k)), mesh.faces, mesh.face_island)
 
 
+def mesh_stem(index: int, family: str) -> str:
+    """The file stem of a split's mesh ``index`` (its place in the split): "07_prism"; its OBJ files
+    are ``<stem>_gt.obj``, ``<stem>_ours.obj``, ``<stem>_retrieved.obj`` in the split's folder."""
+    return f"{index:02d}_{family}"
+
+
 def prepare_split(source, split: str, out_dir: pathlib.Path, num_points: int, seed: int):
     """The meshes of ``split`` as the benchmark scores them: each turned by a seeded quarter turn,
     normalized, written as OBJ, its condition cloud sampled from that file as ``generate --input``
@@ -68,7 +74,7 @@ def prepare_split(source, split: str, out_dir: pathlib.Path, num_points: int, se
         family, _ = source.params(int(i))
         k = int(rng.integers(0, 4))
         gt = turned_mesh(source, int(i), k)
-        stem = f"{source.locate(int(i))[1]:02d}_{family}"
+        stem = mesh_stem(source.locate(int(i))[1], family)
         gt_path = write_mesh(
             out_dir / f"{stem}_gt.obj", gt, f"{split} {source.name(int(i))} rotated {k * 90} deg"
         )
