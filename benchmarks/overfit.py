@@ -29,6 +29,7 @@ import numpy as np
 
 from benchmarks.jsonl import emit
 from benchmarks.trainer_run import add_hugepage_flag, run_trainer
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 MODES = ("tri", "quad")
 
@@ -37,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m benchmarks.overfit",
         description="Overfit a small model on 4 meshes x 4 z-rotations, sample them back, measure.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--config", default="configs/overfit.yaml", help="training config")
     p.add_argument("--workdir", default="runs/overfit", help="training workdir (checkpoints, metrics)")

@@ -26,6 +26,7 @@ import numpy as np
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats, time_interleaved
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config import load_config
 from sato_jax.data.pipeline import make_dataset
 
@@ -34,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m benchmarks.packing",
         description="Row fill and train-step throughput of sequence packing (data.pack) against unpacked rows.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--config", default="configs/generalize.yaml", help="training config (its data and model)")
     p.add_argument(

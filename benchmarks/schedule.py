@@ -22,6 +22,7 @@ import os
 import sys
 
 from benchmarks.jsonl import emit
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 STAGES = ("stage1_tri", "stage2_uv", "stage3_quad")
 # Slice name → (device_kind the peak table matches, chips).
@@ -34,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m benchmarks.schedule",
         description="Days of the paper's three training stages on TPU slices, from model FLOPs and the "
         "bf16 peak table (a compute lower bound, nothing is run).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--slices", nargs="+", default=list(SLICES), choices=list(SLICES), help="TPU slices")
     p.add_argument(

@@ -34,6 +34,7 @@ import subprocess
 import sys
 
 from benchmarks.jsonl import emit
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LOG_ENV = {
@@ -180,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m benchmarks.tpu_compile_profile",
         description="Compile one plan for a TPU topology with libtpu's verbose log and say where the "
         "compile time goes (stage durations, per-fusion lowering time by model part).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--config", default="configs/stage1_tri_v5e.yaml", help="config file")
     p.add_argument(

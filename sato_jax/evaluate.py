@@ -22,6 +22,7 @@ import sys
 
 from tqdm import tqdm
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS
 from sato_jax.eval.pairing import pair_paths
 from sato_jax.eval.report import ISLAND_SOURCES, EvalOptions, evaluate_pair, format_table, summarize
@@ -32,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sato_jax.evaluate",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     parser.add_argument("--pred", required=True, help="predicted mesh file, or a directory of them")
     parser.add_argument(

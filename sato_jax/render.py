@@ -17,6 +17,7 @@ import sys
 
 from tqdm import tqdm
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.eval.pictures import DEFAULT_VIEWS, PANELS, loss_curve, mesh_grid, save_png
 from sato_jax.mesh import MeshLoadError, load_mesh
 
@@ -25,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m sato_jax.render",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     parser.add_argument("meshes", nargs="*", type=pathlib.Path, help="mesh files, drawn left to right")
     parser.add_argument(

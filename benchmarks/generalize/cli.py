@@ -16,6 +16,7 @@ from benchmarks.generalize.splits import check_split, prepare_split
 from benchmarks.generalize.stages import choose_on_validation, score_final_split
 from benchmarks.jsonl import emit
 from benchmarks.trainer_run import add_hugepage_flag, run_trainer
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 
 def _floats(text: str) -> list[float]:
@@ -32,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train on parametric families, choose sampling / checkpoint / K / retrieval shortlist "
         "on the validation split, generate the held-out meshes from their point clouds once and score "
         "them against a Chamfer-retrieval baseline.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--config", default="configs/generalize.yaml", help="training config")
     p.add_argument("--workdir", default="runs/generalize", help="training workdir (checkpoints, metrics)")

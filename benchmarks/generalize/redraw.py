@@ -20,6 +20,7 @@ import sys
 
 from benchmarks.generalize.pictures import grid_rows, write_faces_plot, write_grid
 from benchmarks.generalize.splits import mesh_stem
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 # What the pictures read from each scored-mesh row (benchmarks.generalize.report.mesh_rows).
 ROW_KEYS = ("name", "index", "family", "gt_faces", "decoded", "model_f1", "single_f1", "retrieval_f1")
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m benchmarks.generalize.redraw",
         description="Redraw a finished generalize run's pictures from its JSON lines and OBJ files "
         "(no sampling, no scoring).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--lines", required=True, help="the run's stdout: its JSON lines")
     p.add_argument("--workdir", help="the run's workdir (for --loss-plot and the default --eval-dir)")

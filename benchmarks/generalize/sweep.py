@@ -35,6 +35,7 @@ import numpy as np
 from benchmarks.generalize.draws import sample_draws
 from benchmarks.generalize.scoring import decoded_fraction_of, median_or_none, vertex_error_cells
 from benchmarks.jsonl import emit
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m benchmarks.generalize.sweep",
         description="Sweep one continuous parameter of a parametric family across its strata (training "
         "and held-out alike) and measure how closely a trained model's draws follow it.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--workdir", required=True, help="a benchmarks.generalize training workdir")
     p.add_argument("--step", type=int, default=None, help="checkpoint step (default: the newest)")

@@ -1,0 +1,17 @@
+"""The help formatter of the project's command-line tools."""
+
+from __future__ import annotations
+
+import argparse
+
+
+class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's "(default: X)" after each flag's help, but not where the default is None or a
+    required flag's (the help then says what an unset flag means) nor where the help already names
+    its default — so no help reads "(default: the newest) (default: None)"."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if action.default is None or action.required or "(default" in text:
+            return action.help
+        return super()._get_help_string(action)
