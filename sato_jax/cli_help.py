@@ -6,12 +6,11 @@ import argparse
 
 
 class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """argparse's "(default: X)" after each flag's help, but not where the default is None or a
-    required flag's (the help then says what an unset flag means) nor where the help already names
-    its default — so no help reads "(default: the newest) (default: None)"."""
+    """argparse's "(default: X)" after each flag's help, but not where the default is None (the help
+    then says what an unset flag means) nor where the help already names its default — so no help
+    reads "(default: the newest) (default: None)"."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        text = action.help or ""
-        if action.default is None or action.required or "(default" in text:
+        if action.default is None or "(default" in (action.help or ""):
             return action.help
         return super()._get_help_string(action)

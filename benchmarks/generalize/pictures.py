@@ -33,10 +33,13 @@ def grid_rows(rows, stems, meshes_of, per_family: int) -> list:
     shown = []
     for family in dict.fromkeys(r["family"] for r in rows):
         shown += [n for n, r in enumerate(rows) if r["family"] == family][:per_family]
-    titles = [
-        f"{stems[n]}: F1 ours {rows[n]['model_f1']:.2f} / retr. {rows[n]['retrieval_f1']:.2f}" for n in shown
+    return [
+        (
+            f"{stems[n]}: F1 ours {rows[n]['model_f1']:.2f} / retr. {rows[n]['retrieval_f1']:.2f}",
+            *meshes_of(n),
+        )
+        for n in shown
     ]
-    return [(title, *meshes_of(n)) for title, n in zip(titles, shown)]
 
 
 def write_faces_plot(path, rows, families, split: str) -> None:

@@ -96,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.grid:
         eval_dir = pathlib.Path(args.eval_dir or pathlib.Path(args.workdir) / f"{split}_eval")
+        # a row's index is its mesh's place in the split (a split's ids are contiguous:
+        # ParametricSource.splits), the number prepare_split put in the file names
         stems = [mesh_stem(r["index"], r["family"]) for r in rows]
         try:
             shown = grid_rows(
