@@ -26,10 +26,10 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from sato_jax.config import Config
 from sato_jax.data.batch import batch_spec
-from sato_jax.model import layer_stacking
 from sato_jax.sampling import grammar as grammar_lib
 from sato_jax.sampling.cache import make_cache_spec
 from sato_jax.sampling.sampler import Sampler
+from sato_jax.sampling.serving import serving_params
 from sato_jax.training.device_mesh import BATCH_AXES, data_parallel_size
 from sato_jax.training.loop import check_batch_layout, sato_model_parts
 from sato_jax.training.optimizer import make_lr_schedule, make_optimizer
@@ -107,7 +107,7 @@ def _sampler_inputs(cfg: Config, mesh, parts, batch: int, max_positions: int, pr
     params = jax.eval_shape(init, jax.eval_shape(lambda: jax.random.PRNGKey(0)), tokens, cloud)
     shardings = parts.param_shardings(params)
     params = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), params, shardings)
-    params = layer_stacking.unrolled(params, cfg.model)  # the sampler serves the unrolled layout
+    params = serving_params(params, cfg.model)  # as the sampler runs them (unrolled, compute dtype)
     points = _abstract(jax.ShapeDtypeStruct((batch, cfg.data.num_points, 6), jnp.float32), mesh, batch)
     prompt = _abstract(jax.ShapeDtypeStruct((batch, prompt_len), jnp.int32), mesh, batch)
     grammar = _abstract(jax.eval_shape(functools.partial(grammar_lib.initial_state, batch)), mesh, batch)

@@ -8,6 +8,7 @@ from typing import Any
 import jax
 
 from sato_jax.config import Config, ConfigError, load_config
+from sato_jax.sampling.serving import serving_params
 
 
 class InferenceCheckpointError(ValueError):
@@ -27,7 +28,10 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
 
     The params come back in the unrolled layout, what the cached sampler runs: a run trained with
     ``model.scan_layers: true`` (stacked blocks) is unstacked on load, and the returned config says
-    ``model.scan_layers: false`` to match them (``sato_jax.model.layer_stacking``).
+    ``model.scan_layers: false`` to match them (``sato_jax.model.layer_stacking``). Its matrices
+    come back in ``model.compute_dtype`` (bfloat16 for the paper configs; the 1-D norm scales stay
+    float32), as the sampler runs them (:func:`sato_jax.sampling.serving.serving_params`): only
+    that copy is held, not the float32 one as well.
     """
     from sato_jax import model as model_lib
     from sato_jax.training import checkpointing
@@ -70,4 +74,4 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
         raise InferenceCheckpointError(
             f"{workdir}: could not restore params ({checkpointing.short_error(err, 300)})"
         ) from None
-    return cfg, params
+    return cfg, serving_params(params, cfg.model)

@@ -30,12 +30,12 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from sato_jax.model import layer_stacking
 from sato_jax.model.config import ModelConfig, config_key
 from sato_jax.sampling import grammar as grammar_lib
 from sato_jax.sampling.cache import CacheSpec, make_cache_spec
 from sato_jax.sampling.config import DEFAULT_TEMPERATURE
 from sato_jax.sampling.decoder import CachedDecoder
+from sato_jax.sampling.serving import serving_params
 from sato_jax.tokenizer import vocab
 
 
@@ -310,7 +310,7 @@ class Sampler:
         points = jnp.asarray(points, jnp.float32)
         if points.ndim != 3 or points.shape[-1] != 6:
             raise ValueError(f"points must be [B, P, 6] (xyz, normal), got shape {tuple(points.shape)}")
-        params = layer_stacking.unrolled(params, self.cfg)  # model.scan_layers params: once, here
+        params = serving_params(params, self.cfg)  # unrolled, matrices in the compute dtype: once, here
         batch = points.shape[0]
         prompt = self._check_prompt(prompt, batch)
         sp = sampling_params(batch, temperature=temperature, top_k=top_k, top_p=top_p, max_tokens=max_tokens)
