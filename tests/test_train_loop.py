@@ -99,6 +99,25 @@ def test_existing_checkpoints_without_resume_are_refused(uninterrupted):
         run_training(_cfg("train.steps=13"), str(workdir), print_logs=False)
 
 
+def test_resume_with_another_model_is_one_error_and_leaves_the_run_as_it_was(uninterrupted, tmp_path):
+    """A --resume whose config builds another model is refused before anything is written: the
+    error names the first parameter that differs, the run's config.yaml keeps its bytes and every
+    checkpoint stays where it was (none is taken for broken and moved aside)."""
+    import shutil
+
+    workdir = tmp_path / "run"
+    shutil.copytree(uninterrupted[0], workdir)
+    config_before = (workdir / "config.yaml").read_bytes()
+    steps_before = sorted(os.listdir(workdir / "checkpoints"))
+    with pytest.raises(
+        ConfigError, match=r"holds another model than this config's \(parameter .* has shape"
+    ) as err:
+        run_training(_cfg("train.steps=20", "model.width=64"), str(workdir), resume=True, print_logs=False)
+    assert "\n" not in str(err.value) and "config.yaml is left as it was" in str(err.value)
+    assert (workdir / "config.yaml").read_bytes() == config_before
+    assert sorted(os.listdir(workdir / "checkpoints")) == steps_before
+
+
 def test_init_from_starts_from_the_source_params(uninterrupted, tmp_path):
     source, _ = uninterrupted
     cfg = _cfg("train.steps=1", f"train.init_from={source}")

@@ -243,6 +243,25 @@ def params_state_dir(path: str) -> epath.Path:
     return root / str(max(steps)) / STATE_ITEM
 
 
+def params_mismatch(
+    manager: ocp.CheckpointManager, step: int, abstract_params: Any, model_cfg: Any = None
+) -> str | None:
+    """Why checkpoint ``step``'s params cannot restore into ``abstract_params`` (the first name or
+    shape that differs, in the checkpoint's own layout of ``model.scan_layers``), read from its
+    metadata only; None when they match or when the metadata cannot be read (the restore then says
+    what is wrong)."""
+    state_dir = epath.Path(manager.directory) / str(step) / STATE_ITEM
+    try:
+        stored = ocp.StandardCheckpointer().metadata(state_dir).item_metadata["params"]
+    except Exception:  # noqa: BLE001 - damaged or foreign metadata: left to the restore
+        return None
+    layout = _stored_layout(state_dir, model_cfg, _layout(abstract_params, model_cfg), stored)
+    target = (
+        abstract_params if layout is None else layer_stacking.to_layout(abstract_params, model_cfg, layout)
+    )
+    return _first_param_mismatch(stored, target)
+
+
 def _first_param_mismatch(stored: Any, abstract_params: Any) -> str | None:
     """The first parameter whose presence or shape differs between checkpoint metadata and model."""
     stored_shapes = {

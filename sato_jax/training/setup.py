@@ -112,9 +112,6 @@ def setup_train_loop(
             f"{workdir} already has checkpoints (newest: step {latest}); pass --resume to continue it "
             f"or choose another --workdir"
         )
-    if writer:
-        dump_config(cfg, os.path.join(workdir, "config.yaml"))
-
     parts = model_factory(cfg.model, mesh)
     optimizer = make_optimizer(cfg.train)
     data_sharding = batch_sharding(mesh)
@@ -134,6 +131,14 @@ def setup_train_loop(
         start_step = 0
         restored = resume and latest is not None
         if restored:
+            with quiet_checkpoint_io():  # Orbax's notes on optional metadata files
+                problem = checkpointing.params_mismatch(manager, latest, abstract_state["params"], cfg.model)
+            if problem:
+                raise ConfigError(
+                    f"--resume: the checkpoint of step {latest} in {manager.directory} holds another model "
+                    f"than this config's ({problem}); {os.path.join(workdir, 'config.yaml')} is left as it "
+                    f"was: resume with --config {os.path.join(workdir, 'config.yaml')}, or start a new --workdir"
+                )
             del state  # free the fresh init before restoring into the same shardings
             state, start_step = _restore_newest_intact(manager, abstract_state, train_iter, say, cfg.model)
             say(f"resumed from {manager.directory} at step {start_step}")
@@ -148,6 +153,8 @@ def setup_train_loop(
         stack.callback(metrics_log.close)
         if start_step == 0 and cfg.train.init_from:
             state["params"] = _init_from(cfg.train.init_from, abstract_state["params"], say, cfg.model)
+        if writer:  # only once the state is there: a refused --resume leaves the run's config.yaml as it was
+            dump_config(cfg, os.path.join(workdir, "config.yaml"))
 
         train_step = jit_train_step(
             parts.apply, optimizer, make_lr_schedule(cfg.train), cfg.train.grad_accum, mesh, shardings
