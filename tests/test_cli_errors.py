@@ -7,6 +7,7 @@ import ast
 import json
 import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -168,6 +169,37 @@ def test_generate_input_says_the_malformed_faces_it_sampled_without_on_stderr(tm
     (tmp_path / "ok.obj").write_text(TRI + "f 1 2 3 4\n")
     load_condition_points(tmp_path / "ok.obj", 50)
     assert capsys.readouterr().err == ""  # nothing skipped: nothing said
+
+
+@pytest.mark.parametrize(
+    "name, content, reason",
+    [
+        (
+            "point.obj",
+            "v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n",
+            "the mesh has no surface (all 1 faces have zero area)",
+        ),
+        (
+            "line.obj",
+            "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n",
+            "the mesh has no surface (all 1 faces have zero area)",
+        ),
+        ("same.npy", None, "all 40 points coincide"),
+    ],
+)
+def test_generate_input_without_a_shape_is_refused_naming_the_file(tmp_path, name, content, reason):
+    """A condition with nothing to condition on (every face degenerate, every point at one place)
+    is an error naming the file — not a cloud of copies of one point that the model then answers."""
+    from sato_jax.sampling.condition import ConditionInputError
+
+    path = tmp_path / name
+    if content is None:
+        np.save(path, np.tile([0.5, 0.5, 0.5, 0.0, 0.0, 1.0], (40, 1)))
+    else:
+        path.write_text(content)
+    with pytest.raises(ConditionInputError, match=re.escape(reason)) as err:
+        load_condition_points(path, 64)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
 
 
 def test_evaluate_says_the_malformed_faces_each_side_was_read_without(tmp_path, capsys):

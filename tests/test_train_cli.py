@@ -46,6 +46,9 @@ def test_help_explains_every_flag():
         ("", ["mesh.data=3"], "mesh: data*fsdp*tensor = 3 but there are 1 devices"),
         ("model: [1, 2]\n", [], "expected a mapping for section ModelConfig"),
         ("train: {steps: 2\n", [], "not valid YAML"),
+        ("", ["model.width=0"], "model.width and model.heads must be >= 1, got 0 and"),
+        ("", ["model.heads=0"], "model.width and model.heads must be >= 1"),
+        ("", ["model.encoder.width=-8"], "encoder.width and encoder.heads must be >= 1, got -8"),
     ],
 )
 def test_bad_config_gives_one_clear_error(tmp_path, capsys, yaml_text, overrides, message):

@@ -29,6 +29,12 @@ class EncoderConfig:
     cross_head_groups: int = 1
 
     def validate(self):
+        if self.width < 1 or self.heads < 1:
+            raise ValueError(
+                f"encoder.width and encoder.heads must be >= 1, got {self.width} and {self.heads}"
+            )
+        if self.mlp_ratio <= 0:
+            raise ValueError(f"encoder.mlp_ratio must be > 0, got {self.mlp_ratio}")
         if self.width % self.heads:
             raise ValueError(f"encoder.width={self.width} is not divisible by encoder.heads={self.heads}")
         if self.num_latents < 1:
@@ -123,6 +129,10 @@ class ModelConfig:
             )
         if any(k < 1 for k in self.shortening):
             raise ValueError(f"shortening factors must be >= 1, got {self.shortening}")
+        if self.width < 1 or self.heads < 1:
+            raise ValueError(f"model.width and model.heads must be >= 1, got {self.width} and {self.heads}")
+        if self.window < 1:
+            raise ValueError(f"model.window must be >= 1, got {self.window}")
         if self.width % self.heads:
             raise ValueError(f"width={self.width} is not divisible by heads={self.heads}")
         if (self.width // self.heads) % 2:

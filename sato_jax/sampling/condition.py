@@ -14,6 +14,7 @@ import numpy as np
 from sato_jax.mesh import (
     MESH_SUFFIXES,
     MeshLoadError,
+    has_area,
     load_mesh,
     normalize_vertices,
     sample_surface,
@@ -35,6 +36,10 @@ def _normalize_cloud(path, xyz: np.ndarray, normals: np.ndarray) -> np.ndarray:
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     if (length < 1e-12).any():
         raise ConditionInputError(f"{path}: {int((length < 1e-12).sum())} normals have zero length")
+    if float(np.ptp(xyz, axis=0).max()) <= 0.0:
+        raise ConditionInputError(
+            f"{path}: all {len(xyz)} points coincide (a cloud of zero extent has no shape)"
+        )
     return np.concatenate([normalize_vertices(xyz), normals / length], axis=1)
 
 
@@ -177,5 +182,9 @@ def load_condition_points(path, num_points: int, seed: int = 0, warn=_stderr) ->
     if skipped:
         warn(f"warning: {skipped}")
     vertices = normalize_vertices(mesh.vertices)
+    if not has_area(vertices, mesh.faces):  # all faces degenerate: no surface to sample a cloud from
+        raise ConditionInputError(
+            f"{path}: the mesh has no surface (all {len(mesh.faces)} faces have zero area)"
+        )
     xyz, normals = sample_surface(vertices, mesh.faces, num_points, rng)
     return np.concatenate([xyz, normals], axis=1).astype(np.float32)
