@@ -27,6 +27,7 @@ from sato_jax.eval.metrics import DEFAULT_F1_THRESHOLD, DEFAULT_NUM_POINTS
 from sato_jax.eval.pairing import pair_paths
 from sato_jax.eval.report import ISLAND_SOURCES, EvalOptions, evaluate_pair, format_table, summarize
 from sato_jax.eval.unwrap import BACKENDS
+from sato_jax.mesh import output_path_problem
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
         "zero-area faces, non-manifold edges, unreferenced vertices; see docs/evaluation.md)",
     )
     parser.add_argument(
-        "--uv-out", type=pathlib.Path, help="write each prediction's unwrap as DIR/<name>_uv.obj"
+        "--uv-out", type=pathlib.Path, help="with --uv: write each prediction's unwrap as DIR/<name>_uv.obj"
     )
     parser.add_argument("--sheet", type=pathlib.Path, help="write a pred | gt contact sheet PNG here")
     parser.add_argument(
@@ -112,6 +113,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--threshold must be > 0, got {args.threshold}")
     if args.sheet_max < 1:
         parser.error(f"--sheet-max must be >= 1, got {args.sheet_max}")
+    if args.uv_out is not None and not args.uv:
+        parser.error("--uv-out writes the --uv unwraps: add --uv")
+    if args.sheet is not None and args.sheet.suffix.lower() != ".png":
+        parser.error(f"--sheet {args.sheet}: the contact sheet is a PNG (give a .png path)")
+    for flag, path, directory in (("--sheet", args.sheet, False), ("--uv-out", args.uv_out, True)):
+        problem = None if path is None else output_path_problem(path, directory=directory)
+        if problem:  # said before any pair is evaluated
+            parser.error(f"{flag} {path}: {problem}")
     try:
         pairing = pair_paths(args.pred, args.gt)
     except (FileNotFoundError, ValueError) as err:

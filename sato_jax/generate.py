@@ -18,7 +18,7 @@ import sys
 
 import numpy as np
 
-from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, Mesh, write_mesh
+from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, Mesh, output_path_problem, write_mesh
 from sato_jax.training.checkpoint_noise import quiet_checkpoint_io
 
 
@@ -378,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if pathlib.Path(args.out).suffix.lower() not in OUTPUT_SUFFIXES:
         return _fail(f"--out {args.out}: unsupported output type (use {', '.join(OUTPUT_SUFFIXES)})")
+    problem = output_path_problem(args.out)
+    if problem:  # said before the checkpoint is loaded and the samples drawn
+        return _fail(f"--out {args.out}: {problem}")
     if args.num_samples < 1:
         return _fail(f"--num-samples must be >= 1, got {args.num_samples}")
     if args.best_of < 1:

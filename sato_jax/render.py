@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.eval.pictures import DEFAULT_VIEWS, PANELS, loss_curve, mesh_grid, save_png
-from sato_jax.mesh import MeshLoadError, load_mesh
+from sato_jax.mesh import MeshLoadError, load_mesh, output_path_problem
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,6 +75,12 @@ def render_meshes(
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.out is not None:  # the picture is a PNG: another suffix would hold PNG data under its name
+        if args.out.suffix.lower() != ".png":
+            parser.error(f"--out {args.out}: the picture is a PNG (give a .png path)")
+        problem = output_path_problem(args.out)
+        if problem:
+            parser.error(f"--out {args.out}: {problem}")
     if args.metrics is not None:
         if args.meshes:
             parser.error("give either mesh files or --metrics WORKDIR, not both")

@@ -107,6 +107,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     workdir = args.workdir or os.path.join("runs", cfg.name)
+    from sato_jax.mesh import output_path_problem
+
+    problem = output_path_problem(workdir, directory=True)
+    if problem:
+        print(f"error: --workdir {workdir}: {problem}", file=sys.stderr)
+        return 2
     from sato_jax.training.compilation_cache import use_compilation_cache
 
     cache_dir = use_compilation_cache(cfg.train, workdir)  # before anything compiles

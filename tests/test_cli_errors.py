@@ -202,6 +202,38 @@ def test_generate_input_without_a_shape_is_refused_naming_the_file(tmp_path, nam
     assert str(path) in str(err.value) and "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize(
+    "tool, argv",
+    [
+        ("generate", ["--checkpoint", "{tmp}", "--input", "{tmp}/m.obj", "--out", "{blocked}/g.obj"]),
+        ("evaluate", ["--pred", "{tmp}/m.obj", "--gt", "{tmp}/m.obj", "--sheet", "{blocked}/s.png"]),
+        ("evaluate", ["--pred", "{tmp}/m.obj", "--gt", "{tmp}/m.obj", "--uv", "--uv-out", "{blocked}"]),
+        ("render", ["{tmp}/m.obj", "--out", "{blocked}/r.png"]),
+        ("train", ["--config", "configs/tiny.yaml", "--workdir", "{blocked}"]),
+        ("data.preprocess", ["--input", "{tmp}", "--output", "{blocked}"]),
+        ("model.summary", ["--config", "configs/tiny.yaml", "--write-sharding", "{blocked}/x.json"]),
+    ],
+)
+def test_an_output_path_behind_a_file_is_one_error_line_before_any_work(tmp_path, capsys, tool, argv):
+    """Every CLI that writes checks its output path first: a path under an existing file (or a
+    directory output that is a file) is one error line naming it, exit 2 — not a FileExistsError
+    traceback after the samples were drawn or the metrics printed."""
+    import importlib
+
+    (tmp_path / "m.obj").write_text(TRI + "f 1 2 3 4\n")
+    blocked = tmp_path / "m.obj"  # a file where a directory is needed
+    argv = [a.format(tmp=tmp_path, blocked=blocked) for a in argv]
+    main = importlib.import_module(f"sato_jax.{tool}").main
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse's parser.error
+        code = exit_.code
+    err = capsys.readouterr().err.strip().splitlines()  # argparse's errors come after its usage lines
+    errors = [line for line in err if "error: " in line]
+    assert code == 2 and errors == err[-1:] and f"{blocked}" in err[-1] and "not a directory" in err[-1], err
+    assert not any("Traceback" in line for line in err)
+
+
 def test_evaluate_says_the_malformed_faces_each_side_was_read_without(tmp_path, capsys):
     from sato_jax import evaluate
 

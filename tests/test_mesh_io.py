@@ -135,3 +135,17 @@ def test_shared_meshes_load_with_manifest_face_and_island_counts(path):
 
 def test_shared_meshes_folder_is_reported_when_absent(shared_meshes_dir):
     assert any(shared_meshes_dir.glob("*.obj"))
+
+
+def test_output_path_problem_names_what_blocks_a_file_or_directory_output(tmp_path):
+    from sato_jax.mesh import output_path_problem
+
+    a_file = tmp_path / "a.obj"
+    a_file.write_text("")
+    assert output_path_problem(tmp_path / "new" / "deeper" / "out.obj") is None  # parents are made
+    assert output_path_problem(tmp_path / "new_dir", directory=True) is None
+    assert output_path_problem(tmp_path, directory=True) is None  # an existing directory is fine
+    assert output_path_problem(a_file) is None  # a file output may replace a file
+    assert output_path_problem(a_file / "x" / "out.obj") == f"{a_file} is not a directory"
+    assert output_path_problem(a_file, directory=True) == f"{a_file} exists and is not a directory"
+    assert output_path_problem(tmp_path) == f"{tmp_path} is a directory"

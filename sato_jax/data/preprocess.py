@@ -31,7 +31,7 @@ from sato_jax.data.config import DataConfig
 from sato_jax.data.filters import add_counts, empty_counts, face_count, filter_mesh
 from sato_jax.data.records import mesh_to_record, shard_name, write_shard
 from sato_jax.data.sources import list_mesh_files
-from sato_jax.mesh import MESH_SUFFIXES, load_mesh
+from sato_jax.mesh import MESH_SUFFIXES, load_mesh, output_path_problem
 
 # Face-count histogram bin edges (in the filter's unit, data.filters.count_faces_as).
 HIST_EDGES: tuple[int, ...] = (0, 100, 250, 500, 1000, 2000, 4000, 8000, 16000, 32000, 64000)
@@ -233,6 +233,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"--input {err}")
     if not files:
         return _fail(f"--input {args.input!r}: no mesh files ({', '.join(MESH_SUFFIXES)}) in it")
+    problem = output_path_problem(args.output, directory=True)
+    if problem:
+        return _fail(f"--output {args.output}: {problem}")
     os.makedirs(args.output, exist_ok=True)
     shards = [args.shard_index] if args.shard_index is not None else list(range(args.num_shards))
     todo = [

@@ -13,7 +13,7 @@ trimesh are imported where used); every other sato_jax package may import from h
 """
 
 from sato_jax.mesh.geometry import chamfer_distance, has_area, sample_surface
-from sato_jax.mesh.io import MESH_SUFFIXES, OUTPUT_SUFFIXES, load_mesh, write_mesh
+from sato_jax.mesh.io import MESH_SUFFIXES, OUTPUT_SUFFIXES, load_mesh, output_path_problem, write_mesh
 from sato_jax.mesh.normalize import normalize_vertices
 from sato_jax.mesh.topology import face_components, uv_islands
 from sato_jax.mesh.triangulate import triangulate_faces
@@ -29,6 +29,7 @@ __all__ = [
     "has_area",
     "load_mesh",
     "normalize_vertices",
+    "output_path_problem",
     "sample_surface",
     "skipped_faces_note",
     "triangulate_faces",

@@ -10,6 +10,7 @@ Any reading failure raises `MeshLoadError` naming the file and the reason.
 
 from __future__ import annotations
 
+import os
 import pathlib
 
 import numpy as np
@@ -229,6 +230,26 @@ def to_gltf_axes(vertices: np.ndarray) -> np.ndarray:
     """(N, 3) internal Z-up positions → glTF's Y-up: (x, y, z) → (x, z, −y) (the reader inverts it)."""
     vertices = np.asarray(vertices)
     return np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
+
+
+def output_path_problem(path, *, directory: bool = False) -> str | None:
+    """Why ``path`` cannot be written as an output file (``directory=True``: made as an output
+    directory), said before any work is done: the path an existing directory (a file output) or an
+    existing file (a directory output), or its nearest existing ancestor not a directory or not
+    writable. None when it can be (missing parent directories are made by the writers)."""
+    path = pathlib.Path(path)
+    if directory and path.exists() and not path.is_dir():
+        return f"{path} exists and is not a directory"
+    if not directory and path.is_dir():
+        return f"{path} is a directory"
+    for parent in path.parents:  # nearest first
+        if parent.exists():
+            if not parent.is_dir():
+                return f"{parent} is not a directory"
+            if not os.access(parent, os.W_OK | os.X_OK):
+                return f"cannot write in {parent} (permission denied)"
+            return None
+    return None
 
 
 def write_mesh(path, mesh: Mesh, header: str = "", uvs: bool = True) -> pathlib.Path:

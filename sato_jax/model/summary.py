@@ -18,6 +18,7 @@ import argparse
 import collections
 import json
 import math
+import os
 import re
 import sys
 
@@ -25,6 +26,7 @@ import jax
 
 from sato_jax.config_files import add_config_arguments, load_sections, or_print_error
 from sato_jax.config_schema import ConfigError
+from sato_jax.mesh import output_path_problem
 from sato_jax.model.config import ModelConfig
 from sato_jax.model.mesh_axes import MESH_AXES, MeshConfig, resolve_mesh_shape
 from sato_jax.model.model import param_logical_axes, param_shapes
@@ -164,6 +166,10 @@ def main(argv: list[str] | None = None) -> int:
     if sections is None:
         return 2
     model_cfg = sections["model"]
+    problem = output_path_problem(args.write_sharding) if args.write_sharding else None
+    if problem:
+        print(f"error: --write-sharding {args.write_sharding}: {problem}", file=sys.stderr)
+        return 2
     if args.sharding or args.write_sharding:
         try:
             mesh_shape = dict(zip(MESH_AXES, resolve_mesh_shape(sections["mesh"], args.devices)))
@@ -174,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         golden = {"config": args.config, "overrides": args.overrides, "devices": args.devices,
                   "mesh": mesh_shape, "params": table}  # fmt: skip
         if args.write_sharding:
+            os.makedirs(os.path.dirname(os.path.abspath(args.write_sharding)), exist_ok=True)
             with open(args.write_sharding, "w") as f:
                 json.dump(golden, f, indent=1, sort_keys=True)
                 f.write("\n")
