@@ -301,7 +301,7 @@ def test_directory_pipeline_counts_bad_files_by_reason_and_keeps_going(tmp_path)
     assert all(b["loss_mask"].any(axis=1).all() for b in batches)
     counts = it.counts
     assert counts["accepted"] >= 12
-    assert counts["unreadable"] >= 3  # empty, corrupt, garbage
+    assert counts["unreadable"] >= 2 and counts["empty"] >= 1  # corrupt, garbage; empty (no faces)
     assert counts["non_manifold"] >= 1
     assert counts["too_few_faces"] >= 1
 

@@ -53,13 +53,14 @@ def test_preprocess_writes_shards_and_a_report_counting_rejects_by_reason(mesh_d
     assert report["files"] == 8 and report["records"] == 5
     assert report["shards_done"] == [0, 1] and report["shards_missing"] == []
     counts = report["counts"]
-    assert counts["accepted"] == 5 and counts["unreadable"] == 2 and counts["too_few_faces"] == 1
+    assert counts["accepted"] == 5 and counts["too_few_faces"] == 1
+    assert counts["unreadable"] == 1 and counts["empty"] == 1  # broken.obj; empty.obj has no faces
     assert sum(report["face_histogram_accepted"].values()) == 5
     assert sum(report["face_histogram_readable"].values()) == 6  # the unreadable two have no face count
     shard0 = json.loads((out / "shard-00000-of-00002.report.json").read_text())
     assert {r["reason"] for r in shard0["rejects"]} | {
         r["reason"] for r in json.loads((out / "shard-00001-of-00002.report.json").read_text())["rejects"]
-    } == {"unreadable", "too_few_faces"}
+    } == {"unreadable", "empty", "too_few_faces"}
     source = ArrayRecordSource(str(out))
     assert len(source) == 5
     assert len(list_shards(str(out))) == 2
@@ -81,6 +82,29 @@ def test_preprocess_writes_shards_and_a_report_counting_rejects_by_reason(mesh_d
     with make_dataset(cfg.data, process_index=0, process_count=1) as it:
         batch = next(it)
     assert batch["inputs"].shape == (2, 32) and it.counts["accepted"] == 2
+
+
+def test_files_the_reader_refuses_are_counted_under_their_own_reason(tmp_path):
+    """NaN / inf coordinates, no faces, a face past the vertices: the reader's refusal is counted as
+    non_finite / empty / bad_indices (docs/data.md's reasons), not all as unreadable."""
+    src = tmp_path / "in"
+    src.mkdir()
+    tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+    (src / "nan.obj").write_text("v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (src / "inf.obj").write_text("v inf 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (src / "nofaces.obj").write_text(tri)
+    (src / "broken.obj").write_text("v 1 2\n")
+    # a PLY whose face refers to vertex 7 of 3 (trimesh reads it; the OBJ reader skips such faces)
+    (src / "badidx.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n"
+    )
+    out = tmp_path / "out"
+    assert main(["--input", str(src), "--output", str(out), "--no-progress", *_set_args()]) == 0
+    counts = json.loads((out / "report.json").read_text())["counts"]
+    assert {k: v for k, v in counts.items() if v} == {
+        "non_finite": 2, "empty": 1, "unreadable": 1, "bad_indices": 1
+    }, counts  # fmt: skip
 
 
 def test_rerun_skips_finished_shards_and_shard_index_runs_one(mesh_dir, tmp_path, capsys):

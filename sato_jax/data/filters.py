@@ -12,11 +12,11 @@ import dataclasses
 import numpy as np
 
 from sato_jax.data.config import FilterConfig
-from sato_jax.mesh import Mesh
+from sato_jax.mesh import Mesh, MeshLoadError
 
 # Every reason a mesh can be rejected for, in the order the checks run.
 REJECT_REASONS: tuple[str, ...] = (
-    "unreadable",  # the file could not be loaded (MeshLoadError); set by the caller
+    "unreadable",  # the file could not be loaded (MeshLoadError); set by the caller (load_reject_reason)
     "non_finite",  # NaN / inf vertex coordinates
     "bad_indices",  # a face refers to a vertex that does not exist
     "empty",  # no faces
@@ -29,6 +29,13 @@ REJECT_REASONS: tuple[str, ...] = (
     "too_many_islands",
     "process_error",  # tokenization / sampling failed on a mesh that passed (a bug; counted)
 )
+
+
+def load_reject_reason(err: Exception) -> str:
+    """The reason a mesh that failed to load counts under: the reader's own finding where it is one
+    of the filters' (no faces, NaN / inf coordinates, a face past the vertices), else "unreadable"."""
+    kind = err.kind if isinstance(err, MeshLoadError) else "unreadable"
+    return kind if kind in REJECT_REASONS else "unreadable"
 
 
 @dataclasses.dataclass(frozen=True)

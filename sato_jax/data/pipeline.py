@@ -49,7 +49,7 @@ import numpy as np
 from sato_jax.data.batch import batch_spec, padding_row
 from sato_jax.data.config import DataConfig
 from sato_jax.data.example_stream import ExampleStream, StreamBatchIterator
-from sato_jax.data.filters import filter_mesh
+from sato_jax.data.filters import filter_mesh, load_reject_reason
 from sato_jax.data.packing import PackedBatchIterator
 from sato_jax.data.sources import DataError, make_source
 from sato_jax.mesh import Mesh, normalize_vertices, sample_surface, skipped_faces_note
@@ -172,7 +172,8 @@ class ExampleFn:
         except Exception as err:  # MeshLoadError, or anything a broken file makes a loader raise
             # Said by the consuming iterator, in order (a prefetch thread still loading after the
             # iterator closed would otherwise log after the run's last line).
-            return {"reject": "unreadable", "warning": f"data: skipping an unreadable mesh: {err}"}
+            reason = load_reject_reason(err)
+            return {"reject": reason, "warning": f"data: skipping a mesh ({reason.replace('_', ' ')}): {err}"}
         # Face records the OBJ reader skipped: said with the example (the iterator logs it).
         said = {}
         if mesh.skipped_faces:  # name() only then: some sources compute it

@@ -28,7 +28,7 @@ import numpy as np
 from sato_jax.config_files import add_config_arguments, load_sections
 from sato_jax.config_schema import ConfigError
 from sato_jax.data.config import DataConfig
-from sato_jax.data.filters import add_counts, empty_counts, face_count, filter_mesh
+from sato_jax.data.filters import add_counts, empty_counts, face_count, filter_mesh, load_reject_reason
 from sato_jax.data.records import mesh_to_record, shard_name, write_shard
 from sato_jax.data.sources import list_mesh_files
 from sato_jax.mesh import MESH_SUFFIXES, load_mesh, output_path_problem
@@ -56,7 +56,13 @@ def process_file(args: tuple[str, str, DataConfig]) -> dict:
     try:
         mesh = load_mesh(path)
     except Exception as err:  # MeshLoadError or anything a broken file provokes: counted, not fatal
-        return {"path": rel, "record": None, "reason": "unreadable", "detail": str(err), "faces": None}
+        return {
+            "path": rel,
+            "record": None,
+            "reason": load_reject_reason(err),
+            "detail": str(err),
+            "faces": None,
+        }
     faces = face_count(mesh.faces, cfg.filters.count_faces_as) if len(mesh.faces) else 0
     skipped = {"skipped_faces": mesh.skipped_faces, "first_skip": mesh.first_skip}  # malformed OBJ faces
     result = filter_mesh(mesh, cfg.filters, uv=cfg.uv)

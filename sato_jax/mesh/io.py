@@ -83,9 +83,9 @@ def load_mesh(path, *, uvs: bool = False, islands: str = "auto") -> Mesh:
             path, f"no usable face: all {skipped} face records are malformed (first: {first_skip})"
         )
     if len(faces) == 0:
-        raise MeshLoadError(path, "mesh has no faces")
+        raise MeshLoadError(path, "mesh has no faces", kind="empty")
     if not np.isfinite(vertices).all():
-        raise MeshLoadError(path, "vertex coordinates contain NaN or inf")
+        raise MeshLoadError(path, "vertex coordinates contain NaN or inf", kind="non_finite")
     return Mesh(
         vertices=vertices,
         faces=faces,
@@ -148,7 +148,7 @@ def _read_with_trimesh(path: pathlib.Path, y_up: bool, islands: str = "auto"):
     if y_up:  # glTF is Y-up: (x, y, z) → (x, -z, y) puts +Y on +Z
         vertices = np.stack([vertices[:, 0], -vertices[:, 2], vertices[:, 1]], axis=1)
     if len(tris) and (tris.min() < 0 or tris.max() >= len(vertices)):
-        raise MeshLoadError(path, "face index out of range")
+        raise MeshLoadError(path, "face index out of range", kind="bad_indices")
     uv = getattr(getattr(mesh, "visual", None), "uv", None)
     uv = None if uv is None else np.asarray(uv, np.float64).reshape(-1, 2)
     if uv is not None and (len(uv) != len(vertices) or not np.isfinite(uv).all()):

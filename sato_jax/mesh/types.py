@@ -10,11 +10,14 @@ from sato_jax.mesh.triangulate import triangulate_faces
 
 
 class MeshLoadError(ValueError):
-    """A mesh file could not be read: the message names the file and the reason."""
+    """A mesh file could not be read: the message names the file and the reason. ``kind`` sorts it
+    for the counts of ``sato_jax.data.preprocess``: "empty" (no faces), "non_finite" (NaN / inf
+    coordinates), "bad_indices" (a face refers to a vertex that does not exist), else "unreadable"."""
 
-    def __init__(self, path, reason: str):
+    def __init__(self, path, reason: str, kind: str = "unreadable"):
         self.path = str(path)
         self.reason = reason
+        self.kind = kind
         super().__init__(f"{self.path}: {reason}")
 
 
