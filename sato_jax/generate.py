@@ -385,6 +385,12 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--num-samples must be >= 1, got {args.num_samples}")
     if args.best_of < 1:
         return _fail(f"--best-of must be >= 1, got {args.best_of}")
+    if args.chunk_tokens < 1:
+        return _fail(f"--chunk-tokens must be >= 1, got {args.chunk_tokens}")
+    if args.num_points is not None and args.num_points < 1:
+        return _fail(
+            f"--num-points must be >= 1, got {args.num_points} (leave it out for the config's data.num_points)"
+        )
 
     from sato_jax.sampling.checkpoint import InferenceCheckpointError, load_params_for_inference
     from sato_jax.sampling.condition import ConditionInputError

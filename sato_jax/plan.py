@@ -420,14 +420,18 @@ def main(argv: list[str] | None = None) -> int:
         default="train",
         help="train (the train step), prefill (the sampler's first program), decode (its one-token steps)",
     )
-    parser.add_argument("--batch", type=int, default=1, help="prefill / decode: rows sampled together")
+    parser.add_argument(
+        "--batch", type=int, default=None, help="prefill / decode: rows sampled together (default 1)"
+    )
     parser.add_argument(
         "--max-positions",
         type=int,
         default=None,
         help="prefill / decode: tokens the static cache holds (default: model.window)",
     )
-    parser.add_argument("--prompt-len", type=int, default=1, help="prefill: prompt tokens (default 1: BOS)")
+    parser.add_argument(
+        "--prompt-len", type=int, default=None, help="prefill: prompt tokens (default 1: BOS)"
+    )
     parser.add_argument(
         "--top",
         type=int,
@@ -460,6 +464,15 @@ def main(argv: list[str] | None = None) -> int:
             parser.error("--devices must be >= 1")
     if args.top < 0:
         parser.error("--top must be >= 0")
+    # Flags a program does not read are refused, not ignored (the train step's batch is the config's).
+    unread = {"train": ("batch", "max_positions", "prompt_len"), "decode": ("prompt_len",)}
+    given = [name for name in unread.get(args.program, ()) if getattr(args, name) is not None]
+    if given:
+        flags = ", ".join("--" + name.replace("_", "-") for name in given)
+        hint = " (its batch is train.batch_size: --set train.batch_size=N)" if args.program == "train" else ""
+        parser.error(f"{flags}: not read by --program {args.program}{hint}")
+    args.batch = 1 if args.batch is None else args.batch
+    args.prompt_len = 1 if args.prompt_len is None else args.prompt_len
     # The buffer-assignment dump (for --top) is written while the program compiles: ~46 MB of HLO
     # text for the paper-scale step, inside compile_s (docs/tpu.md). --top 0 writes none.
     dump_dir = tempfile.mkdtemp(prefix="sato_plan_") if args.top > 0 else None

@@ -160,6 +160,14 @@ def test_cli_errors_name_the_problem(workdir, input_mesh, tmp_path, capsys):
         (["--checkpoint", path, "--input", str(tmp_path / "bad.npy")], "not a readable .npy"),
         (["--checkpoint", path, "--input", str(tmp_path / "xyz.npy")], r"\[P, 6\]"),
         (["--checkpoint", path, "--input", str(input_mesh), "--step", "3"], "no checkpoint for step 3"),
+        (
+            ["--checkpoint", path, "--input", str(input_mesh), "--chunk-tokens", "0"],
+            "--chunk-tokens must be >= 1",
+        ),
+        (
+            ["--checkpoint", path, "--input", str(input_mesh), "--num-points", "0"],
+            "--num-points must be >= 1",
+        ),
     ]
     for argv, message in cases:
         assert generate_cli.main(argv + ["--out", str(tmp_path / "o.obj")]) == 2

@@ -71,3 +71,12 @@ def test_plan_table_and_errors():
     assert bad.returncode == 2 and bad.stderr.strip().startswith("error: ") and "Traceback" not in bad.stderr
     negative = _plan("--config", "configs/tiny.yaml", "--top", "-1")
     assert negative.returncode == 2 and "--top must be >= 0" in negative.stderr
+
+
+def test_flags_a_program_does_not_read_are_refused_not_ignored():
+    train = _plan("--config", "configs/tiny.yaml", "--batch", "99", "--prompt-len", "7")
+    assert train.returncode == 2 and "Traceback" not in train.stderr
+    assert "--batch, --prompt-len: not read by --program train" in train.stderr
+    assert "--set train.batch_size=N" in train.stderr
+    decode = _plan("--config", "configs/tiny.yaml", "--program", "decode", "--prompt-len", "7")
+    assert decode.returncode == 2 and "--prompt-len: not read by --program decode" in decode.stderr
