@@ -65,3 +65,19 @@ def test_launcher_rejects_a_missing_process_count():
         [os.path.join(ROOT, "launch", "local_multihost.sh")], capture_output=True, text=True
     )
     assert proc.returncode == 2 and "usage" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(mode="off", coordinator_address="127.0.0.1:1234"), "--distributed off runs one process: drop --coordinator-address"),
+        (dict(mode="auto", coordinator_address="127.0.0.1:1234", num_processes=2), "missing: --process-id"),
+        (dict(mode="auto", coordinator_address="127.0.0.1:1234", num_processes=0, process_id=0), "--num-processes must be >= 1, got 0"),
+        (dict(mode="on", coordinator_address="127.0.0.1:1234", num_processes=2, process_id=2), r"--process-id must be in \[0, 2\), got 2"),
+    ],
+)  # fmt: skip
+def test_launch_flags_that_contradict_or_are_out_of_range_are_refused_before_jax_starts(kwargs, message):
+    from sato_jax.training.distributed import initialize_distributed
+
+    with pytest.raises(ValueError, match=message):
+        initialize_distributed(**kwargs)

@@ -26,6 +26,10 @@ def initialize_distributed(
     """
     if mode not in ("auto", "on", "off"):
         raise ValueError(f"--distributed must be auto, on or off, got {mode!r}")
+    explicit = [flag for flag, value in (("--coordinator-address", coordinator_address),
+                ("--num-processes", num_processes), ("--process-id", process_id)) if value is not None]  # fmt: skip
+    if mode == "off" and explicit:  # a flag given beside off would be ignored; the SATO_* variables may be
+        raise ValueError(f"--distributed off runs one process: drop {', '.join(explicit)} (or use auto / on)")
     coordinator_address = coordinator_address or os.environ.get(COORDINATOR_ENV) or None
     if num_processes is None and os.environ.get(NUM_PROCESSES_ENV):
         num_processes = int(os.environ[NUM_PROCESSES_ENV])
@@ -34,10 +38,16 @@ def initialize_distributed(
     if mode == "off" or (mode == "auto" and coordinator_address is None):
         return False
     if coordinator_address is not None and (num_processes is None or process_id is None):
+        missing = [flag for flag, value in (("--num-processes", num_processes), ("--process-id", process_id))
+                   if value is None]  # fmt: skip
         raise ValueError(
             f"a coordinator address ({coordinator_address}) needs --num-processes and --process-id "
-            f"(or {NUM_PROCESSES_ENV} and {PROCESS_ID_ENV})"
+            f"(or {NUM_PROCESSES_ENV} and {PROCESS_ID_ENV}); missing: {', '.join(missing)}"
         )
+    if num_processes is not None and num_processes < 1:
+        raise ValueError(f"--num-processes must be >= 1, got {num_processes}")
+    if process_id is not None and num_processes is not None and not 0 <= process_id < num_processes:
+        raise ValueError(f"--process-id must be in [0, {num_processes}), got {process_id}")
     platforms = os.environ.get("JAX_PLATFORMS", "") or (jax.config.jax_platforms or "")
     if platforms.split(",")[0] in ("cpu", ""):
         # CPU collectives across processes need an implementation; harmless if devices are GPU/TPU.
