@@ -171,3 +171,13 @@ def test_the_package_imports_without_gradio_and_the_cli_says_how_to_install_it()
     assert run.stderr.strip() == (
         "error: the demo needs gradio, which is not installed: pip install -r requirements-demo.txt"
     )
+
+
+@pytest.mark.parametrize("port", ["0", "99999"])
+def test_a_port_outside_the_tcp_range_is_refused_before_the_model_loads(port, capsys):
+    from sato_jax.demo.__main__ import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--checkpoint", "nowhere", "--port", port])  # "nowhere" would fail later, at the load
+    assert exit_.value.code == 2
+    assert f"--port must be in [1, 65535], got {port}" in capsys.readouterr().err

@@ -154,6 +154,8 @@ def test_cli_errors_name_the_problem(workdir, input_mesh, tmp_path, capsys):
     np.save(tmp_path / "xyz.npy", np.zeros((40, 3)))
     cases = [
         (["--checkpoint", str(tmp_path / "nope"), "--input", str(input_mesh)], "does not exist"),
+        (["--checkpoint", str(input_mesh), "--input", str(input_mesh)], "is a file, not a training workdir"),
+        (["--checkpoint", path, "--input", str(tmp_path)], "a directory, not a file"),
         (["--checkpoint", str(empty), "--input", str(input_mesh)], "no config.yaml"),
         (["--checkpoint", str(bad_cfg), "--input", str(input_mesh)], "does not match|could not restore"),
         (["--checkpoint", path, "--input", str(tmp_path / "missing.obj")], "no such file"),

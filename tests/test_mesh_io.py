@@ -149,3 +149,8 @@ def test_output_path_problem_names_what_blocks_a_file_or_directory_output(tmp_pa
     assert output_path_problem(a_file / "x" / "out.obj") == f"{a_file} is not a directory"
     assert output_path_problem(a_file, directory=True) == f"{a_file} exists and is not a directory"
     assert output_path_problem(tmp_path) == f"{tmp_path} is a directory"
+
+
+def test_a_directory_given_as_a_mesh_file_is_named_as_one(tmp_path):
+    with pytest.raises(MeshLoadError, match="a directory, not a mesh file"):
+        load_mesh(tmp_path)

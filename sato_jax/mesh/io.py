@@ -57,7 +57,7 @@ def load_mesh(path, *, uvs: bool = False, islands: str = "auto") -> Mesh:
     if islands not in ISLAND_MODES:
         raise ValueError(f"islands must be one of {ISLAND_MODES}, got {islands!r}")
     if not path.is_file():
-        raise MeshLoadError(path, "no such file")
+        raise MeshLoadError(path, "a directory, not a mesh file" if path.is_dir() else "no such file")
     skipped, first_skip = 0, ""
     uv_coords = faces_uv = None
     if suffix == ".obj":

@@ -38,7 +38,8 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
 
     workdir = os.path.abspath(workdir)
     if not os.path.isdir(workdir):
-        raise InferenceCheckpointError(f"checkpoint workdir {workdir} does not exist")
+        what = "is a file, not a training workdir" if os.path.exists(workdir) else "does not exist"
+        raise InferenceCheckpointError(f"checkpoint workdir {workdir} {what}")
     config_path = os.path.join(workdir, "config.yaml")
     if not os.path.isfile(config_path):
         raise InferenceCheckpointError(

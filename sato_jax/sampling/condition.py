@@ -160,7 +160,7 @@ def load_condition_points(path, num_points: int, seed: int = 0, warn=_stderr) ->
     path = pathlib.Path(path)
     suffix = path.suffix.lower()
     if not path.is_file():
-        raise ConditionInputError(f"{path}: no such file")
+        raise ConditionInputError(f"{path}: {'a directory, not a file' if path.is_dir() else 'no such file'}")
     if num_points < 1:
         raise ConditionInputError(f"num_points must be >= 1, got {num_points}")
     rng = np.random.default_rng(seed)
