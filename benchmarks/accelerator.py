@@ -38,6 +38,7 @@ import time
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, time_runs
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.training.device_peaks import device_peak
 
 TINY = {"config": "tiny", "window": 64, "points": 64, "sample_tokens": 32}
@@ -130,15 +131,21 @@ def sampler_run(config: str, tokens: int, num_points: int | None, repeats: int =
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.accelerator",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=DefaultsHelpFormatter,
+    )
     parser.add_argument("--config", default="sato_0p5b", help="configs/<name>.yaml (default sato_0p5b)")
     parser.add_argument("--steps", type=int, default=3, help="timed train steps (>= 3)")
-    parser.add_argument("--sample-tokens", type=int, default=1024)
+    parser.add_argument(
+        "--sample-tokens", type=int, default=1024, help="tokens each timed sampler call generates"
+    )
     parser.add_argument("--sample-repeats", type=int, default=3, help="timed sampler calls (>= 3)")
     parser.add_argument("--window", type=int, default=0, help="0 = the config's data.window")
     parser.add_argument("--points", type=int, default=0, help="0 = the config's data.num_points")
     parser.add_argument("--tiny", action="store_true", help="tiny config (automatic on CPU)")
-    parser.add_argument("--skip-sampler", action="store_true")
+    parser.add_argument("--skip-sampler", action="store_true", help="time the train step only")
     args = parser.parse_args(argv)
     require_repeats(parser, args.steps, "--steps")
     require_repeats(parser, args.sample_repeats, "--sample-repeats")

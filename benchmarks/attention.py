@@ -24,6 +24,7 @@ import numpy as np
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats, time_interleaved
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.model.attention import AttentionKernel, attend
 
 KERNELS = ("dense", "blockwise")
@@ -85,14 +86,24 @@ def bench_length(args, length: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--lengths", type=int, nargs="+", default=[2048, 4096, 9216])
-    parser.add_argument("--heads", type=int, default=8)
-    parser.add_argument("--head-dim", type=int, default=64)
-    parser.add_argument("--block-q", type=int, default=512)
-    parser.add_argument("--block-kv", type=int, default=1024)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--dtype", choices=["float32", "bfloat16"], default="float32")
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.attention",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=DefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--lengths",
+        type=int,
+        nargs="+",
+        default=[2048, 4096, 9216],
+        help="sequence lengths, one JSON line each",
+    )
+    parser.add_argument("--heads", type=int, default=8, help="attention heads")
+    parser.add_argument("--head-dim", type=int, default=64, help="width of one head")
+    parser.add_argument("--block-q", type=int, default=512, help="blockwise kernel: query block length")
+    parser.add_argument("--block-kv", type=int, default=1024, help="blockwise kernel: key block length")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per kernel (>= 3), alternating")
+    parser.add_argument("--dtype", choices=["float32", "bfloat16"], default="float32", help="q, k, v dtype")
     args = parser.parse_args(argv)
     require_repeats(parser, args.repeats)
     for length in args.lengths:

@@ -109,7 +109,9 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", default=None, help="workdir (default: train a tiny one for 2 steps)")
     p.add_argument("--budget", type=int, default=2000, help="tokens per generation (default 2000)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs of each figure (>= 3; default 3)")
-    p.add_argument("--port", type=int, default=7871)
+    p.add_argument(
+        "--port", type=int, default=7871, help="port the benchmark serves the demo on (default 7871)"
+    )
     args = p.parse_args(argv)
     require_repeats(p, args.repeats)
     from sato_jax.data.procedural import generate

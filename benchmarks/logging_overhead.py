@@ -105,9 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", default="small", help="configs/<name>.yaml (default small)")
     parser.add_argument("--steps", type=int, default=8, help="train steps per run")
     parser.add_argument("--repeats", type=int, default=4, help="runs per side, >= 3 (ABBA order)")
-    parser.add_argument("--batch", type=int, default=8)
-    parser.add_argument("--window", type=int, default=512)
-    parser.add_argument("--points", type=int, default=1024)
+    parser.add_argument("--batch", type=int, default=8, help="global batch of each train run (default 8)")
+    parser.add_argument("--window", type=int, default=512, help="tokens per window (default 512)")
+    parser.add_argument(
+        "--points", type=int, default=1024, help="condition points per example (default 1024)"
+    )
     parser.add_argument("--skip-bench-train", action="store_true", help="no benchmarks.train comparison")
     add_worker_flags(parser)
     args = parser.parse_args(argv)

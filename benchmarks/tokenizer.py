@@ -161,8 +161,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-uv", action="store_true", help="skip the UV-mode rows of meshes with UV islands")
     args = p.parse_args(argv)
     require_repeats(p, args.repeats)
+    try:
+        sizes = [int(s) for s in args.sizes.split(",") if s]
+    except ValueError:
+        p.error(f"--sizes: comma-separated face counts, got {args.sizes!r}")
+    missing = [path for path in args.paths if not pathlib.Path(path).exists()]
+    if missing:
+        p.error(f"no such file or directory: {', '.join(missing)}")
     rows = []
-    for size in [int(s) for s in args.sizes.split(",") if s]:
+    for size in sizes:
         v, f = torus(size // 2)
         rows.append(bench_mesh(f"torus_{size}", v, f, "tri", None, args.repeats))
         v, f = torus(size)

@@ -288,6 +288,15 @@ def test_tokenizer_rows_report_skipped_and_dropped_faces(tmp_path, capsys):
     assert table[0].split()[-2:] == ["skip", "drop"] and table[1].split()[-2:] == ["1", "1"]
 
 
+def test_tokenizer_says_a_folder_without_meshes_and_a_mesh_with_no_face_left(tmp_path, capsys):
+    (tmp_path / "none").mkdir()
+    (tmp_path / "point.obj").write_text("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n")
+    assert tokenizer_cli.main([str(tmp_path / "none")]) == 1
+    assert f"warning: {tmp_path / 'none'}: no mesh files (" in capsys.readouterr().err
+    assert tokenizer_cli.main([str(tmp_path / "point.obj")]) == 0
+    assert "no face is left to tokenize" in capsys.readouterr().err
+
+
 # ----------------------------------------------------------------------------- progress bars
 def test_redirected_stderr_gets_no_progress_bar_frames(tmp_path):
     meshes = tmp_path / "in"

@@ -183,12 +183,20 @@ def _warnings(row: dict) -> list[str]:
             f"warning: {row['path']}: clean-up dropped {dropped} face(s) ({row['faces_dropped_degenerate']} "
             f"degenerate, {row['faces_dropped_duplicate']} duplicate)"
         )
+    if row["faces"] == 0:
+        lines.append(f"warning: {row['path']}: no face is left to tokenize: the sequence holds no strip")
     return lines
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     files = find_mesh_files(args.paths)
+    meshless = [p for p in args.paths if pathlib.Path(p).is_dir() and not find_mesh_files([p])]
+    for folder in meshless:  # said, not silently nothing: a folder without any mesh file in it
+        print(
+            f"warning: {folder}: no mesh files ({', '.join(MESH_SUFFIXES)}) in this directory",
+            file=sys.stderr,
+        )
     rows, failed = [], 0
     if not args.json:
         print(_HEADER)
