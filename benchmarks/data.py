@@ -33,6 +33,7 @@ import numpy as np
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config import load_config
 from sato_jax.data.config import FilterConfig
 from sato_jax.data.filters import filter_mesh
@@ -107,7 +108,11 @@ def stage_split(records: list[bytes], args, filters: FilterConfig) -> dict:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.data", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.data",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--faces", type=int, default=5000, help="triangles per benchmark mesh")
     p.add_argument("--num-points", type=int, default=81920, help="surface points per example")
     p.add_argument("--window", type=int, default=9216, help="training window (tokens)")

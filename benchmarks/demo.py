@@ -34,6 +34,7 @@ import urllib.request
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SMALL_MODEL = [  # tests/train_helpers.py's SMALL_RUN
@@ -105,7 +106,11 @@ def timed_generation(url: str, mesh: pathlib.Path, budget: int, seed: int = 0) -
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.demo", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.demo",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--checkpoint", default=None, help="workdir (default: train a tiny one for 2 steps)")
     p.add_argument("--budget", type=int, default=2000, help="tokens per generation (default 2000)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs of each figure (>= 3; default 3)")

@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 
 from benchmarks.jsonl import emit  # noqa: E402
 from benchmarks.timing import Stats, require_repeats, time_runs  # noqa: E402
+from sato_jax.cli_help import DefaultsHelpFormatter  # noqa: E402
 from sato_jax.eval.metrics import mesh_metrics  # noqa: E402
 from sato_jax.eval.unwrap import unwrap, unwrap_distortion  # noqa: E402
 from sato_jax.mesh import Mesh, load_mesh  # noqa: E402
@@ -183,7 +184,11 @@ def bench_render(repeats: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.eval", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.eval",
+        description=__doc__.split("\n\n")[0],
+    )
     parser.add_argument(
         "--repeats",
         type=int,

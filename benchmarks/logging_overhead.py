@@ -44,6 +44,7 @@ import time
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
 from benchmarks.train import add_worker_flags, worker_env
+from sato_jax.cli_help import DefaultsHelpFormatter
 
 
 def _overrides(args, logging: bool) -> list[str]:
@@ -100,7 +101,9 @@ def abba_order(repeats: int) -> list[bool]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.logging_overhead", description=__doc__.split("\n\n")[0]
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.logging_overhead",
+        description=__doc__.split("\n\n")[0],
     )
     parser.add_argument("--config", default="small", help="configs/<name>.yaml (default small)")
     parser.add_argument("--steps", type=int, default=8, help="train steps per run")

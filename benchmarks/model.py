@@ -31,6 +31,7 @@ from tqdm import tqdm
 import sato_jax.model as model_lib
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats, time_interleaved
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config import load_config
 from sato_jax.model.testing import quick_params
 from sato_jax.tokenizer import vocab
@@ -171,7 +172,11 @@ def paper_train_step_memory(config_path: str, window: int, num_points: int) -> d
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.model", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.model",
+        description=__doc__.split("\n\n")[0],
+    )
     parser.add_argument("--width", type=int, default=32, help="model width of both models (reduced for CPU)")
     parser.add_argument("--heads", type=int, default=1, help="attention heads of both models")
     parser.add_argument("--batch", type=int, default=1, help="sequences per step")

@@ -42,6 +42,7 @@ import numpy as np
 import sato_jax.model as model_lib
 from benchmarks.jsonl import emit
 from benchmarks.timing import Stats, require_repeats, stats, time_runs
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config import load_config
 from sato_jax.sampling.cache import bytes_read_per_token, cache_nbytes, make_cache_spec
 from sato_jax.sampling.sampler import Sampler
@@ -152,7 +153,11 @@ def sliding_window_flat(name, cfg, params, points, window, args) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.sampler", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.sampler",
+        description=__doc__.split("\n")[0],
+    )
     p.add_argument("--configs", default="tiny,small", help="comma-separated: tiny, small (default both)")
     p.add_argument(
         "--lengths", default="1024,4096", help="token counts for cached_vs_full (default 1024,4096)"

@@ -22,6 +22,7 @@ import numpy as np
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats, time_runs
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh
 from sato_jax.tokenizer import decode, encode_with_report, mesh_stats, roundtrip_exact
 
@@ -149,7 +150,11 @@ def _summary(rows: list[dict]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.tokenizer", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.tokenizer",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("paths", nargs="*", default=[str(DEFAULT_MESHES)], help="mesh files/directories")
     p.add_argument(
         "--repeats",

@@ -54,6 +54,7 @@ import time
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, stats
 from benchmarks.trainer_run import add_hugepage_flag, hugepage_env
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.training.device_peaks import measure_matmul_peak
 
 DISTURBED_SPREAD = 0.15  # peak readings spreading more than this (relative to their median): disturbed
@@ -214,6 +215,7 @@ def _device_count() -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m benchmarks.train",
         description="Train-step tokens/s and MFU vs the measured matmul peak (one JSON object per line).",
     )

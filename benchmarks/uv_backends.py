@@ -21,6 +21,7 @@ import pathlib
 
 from benchmarks.jsonl import emit
 from benchmarks.timing import require_repeats, time_runs
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.eval.distortion import METRIC_NAMES, artist_uv_distortion
 from sato_jax.eval.unwrap import bpy_available, unwrap, unwrap_distortion
 from sato_jax.mesh import load_mesh
@@ -42,7 +43,11 @@ DEFAULT_MESHES = (
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.uv_backends", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.uv_backends",
+        description=__doc__.split("\n")[0],
+    )
     p.add_argument("--meshes", default=",".join(DEFAULT_MESHES), help="comma-separated shared mesh names")
     p.add_argument("--backends", default="lscm,bpy", help="comma-separated: lscm, bpy, xatlas")
     p.add_argument("--clean", action="store_true", help="PyMeshLab clean-up before unwrapping")

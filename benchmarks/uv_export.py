@@ -34,6 +34,7 @@ import numpy as np
 
 from benchmarks import timing
 from benchmarks.jsonl import emit
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.mesh import load_mesh, write_mesh
 from sato_jax.tokenizer import decode, encode
 
@@ -85,7 +86,11 @@ def sampler_tokens_per_s(config: str, tokens: int, repeats: int) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.uv_export", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
+        prog="python -m benchmarks.uv_export",
+        description=__doc__.split("\n")[0],
+    )
     p.add_argument("--repeats", type=int, default=5, help="timed runs per measurement (>= 3)")
     p.add_argument("--config", default="tiny", help="model config of the sampler timing (configs/NAME.yaml)")
     p.add_argument("--sampler-tokens", type=int, default=1024, help="tokens per sampler run")

@@ -18,12 +18,14 @@ import sys
 
 import numpy as np
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, Mesh, output_path_problem, write_mesh
 from sato_jax.training.checkpoint_noise import quiet_checkpoint_io
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.generate",
         description="Generate meshes from a trained SATO checkpoint, conditioned on a point cloud.",
     )

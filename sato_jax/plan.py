@@ -57,6 +57,7 @@ if cuda_plugin_installed():
     with quiet_fd2():
         import jax  # noqa: F401
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config import ConfigError, load_config_for_cli  # noqa: E402
 from sato_jax.config_files import add_config_arguments  # noqa: E402
 
@@ -388,6 +389,7 @@ def _list_topologies() -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.plan",
         description="Per-device memory, cost and roofline of the real sharded train step (or the sampler's "
         "prefill / decode step), compiled (never run) from abstract shapes for N forced CPU devices or a TPU "

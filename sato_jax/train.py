@@ -20,11 +20,13 @@ import json
 import os
 import sys
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config_files import add_config_arguments
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.train",
         description="Train SATO (Strips as Tokens) from a YAML config.",
         epilog="Writes WORKDIR/config.yaml (resolved config), metrics.jsonl (one JSON object per logged step), "

@@ -9,8 +9,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "sato_jax"
 
 # Lowest first; anything not listed (train, generate, evaluate, render, plan, ...) is the top level.
 # No exceptions: a command-line module inside a package is checked by its package's layer.
+# cli_help (the help formatter, argparse only) sits below everything: every command line uses it.
 LAYERS = [
-    "config_schema", "config_files", "mesh", "tokenizer", "data", "model", "config", "training", "sampling", "eval",
+    "cli_help", "config_schema", "config_files", "mesh", "tokenizer", "data", "model", "config", "training", "sampling", "eval",
 ]  # fmt: skip
 TOP = len(LAYERS)
 

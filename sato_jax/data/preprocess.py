@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config_files import add_config_arguments, load_sections
 from sato_jax.config_schema import ConfigError
 from sato_jax.data.config import DataConfig
@@ -192,6 +193,7 @@ def merge_reports(output: str, count: int, total_files: int, cfg: DataConfig) ->
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.data.preprocess",
         description="Filter and normalize a folder of meshes into ArrayRecord shards plus report.json.",
     )

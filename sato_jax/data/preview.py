@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.data.procedural import FAMILIES, generate
 
 
@@ -48,6 +49,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     import argparse
 
     p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.data.preview",
         description="Preview the built-in procedural mesh families.",
     )

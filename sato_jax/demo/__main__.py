@@ -16,11 +16,14 @@ import sys
 import tempfile
 import time
 
+from sato_jax.cli_help import DefaultsHelpFormatter
+
 INSTALL_HINT = "pip install -r requirements-demo.txt"
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.demo",
         description="A web page for a trained SATO checkpoint: generate from an uploaded mesh or point "
         "cloud (progress, Stop, 3-D views, UV layout, metrics, OBJ/GLB downloads) and tokenize meshes.",

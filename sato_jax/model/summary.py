@@ -24,6 +24,7 @@ import sys
 
 import jax
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.config_files import add_config_arguments, load_sections, or_print_error
 from sato_jax.config_schema import ConfigError
 from sato_jax.mesh import output_path_problem
@@ -142,6 +143,7 @@ def format_table(summary: dict, cfg: ModelConfig) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.model.summary",
         description="Per-module parameter counts of a config's model (jax.eval_shape: nothing is allocated).",
     )

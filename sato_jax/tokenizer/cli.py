@@ -12,6 +12,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
+from sato_jax.cli_help import DefaultsHelpFormatter
 from sato_jax.mesh import MESH_SUFFIXES, MeshLoadError, load_mesh, skipped_faces_note
 from sato_jax.tokenizer.encode import encode_with_report
 from sato_jax.tokenizer.stats import mesh_stats, roundtrip_exact
@@ -147,6 +148,7 @@ _HEADER = (
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
+        formatter_class=DefaultsHelpFormatter,
         prog="python -m sato_jax.tokenizer",
         description="Tokenize meshes with the SATO strip tokenizer and report statistics per mesh "
         "(faces and vertices after clean-up, tokens incl. BOS/EOS, compression rate = tokens / "
