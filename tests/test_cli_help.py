@@ -14,7 +14,10 @@ def test_help_shows_a_real_default_once_and_never_none_or_a_second_default():
     parser.add_argument("--out", help="output folder (default: WORKDIR/out)")
     parser.add_argument("--draws", type=int, default=4, help="draws per cloud")
     parser.add_argument("--seed", type=int, default=0, help="seed (default 0: the benchmark's)")
+    parser.add_argument("--json", action="store_true", help="one JSON line")
+    parser.add_argument("--set", action="append", default=[], help="an override; repeatable")
     text = " ".join(parser.format_help().split())
+    assert "one JSON line --set" in text and "repeatable (default" not in text  # switches, empty lists
     assert "(default: None)" not in text
     assert "draws per cloud (default: 4)" in text
     assert "(default: the newest) --out" in text and "(default: WORKDIR/out) --draws" in text
