@@ -154,3 +154,11 @@ def test_output_path_problem_names_what_blocks_a_file_or_directory_output(tmp_pa
 def test_a_directory_given_as_a_mesh_file_is_named_as_one(tmp_path):
     with pytest.raises(MeshLoadError, match="a directory, not a mesh file"):
         load_mesh(tmp_path)
+
+
+def test_texture_coordinates_with_nan_are_refused_where_uvs_are_read(tmp_path):
+    path = tmp_path / "m.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt nan 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    assert load_mesh(path).num_faces == 1  # geometry only: the UVs are not read
+    with pytest.raises(MeshLoadError, match="texture coordinates contain NaN or inf"):
+        load_mesh(path, uvs=True)

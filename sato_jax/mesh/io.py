@@ -86,6 +86,8 @@ def load_mesh(path, *, uvs: bool = False, islands: str = "auto") -> Mesh:
         raise MeshLoadError(path, "mesh has no faces", kind="empty")
     if not np.isfinite(vertices).all():
         raise MeshLoadError(path, "vertex coordinates contain NaN or inf", kind="non_finite")
+    if uv_coords is not None and not np.isfinite(uv_coords).all():  # asked for: charts and pictures read them
+        raise MeshLoadError(path, "texture coordinates contain NaN or inf", kind="non_finite")
     return Mesh(
         vertices=vertices,
         faces=faces,
