@@ -49,6 +49,7 @@ def test_help_explains_every_flag():
         ("", ["model.width=0"], "model.width and model.heads must be >= 1, got 0 and"),
         ("", ["model.heads=0"], "model.width and model.heads must be >= 1"),
         ("", ["model.encoder.width=-8"], "encoder.width and encoder.heads must be >= 1, got -8"),
+        ("", ["model.rope_theta=0"], "model.rope_theta must be > 0, got 0"),
     ],
 )
 def test_bad_config_gives_one_clear_error(tmp_path, capsys, yaml_text, overrides, message):

@@ -133,6 +133,8 @@ class ModelConfig:
             raise ValueError(f"model.width and model.heads must be >= 1, got {self.width} and {self.heads}")
         if self.window < 1:
             raise ValueError(f"model.window must be >= 1, got {self.window}")
+        if not self.rope_theta > 0:  # RoPE's angles divide by powers of it: 0 gives NaN at the first step
+            raise ValueError(f"model.rope_theta must be > 0, got {self.rope_theta}")
         if self.width % self.heads:
             raise ValueError(f"width={self.width} is not divisible by heads={self.heads}")
         if (self.width // self.heads) % 2:
