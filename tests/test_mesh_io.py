@@ -162,3 +162,12 @@ def test_texture_coordinates_with_nan_are_refused_where_uvs_are_read(tmp_path):
     assert load_mesh(path).num_faces == 1  # geometry only: the UVs are not read
     with pytest.raises(MeshLoadError, match="texture coordinates contain NaN or inf"):
         load_mesh(path, uvs=True)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".glb", ".ply", ".stl"])
+def test_an_empty_file_of_any_format_is_said_to_be_empty(tmp_path, suffix):
+    path = tmp_path / f"m{suffix}"
+    path.write_bytes(b"")
+    with pytest.raises(MeshLoadError, match=r"empty file \(0 bytes\)") as err:
+        load_mesh(path)
+    assert err.value.kind == "empty"

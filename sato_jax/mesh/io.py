@@ -58,6 +58,8 @@ def load_mesh(path, *, uvs: bool = False, islands: str = "auto") -> Mesh:
         raise ValueError(f"islands must be one of {ISLAND_MODES}, got {islands!r}")
     if not path.is_file():
         raise MeshLoadError(path, "a directory, not a mesh file" if path.is_dir() else "no such file")
+    if path.stat().st_size == 0:  # said as such, not as whatever a format's reader makes of no bytes
+        raise MeshLoadError(path, "empty file (0 bytes): mesh has no faces", kind="empty")
     skipped, first_skip = 0, ""
     uv_coords = faces_uv = None
     if suffix == ".obj":
