@@ -268,3 +268,38 @@ def test_a_packed_run_trains_and_resumes_bit_for_bit(tmp_path):
     second = run_training(cfg, str(tmp_path / "b"), resume=True, print_logs=False)
     assert {**first.losses, **second.losses} == full.losses  # float equality: bit-for-bit
     assert second.eval_losses == full.eval_losses
+
+
+def test_an_eval_split_whose_meshes_are_all_filtered_out_gives_no_loss_not_a_perfect_zero():
+    """Eval rows of rejected meshes are padding (no counted target): the eval loss is None (null
+    in metrics.jsonl, a warning on the console), not 0 / 1 = 0.0."""
+    import types
+
+    from sato_jax.data.batch import batch_spec, padding_batch
+    from sato_jax.training.device_mesh import build_device_mesh
+    from sato_jax.training.hooks import EvalHook, StepInfo
+    from sato_jax.training.loop import evaluate
+    from sato_jax.training.sharding import batch_sharding
+
+    cfg = _cfg("train.eval_batches=2")
+    mesh = build_device_mesh(cfg.mesh)
+    padding = padding_batch(batch_spec(2, cfg.data.window, cfg.data.num_points))
+
+    def eval_step(params, batch):  # what the real one returns: (loss sum, counted targets)
+        mask = batch["loss_mask"].astype(np.float32)
+        return (mask * 3.0).sum(), mask.sum()
+
+    ctx = types.SimpleNamespace(
+        cfg=cfg, eval_step=eval_step, data_sharding=batch_sharding(mesh),
+        dataset_factory=lambda cfg, split: iter([dict(padding), dict(padding)]),
+    )  # fmt: skip
+    assert evaluate(ctx, params=None) is None
+    records, said = [], []
+    hook = EvalHook(lambda p: evaluate(ctx, p), types.SimpleNamespace(write=records.append), said.append, 1)
+    hook.run(
+        StepInfo(
+            step=5, total=5, state={"params": None}, metrics={}, batch_tokens=0, losses={}, interval_start=0.0
+        )
+    )
+    assert records == [{"step": 5, "eval_loss": None}] and hook.losses == {5: None}
+    assert said == ["warning: step 5: no eval loss: every held-out mesh was filtered out (data.filters)"]

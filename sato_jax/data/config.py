@@ -102,7 +102,8 @@ class DataConfig:
     read_threads: int = 1  # threads of that prefetch, per process / worker
     eval_fraction: float = 0.05  # held-out split (by a seeded permutation of the source)
     # A train iterator that sees this many rejected examples in a row raises (instead of
-    # spinning forever on a folder of bad files); 0 = one full pass over the shard.
+    # spinning forever on a folder of bad files); 0 = 2 x the shard's length - 1, the fewest that
+    # prove no mesh of the shard passes the filters (a shard with one passing mesh never raises).
     max_consecutive_rejects: int = 0
     # Sequence packing (training split only): several meshes per row of `window` tokens, each
     # with its own point cloud (at most `pack_slots` per row); attention, the hourglass's pooling

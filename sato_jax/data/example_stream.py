@@ -67,9 +67,11 @@ class ExampleStream(grain.DatasetIterator):
                 return self._padding
             self._consecutive += 1
             if self._consecutive >= self._max_consecutive:
+                counts = {k: v for k, v in self._counts.items() if v}
                 raise AllRejectedError(
-                    f"data: {self._consecutive} examples in a row were rejected; is every mesh of the "
-                    f"source filtered out? counts so far: { {k: v for k, v in self._counts.items() if v} }"
+                    f"data: {self._consecutive} examples in a row were rejected: no mesh of this "
+                    f"process's shard passes data.filters (counts so far: {counts}); relax the "
+                    "filters or give more meshes"
                 )
 
     def get_state(self) -> dict[str, Any]:

@@ -340,7 +340,9 @@ def make_dataset(
         iter(it_ds),
         padding=padding_row(data.window, data.num_points),
         pad_rejects=split == "eval",
-        max_consecutive_rejects=data.max_consecutive_rejects or shard_len,
+        # Between two draws of the one accepted mesh of a shard lie at most 2 (n − 1) rejects (it can
+        # come first in one epoch's order and last in the next): 2n − 1 in a row means none passes.
+        max_consecutive_rejects=data.max_consecutive_rejects or 2 * shard_len - 1,
     )
     shape = dict(batch_size=batch_size, window=data.window, num_points=data.num_points)
     if packed:

@@ -185,7 +185,7 @@ class EvalHook(Hook):
 
     restarts_interval = True
 
-    def __init__(self, evaluate: Callable[[Any], float], log: MetricsLog, say, eval_every: int):
+    def __init__(self, evaluate: Callable[[Any], float | None], log: MetricsLog, say, eval_every: int):
         self.evaluate, self.log, self.say, self.eval_every = evaluate, log, say, eval_every
         self.losses: dict[int, float] = {}
 
@@ -196,7 +196,12 @@ class EvalHook(Hook):
         eval_loss = self.evaluate(info.state["params"])
         self.losses[info.step] = eval_loss
         self.log.write({"step": info.step, "eval_loss": eval_loss})
-        self.say(f"step {info.step} eval_loss {eval_loss:.6f}")
+        if eval_loss is not None:
+            self.say(f"step {info.step} eval_loss {eval_loss:.6f}")
+        else:  # no eval target counted (loop.evaluate): null in the log, said here
+            self.say(
+                f"warning: step {info.step}: no eval loss: every held-out mesh was filtered out (data.filters)"
+            )
 
 
 class PreemptionHook(Hook):

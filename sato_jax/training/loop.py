@@ -90,7 +90,7 @@ class TrainSummary:
     final_step: int
     stopped_by: str | None  # None (finished), or the signal / reason that stopped it
     losses: dict[int, float]  # step → loss of that step, for the steps run in this call
-    eval_losses: dict[int, float]
+    eval_losses: dict[int, float | None]  # None: no held-out target counted (all filtered out)
     last_checkpoint: int | None
 
 
@@ -331,9 +331,10 @@ def _diverged(manager, step: int, metrics) -> TrainingDiverged:
     )
 
 
-def evaluate(ctx: TrainContext, params) -> float:
+def evaluate(ctx: TrainContext, params) -> float | None:
     """Mean held-out loss of ``params`` over up to ``train.eval_batches`` batches of a fresh eval
-    iterator (a small split: what there is); the iterator is closed afterwards."""
+    iterator (a small split: what there is); the iterator is closed afterwards. None when no eval
+    target was counted (every held-out mesh filtered out), where 0 / 1 read as a perfect 0.0."""
     eval_iter = ctx.dataset_factory(ctx.cfg, "eval")
     loss_sum = count = 0.0
     try:
@@ -346,4 +347,4 @@ def evaluate(ctx: TrainContext, params) -> float:
             loss_sum, count = loss_sum + float(s), count + float(c)
     finally:
         _close_iterator(eval_iter)  # stops its prefetch thread and worker processes
-    return loss_sum / max(count, 1.0)
+    return loss_sum / count if count else None
