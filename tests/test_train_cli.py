@@ -187,6 +187,10 @@ def _data_case(tmp_path, kind):
     if kind == "folder without meshes":
         (tmp_path / "empty").mkdir()
         return ["data.source=directory", f"data.path={tmp_path / 'empty'}"], "no mesh files"
+    if kind == "a shard folder as a directory source":
+        (tmp_path / "shards").mkdir()
+        (tmp_path / "shards" / "shard-00000-of-00001.array_record").write_bytes(b"")
+        return ["data.source=directory", f"data.path={tmp_path / 'shards'}"], "use data.source=arrayrecord"
     if kind == "every mesh rejected":
         (tmp_path / "bad").mkdir()
         for i in range(3):
@@ -202,6 +206,7 @@ def _data_case(tmp_path, kind):
         "missing directory",
         "missing shards",
         "folder without meshes",
+        "a shard folder as a directory source",
         "every mesh rejected",
         "empty eval split",
     ],

@@ -127,7 +127,9 @@ class DirectorySource:
         self.path = path
         self.files = list(files) if files is not None else list_mesh_files(path)
         if not self.files:
-            raise FileNotFoundError(f"data.path {path!r}: no mesh files ({', '.join(MESH_SUFFIXES)})")
+            shards = os.path.isdir(path) and any(f.endswith(".array_record") for f in os.listdir(path))
+            hint = ": it holds ArrayRecord shards, use data.source=arrayrecord" if shards else ""
+            raise FileNotFoundError(f"data.path {path!r}: no mesh files ({', '.join(MESH_SUFFIXES)}){hint}")
 
     def __len__(self) -> int:
         return len(self.files)
