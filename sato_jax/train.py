@@ -115,6 +115,13 @@ def main(argv: list[str] | None = None) -> int:
     if problem:
         print(f"error: --workdir {workdir}: {problem}", file=sys.stderr)
         return 2
+    if not os.path.exists(workdir):  # a fresh run: a bad train.init_from is said before its workdir exists
+        from sato_jax.training.setup import init_from_problem
+
+        problem = init_from_problem(cfg)
+        if problem:
+            print(f"error: {problem}", file=sys.stderr)
+            return 2
     from sato_jax.training.compilation_cache import use_compilation_cache
 
     cache_dir = use_compilation_cache(cfg.train, workdir)  # before anything compiles

@@ -221,3 +221,33 @@ def test_data_that_cannot_feed_training_is_one_error_line_exit_2_and_no_workdir(
     assert err[-1].startswith("error: data") and message in err[-1], err
     assert not any("Traceback" in line for line in err)
     assert not (tmp_path / "run").exists()  # no config.yaml, checkpoints/, tensorboard/ or train.lock
+
+
+def test_a_bad_init_from_is_one_error_line_and_the_new_workdir_is_not_made(tmp_path, capsys):
+    """A missing train.init_from, or one holding another model's params (read from its metadata),
+    is said before the fresh run makes its workdir (no checkpoints/, cache or metrics left)."""
+    import jax.numpy as jnp
+    from tiny_model import random_params
+
+    from sato_jax.config import load_config
+    from sato_jax.training import checkpointing
+
+    other = load_config("configs/tiny.yaml", SMALL_RUN + ["model.width=64"])  # SMALL_RUN's is 32
+    manager = checkpointing.make_checkpoint_manager(str(tmp_path / "src" / "checkpoints"), other.checkpoint)
+    params = random_params(other.model)
+    checkpointing.save_checkpoint(manager, 3, {"params": params, "step": jnp.asarray(3)}, None)
+    manager.wait_until_finished()
+    for source, message in (
+        (tmp_path / "nowhere", "does not exist"),
+        (
+            tmp_path / "src",
+            "parameter ['decoder']['embed'] has shape (4864, 64) in the checkpoint but (4864, 32)",
+        ),
+    ):
+        args = ["--config", "configs/tiny.yaml", "--workdir", str(tmp_path / "run"), "--no-tensorboard"]
+        for item in SMALL_RUN + [f"train.init_from={source}"]:
+            args += ["--set", item]
+        assert train.main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith("error: train.init_from: ") and message in err[-1], err
+        assert not (tmp_path / "run").exists()

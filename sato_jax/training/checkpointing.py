@@ -250,7 +250,13 @@ def params_mismatch(
     shape that differs, in the checkpoint's own layout of ``model.scan_layers``), read from its
     metadata only; None when they match or when the metadata cannot be read (the restore then says
     what is wrong)."""
-    state_dir = epath.Path(manager.directory) / str(step) / STATE_ITEM
+    return stored_params_mismatch(
+        epath.Path(manager.directory) / str(step) / STATE_ITEM, abstract_params, model_cfg
+    )
+
+
+def stored_params_mismatch(state_dir: epath.Path, abstract_params: Any, model_cfg: Any = None) -> str | None:
+    """:func:`params_mismatch` for one step's ``state`` directory."""
     try:
         stored = ocp.StandardCheckpointer().metadata(state_dir).item_metadata["params"]
     except Exception:  # noqa: BLE001 - damaged or foreign metadata: left to the restore

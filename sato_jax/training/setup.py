@@ -186,6 +186,23 @@ def setup_train_loop(
         yield context, state
 
 
+def init_from_problem(cfg: Config) -> str | None:
+    """Why ``train.init_from`` cannot initialise this config's model — no checkpoint there, or its
+    params of other names or shapes (read from the metadata only) — as one line; None when it can
+    (or when it is not set). ``sato_jax.train`` asks before a fresh run makes its workdir."""
+    if not cfg.train.init_from:
+        return None
+    from sato_jax.model import param_shapes
+
+    try:
+        state_dir = checkpointing.params_state_dir(cfg.train.init_from)
+    except checkpointing.CheckpointNotFoundError as err:
+        return f"train.init_from: {err}"
+    with quiet_checkpoint_io():
+        problem = checkpointing.stored_params_mismatch(state_dir, param_shapes(cfg.model), cfg.model)
+    return f"train.init_from: {state_dir.parent}: {problem}" if problem else None
+
+
 def _init_from(path: str, abstract_params, say: Callable[[str], None], model_cfg=None):
     """``train.init_from``'s params (a workdir or checkpoint directory), placed like ``abstract_params``
     (converted when the source was trained in the other ``model.scan_layers`` layout)."""
