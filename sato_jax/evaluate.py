@@ -115,10 +115,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--sheet-max must be >= 1, got {args.sheet_max}")
     if args.uv_out is not None and not args.uv:
         parser.error("--uv-out writes the --uv unwraps: add --uv")
-    if args.sheet is not None and args.sheet.suffix.lower() != ".png":
-        parser.error(f"--sheet {args.sheet}: the contact sheet is a PNG (give a .png path)")
-    for flag, path, directory in (("--sheet", args.sheet, False), ("--uv-out", args.uv_out, True)):
-        problem = None if path is None else output_path_problem(path, directory=directory)
+    for flag, path, kind in (
+        ("--sheet", args.sheet, dict(suffix=".png")),
+        ("--uv-out", args.uv_out, dict(directory=True)),
+    ):
+        problem = None if path is None else output_path_problem(path, **kind)
         if problem:  # said before any pair is evaluated
             parser.error(f"{flag} {path}: {problem}")
     try:

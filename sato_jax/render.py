@@ -75,12 +75,9 @@ def render_meshes(
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.out is not None:  # the picture is a PNG: another suffix would hold PNG data under its name
-        if args.out.suffix.lower() != ".png":
-            parser.error(f"--out {args.out}: the picture is a PNG (give a .png path)")
-        problem = output_path_problem(args.out)
-        if problem:
-            parser.error(f"--out {args.out}: {problem}")
+    problem = None if args.out is None else output_path_problem(args.out, suffix=".png")
+    if problem:
+        parser.error(f"--out {args.out}: {problem}")
     if args.metrics is not None:
         if args.meshes:
             parser.error("give either mesh files or --metrics WORKDIR, not both")

@@ -171,3 +171,13 @@ def test_an_empty_file_of_any_format_is_said_to_be_empty(tmp_path, suffix):
     with pytest.raises(MeshLoadError, match=r"empty file \(0 bytes\)") as err:
         load_mesh(path)
     assert err.value.kind == "empty"
+
+
+def test_output_path_problem_refuses_another_suffix_than_the_format_written(tmp_path):
+    from sato_jax.mesh import output_path_problem
+
+    assert output_path_problem(tmp_path / "r.PNG", suffix=".png") is None
+    assert (
+        output_path_problem(tmp_path / "r.jpg", suffix=".png")
+        == "this output is written as PNG: give a .png path"
+    )

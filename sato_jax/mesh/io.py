@@ -236,12 +236,16 @@ def to_gltf_axes(vertices: np.ndarray) -> np.ndarray:
     return np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
 
 
-def output_path_problem(path, *, directory: bool = False) -> str | None:
+def output_path_problem(path, *, directory: bool = False, suffix: str | None = None) -> str | None:
     """Why ``path`` cannot be written as an output file (``directory=True``: made as an output
-    directory), said before any work is done: the path an existing directory (a file output) or an
-    existing file (a directory output), or its nearest existing ancestor not a directory or not
-    writable. None when it can be (missing parent directories are made by the writers)."""
+    directory), said before any work is done: another suffix than the format's (``suffix``, e.g.
+    ".png": the writer would put that format under any name), the path an existing directory (a
+    file output) or an existing file (a directory output), or its nearest existing ancestor not a
+    directory or not writable. None when it can be (missing parent directories are made by the
+    writers)."""
     path = pathlib.Path(path)
+    if suffix is not None and path.suffix.lower() != suffix:
+        return f"this output is written as {suffix[1:].upper()}: give a {suffix} path"
     if directory and path.exists() and not path.is_dir():
         return f"{path} exists and is not a directory"
     if not directory and path.is_dir():
