@@ -149,7 +149,8 @@ def test_preprocess_on_a_folder_without_meshes_is_one_error_line_exit_2(tmp_path
 def test_preprocess_counts_malformed_faces_it_skipped(tmp_path, capsys):
     (tmp_path / "in").mkdir()
     (tmp_path / "in" / "m.obj").write_text(TRI + "f 1 2 3\nf 1 2\nf 1 3 4\n")
-    assert preprocess.main(["--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")]) == 0
+    # The 2-face mesh fails the default filters, so nothing is kept (exit 1); the reports still count.
+    assert preprocess.main(["--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")]) == 1
     captured = capsys.readouterr()
     assert "1 malformed face records skipped" in captured.err
     assert _strict(captured.out.splitlines()[-1])["faces_skipped"] == 1

@@ -84,7 +84,7 @@ def test_preprocess_writes_shards_and_a_report_counting_rejects_by_reason(mesh_d
     assert batch["inputs"].shape == (2, 32) and it.counts["accepted"] == 2
 
 
-def test_files_the_reader_refuses_are_counted_under_their_own_reason(tmp_path):
+def test_files_the_reader_refuses_are_counted_under_their_own_reason(tmp_path, capsys):
     """NaN / inf coordinates, no faces, a face past the vertices: the reader's refusal is counted as
     non_finite / empty / bad_indices (docs/data.md's reasons), not all as unreadable."""
     src = tmp_path / "in"
@@ -100,7 +100,10 @@ def test_files_the_reader_refuses_are_counted_under_their_own_reason(tmp_path):
         "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n"
     )
     out = tmp_path / "out"
-    assert main(["--input", str(src), "--output", str(out), "--no-progress", *_set_args()]) == 0
+    # Nothing kept of any shard: the report is written, and the exit status says so (1, one line).
+    assert main(["--input", str(src), "--output", str(out), "--no-progress", *_set_args()]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("error: no mesh of the 5 under") and "report.json" in err
     counts = json.loads((out / "report.json").read_text())["counts"]
     assert {k: v for k, v in counts.items() if v} == {
         "non_finite": 2, "empty": 1, "unreadable": 1, "bad_indices": 1
@@ -110,7 +113,7 @@ def test_files_the_reader_refuses_are_counted_under_their_own_reason(tmp_path):
 def test_rerun_skips_finished_shards_and_shard_index_runs_one(mesh_dir, tmp_path, capsys):
     out = tmp_path / "out"
     base = _args(mesh_dir, out, "--num-shards", "3")
-    main([*base, "--shard-index", "1"])
+    assert main([*base, "--shard-index", "1"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["shards_done"] == [1] and report["shards_missing"] == [0, 2]
     mtime = (out / "shard-00001-of-00003.array_record").stat().st_mtime_ns

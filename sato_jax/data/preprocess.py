@@ -280,6 +280,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = merge_reports(args.output, args.num_shards, len(files), cfg)
     keys = ("files", "records", "shards_done", "shards_missing", "counts", "faces_skipped")
     print(json.dumps({k: report[k] for k in keys}, allow_nan=False))
+    if report["records"] == 0 and not report["shards_missing"]:
+        # Every shard ran and none kept a mesh: training on this output would fail at its first
+        # batch. (One shard of several keeping none is legitimate; the merged count decides.)
+        rejected = {k: v for k, v in report["counts"].items() if v and k != "accepted"}
+        print(
+            f"error: no mesh of the {report['files']} under {args.input} was kept (rejected {rejected}); "
+            f"{os.path.join(args.output, 'report.json')} lists each file's reason",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
