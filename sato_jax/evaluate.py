@@ -109,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.points < 1:
         parser.error(f"--points must be >= 1, got {args.points}")
+    if args.seed < 0:  # NumPy's seed sequences take non-negative integers only
+        parser.error(f"--seed must be >= 0, got {args.seed}")
     if not args.threshold > 0:
         parser.error(f"--threshold must be > 0, got {args.threshold}")
     if args.sheet_max < 1:
@@ -143,10 +145,9 @@ def main(argv: list[str] | None = None) -> int:
         pairing.pairs, desc="evaluate", unit="pair", disable=not sys.stderr.isatty(), file=sys.stderr
     ):
         record, pred, gt = evaluate_pair(pred_path, gt_path, options)
-        record = strict_record(record)
-        records.append(record)
+        records.append(record)  # raw values: the means and the table keep an inf as inf
         if args.json:
-            print(json.dumps(record, allow_nan=False), flush=True)
+            print(json.dumps(strict_record(record), allow_nan=False), flush=True)
         if args.sheet is not None and len(sheet_rows) < args.sheet_max:
             name = gt_path.stem
             label = (
@@ -155,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             sheet_rows.append((pred, gt, label))
     summary = summarize(records, pairing.unmatched_pred, options)
     if args.json:
-        print(json.dumps(summary, allow_nan=False), flush=True)
+        print(json.dumps(strict_record(summary), allow_nan=False), flush=True)
     else:
         print(format_table(records, summary, args.uv))
     if args.sheet is not None and sheet_rows:

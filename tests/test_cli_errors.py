@@ -306,7 +306,19 @@ def test_redirected_stderr_gets_no_progress_bar_frames(tmp_path):
         (meshes / f"m{i}.obj").write_text(TRI + "f 1 2 3 4\n")
     commands = [
         ["-m", "sato_jax.tokenizer", str(meshes)],
-        ["-m", "sato_jax.data.preprocess", "--input", str(meshes), "--output", str(tmp_path / "out")],
+        # the one-quad meshes kept (else nothing kept is exit 1)
+        [
+            "-m",
+            "sato_jax.data.preprocess",
+            "--input",
+            str(meshes),
+            "--output",
+            str(tmp_path / "out"),
+            "--set",
+            "data.filters.min_faces=1",
+            "--set",
+            "data.filters.max_vertex_face_ratio=10",
+        ],  # fmt: skip
         ["-m", "sato_jax.evaluate", "--pred", str(meshes), "--gt", str(meshes), "--points", "500"],
     ]
     for argv in commands:

@@ -136,6 +136,7 @@ def test_contact_sheet_png_is_written(dirs, tmp_path, capsys):
     [
         (["--pred", "/nonexistent/p.obj", "--gt", "/nonexistent/g.obj"], "no such file or directory"),
         (["--points", "0"], "--points must be >= 1"),
+        (["--seed", "-1"], "--seed must be >= 0"),
     ],
 )
 def test_bad_arguments_exit_with_a_usage_error(dirs, capsys, argv, message):
@@ -144,6 +145,32 @@ def test_bad_arguments_exit_with_a_usage_error(dirs, capsys, argv, message):
     with pytest.raises(SystemExit) as exc:
         main(base + argv)
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_an_infinite_uv_distortion_stays_in_the_means_and_is_counted(tmp_path, capsys):
+    """A prediction without islands unwrapped as one closed chart collapses (inf distortion): the
+    worst result, so the means are inf and the pair is counted, not left out of a finite mean."""
+    pred, gt = tmp_path / "pred", tmp_path / "gt"
+    pred.mkdir(), gt.mkdir()
+    write_box(gt / "a.obj"), write_box(gt / "b.obj"), write_box(pred / "b.obj")
+    (pred / "a.obj").write_text(
+        "\n".join(
+            [f"v {x} {y} {z}" for x, y, z in BOX_V] + ["f " + " ".join(str(v + 1) for v in q) for q in BOX_Q]
+        )
+    )
+    args = ["--pred", str(pred), "--gt", str(gt), "--points", "2000", "--uv"]
+    records = run_json(capsys, *args)
+    assert records[0]["area_distortion"] is None and "area_distortion" in records[0]["null_reason"]
+    assert records[1]["area_distortion"] == pytest.approx(0.0, abs=1e-9)  # b: the ideal box
+    summary = records[-1]
+    assert summary["evaluated"] == 2 and summary["area_distortion"] is None  # inf, written as null
+    assert summary["non_finite_pairs"] == {"area_distortion": 1, "angle_distortion": 1, "sym_dirichlet": 1}
+    assert summary["l2_stretch"] == pytest.approx((records[0]["l2_stretch"] + records[1]["l2_stretch"]) / 2)
+    assert main(args) == 0
+    table = capsys.readouterr().out.splitlines()
+    mean_row = next(line for line in table if line.startswith("mean"))
+    assert mean_row.split()[6:] == ["inf", "inf", "inf"]
+    assert table[-1].endswith("not finite (pairs): area 1, angle 1, dirichlet 1")
 
 
 def test_pred_file_pairs_with_same_stem_in_gt_directory(dirs):

@@ -111,6 +111,27 @@ def test_mismatched_shapes_raise_naming_the_arrays():
         uv_distortion(_embed(pts), tris, pts, tris, np.zeros(2))
 
 
+def test_non_finite_inputs_and_indices_out_of_range_raise_naming_them():
+    # A NaN texture coordinate used to score as ideal: its island's UV area was NaN (left unscaled)
+    # and the NaN triangles sorted last in the weighted median.
+    pts, tris = _flat_grid(3)
+    nan_uv = pts.copy()
+    nan_uv[5] = np.nan
+    with pytest.raises(ValueError, match=r"texture coordinates: 1 of 16 are NaN or inf"):
+        uv_distortion(_embed(pts), tris, nan_uv, tris)
+    nan_vertices = _embed(pts)
+    nan_vertices[0, 2] = np.inf
+    with pytest.raises(ValueError, match="vertex positions: 1 of 16"):
+        uv_distortion(nan_vertices, tris, pts, tris)
+    for bad in (len(pts), -1):  # past the end; and negative, which NumPy would wrap round silently
+        wrong = tris.copy()
+        wrong[0, 2] = bad
+        with pytest.raises(ValueError, match="triangles index out of range"):
+            uv_distortion(_embed(pts), wrong, pts, tris)
+        with pytest.raises(ValueError, match="uv_triangles index out of range"):
+            uv_distortion(_embed(pts), tris, pts, wrong)
+
+
 def test_mirrored_chart_is_not_flipped_but_a_folded_triangle_is():
     pts, tris = _flat_grid(3)
     mirrored = pts * np.array([-1.0, 1.0])

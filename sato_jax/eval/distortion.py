@@ -157,7 +157,8 @@ def uv_distortion(
     vertices: (N, 3) float positions; triangles: (T, 3) int into vertices; uvs: (M, 2) float;
     uv_triangles: (T, 3) int into uvs (per-corner texture indices, so seams may split UVs);
     triangle_island: (T,) int island id per triangle, or None for one island.
-    Raises ValueError when shapes disagree or no triangle has positive 3-D area.
+    Raises ValueError when shapes disagree, an index is out of range, a position or texture
+    coordinate is NaN / inf (naming how many), or no triangle has positive 3-D area.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     uvs = np.asarray(uvs, dtype=np.float64)
@@ -172,6 +173,23 @@ def uv_distortion(
     triangle_island = np.asarray(triangle_island)
     if triangle_island.shape != (len(triangles),):
         raise ValueError(f"triangle_island must have shape ({len(triangles)},), got {triangle_island.shape}")
+    for name, index, table in (("triangles", triangles, vertices), ("uv_triangles", uv_triangles, uvs)):
+        if index.size and (index.min() < 0 or index.max() >= len(table)):
+            raise ValueError(
+                f"{name} index out of range: values in [{index.min()}, {index.max()}] for {len(table)} entries"
+            )
+    # Non-finite inputs would pass silently: a NaN UV makes its island's area NaN (then left
+    # unscaled) and sorts last in the weighted median, so half a surface could score as ideal.
+    for name, values, index in (
+        ("vertex positions", vertices, triangles),
+        ("texture coordinates", uvs, uv_triangles),
+    ):
+        bad = ~np.isfinite(values).all(axis=-1)
+        if np.any(bad[index]):
+            raise ValueError(
+                f"{name}: {int(np.sum(bad))} of {len(values)} are NaN or inf "
+                f"({int(np.sum(bad[index].any(axis=1)))} of {len(index)} triangles use one)"
+            )
     corners = vertices[triangles]
     uv_corners = uvs[uv_triangles]
     areas = triangle_areas_3d(corners)

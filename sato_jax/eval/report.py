@@ -12,6 +12,7 @@ never an exception.
 from __future__ import annotations
 
 import dataclasses
+import math
 import pathlib
 import sys
 
@@ -150,7 +151,9 @@ def evaluate_pair(
     return record, pred, gt
 
 
-def _finite_mean(values: list) -> float | None:
+def _mean(values: list) -> float | None:
+    """Mean of the values that were computed (None: not computed); an inf stays in (a collapsed UV
+    chart is the worst result, not a missing one), so the mean is then inf."""
     arr = np.array([v for v in values if v is not None], dtype=np.float64)
     return float(arr.mean()) if len(arr) else None
 
@@ -159,16 +162,22 @@ def summarize(records: list[dict], unmatched_pred: list[pathlib.Path], options: 
     """The final `"summary": true` object: counts, failures and the means over successful pairs.
 
     A failed pair (bad, empty or missing prediction, unreadable gt) is excluded from the means and
-    counted in `failed`; `evaluated` pairs are the ones the means cover.
+    counted in `failed`; `evaluated` pairs are the ones the means cover. `records` hold the raw
+    values: a metric that is inf for some pair (a UV chart collapsed to zero area) has an inf mean,
+    and `non_finite_pairs` counts such pairs per metric (absent when there are none).
     """
     ok = [r for r in records if r["error"] is None]
     keys = GEOMETRY_KEYS + ((UV_KEYS + GT_UV_KEYS) if options.uv else ())
+    non_finite = {
+        k: n for k in keys if (n := sum(isinstance(r[k], float) and not math.isfinite(r[k]) for r in ok))
+    }
     summary = {
         "summary": True,
         "pairs": len(records),
         "evaluated": len(ok),
         "failed": len(records) - len(ok),
-        **{k: _finite_mean([r[k] for r in ok]) for k in keys},
+        **{k: _mean([r[k] for r in ok]) for k in keys},
+        **({"non_finite_pairs": non_finite} if non_finite else {}),
         "failures": [{"pred": r["pred"], "gt": r["gt"], "error": r["error"]} for r in records if r["error"]],
         "unmatched_pred": [str(p) for p in unmatched_pred],
         "num_points": options.num_points,
@@ -214,11 +223,17 @@ def format_table(records: list[dict], summary: dict, uv: bool) -> str:
         lines.append(
             f"{'gt islands':<{width}}  " + " " * 44 + "  ".join(fmt(summary[f"gt_{c}"]) for c in cols[4:])
         )
+    non_finite = summary.get("non_finite_pairs", {})
     lines.append(
         f"{summary['evaluated']}/{summary['pairs']} pairs evaluated, {summary['failed']} failed"
         + (
             f", {len(summary['unmatched_pred'])} predictions without ground truth"
             if summary["unmatched_pred"]
+            else ""
+        )
+        + (
+            "; not finite (pairs): " + ", ".join(f"{short.get(k, k)} {n}" for k, n in non_finite.items())
+            if non_finite
             else ""
         )
     )
