@@ -272,6 +272,12 @@ def test_tokenizer_uv_on_a_mesh_without_uvs_warns_and_the_row_says_uv_source_non
     row = _strict(captured.out.splitlines()[0])
     assert row["uv"] is False and row["uv_source"] == "none"
     assert "warning:" in captured.err and "--uv, but the mesh has no UVs" in captured.err
+    # Where the islands came from, as the reader says (this read "vt" for island-id groups too).
+    (tmp_path / "ids.obj").write_text(TRI + "g island_0\nf 1 2 3\ng island_5\nf 1 3 4\n")
+    (tmp_path / "vt.obj").write_text(TRI + "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n")
+    for name, source in (("ids.obj", "ids"), ("vt.obj", "uv")):
+        assert tokenizer_cli.main([str(tmp_path / name), "--json", "--uv"]) == 0
+        assert _strict(capsys.readouterr().out.splitlines()[0])["uv_source"] == source
 
 
 def test_tokenizer_rows_report_skipped_and_dropped_faces(tmp_path, capsys):

@@ -389,6 +389,34 @@ def test_decode_matches_the_reference_state_machine(tokens, mode):
     assert d.tokens_unused == unused
 
 
+def test_decode_reads_an_iterator_as_its_sequence_and_refuses_an_unknown_mode_or_weld():
+    v, f = torus(6, 4)
+    tokens = encode(v, f, mode="quad")
+    want = decode(tokens, mode="quad")
+    for container in (iter(tokens.tolist()), (int(t) for t in tokens), tokens[None, :]):
+        got = decode(container, mode="quad")
+        assert np.array_equal(got.faces, want.faces) and got.tokens_invalid == 0
+    # A typo used to decode silently in the default: "quads" gave triangles.
+    with pytest.raises(ValueError, match="mode must be 'tri' or 'quad', got 'quads'"):
+        decode(tokens, mode="quads")
+    with pytest.raises(ValueError, match="weld must be 'island' or 'all'"):
+        decode(tokens, mode="quad", weld="none")
+
+
+def test_encode_refuses_island_labels_that_do_not_sort_with_a_value_error():
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    with pytest.raises(ValueError, match="face_island labels must be comparable"):
+        encode(v, [[0, 1, 2], [0, 2, 3]], face_island=np.array([None, 1], dtype=object))
+
+
+def test_normalize_keeps_huge_coordinates_finite_or_refuses_a_box_that_overflows():
+    big = np.array([[1e308, 0, 0], [1.7e308, 1e307, 0], [1.5e308, 0, 1e307]])
+    out = normalize_vertices(big)  # (lo + hi) / 2 would overflow to inf and collapse every vertex
+    assert np.isfinite(out).all() and np.isclose(np.ptp(out, axis=0).max(), 1.0)
+    with pytest.raises(ValueError, match="too large"):
+        normalize_vertices(np.array([[-1.7e308, 0, 0], [1.7e308, 0, 0]]))
+
+
 def test_decode_discards_orphans_superseded_markers_and_ignores_pad_and_after_eos():
     c1t, c1, c2, c3 = vocab.C1T_OFFSET, vocab.C1GEO_OFFSET, vocab.C2_OFFSET, vocab.C3_OFFSET
     seq = [vocab.BOS, c3 + 1, c2 + 1, c1t + 0, c1t + 1, vocab.PAD, c2 + 0, c3 + 0, c3 + 1, c3 + 2, 5000, -7]

@@ -25,7 +25,10 @@ def normalize_vertices(vertices) -> np.ndarray:
     """
     v = _check_vertices(vertices)
     lo, hi = v.min(axis=0), v.max(axis=0)
-    extent = float(np.max(hi - lo))
+    with np.errstate(over="ignore"):
+        extent = float(np.max(hi - lo))
+    if not np.isfinite(extent):  # coordinates near float64's limit: the box's side overflows
+        raise ValueError(f"vertex coordinates too large: the bounding box spans {lo} to {hi}")
     if extent <= 0.0:
         extent = 1.0
-    return (v - (lo + hi) / 2) / extent
+    return (v - (lo / 2 + hi / 2)) / extent  # halves first: lo + hi could overflow

@@ -153,7 +153,10 @@ def prepare_mesh(vertices, faces, *, mode: Mode = "tri", face_island=None) -> Cl
         island = np.asarray(face_island)
         if island.shape != (n_faces_in,):
             raise ValueError(f"face_island must have shape ({n_faces_in},), got {island.shape}")
-        island = np.unique(island, return_inverse=True)[1].astype(np.int64).reshape(-1)
+        try:
+            island = np.unique(island, return_inverse=True)[1].astype(np.int64).reshape(-1)
+        except TypeError as err:  # labels that do not sort (e.g. None beside ints)
+            raise ValueError(f"face_island labels must be comparable (ints or strings): {err}") from err
 
     if len(v) == 0 or n_faces_in == 0:
         if len(v) and not np.isfinite(v).all():

@@ -61,8 +61,9 @@ def find_mesh_files(paths: list[str]) -> list[pathlib.Path]:
 def tokenize_file(path: pathlib.Path, mode: str, uv: bool) -> dict:
     """Load, encode and check one mesh → a row with `ROW_KEYS`. Raises MeshLoadError/ValueError.
 
-    uv_source: "vt" (islands from the OBJ's vt indices), "none" (--uv asked, the mesh has no UVs:
-    encoded without islands) or None without --uv. faces_skipped: malformed face records the
+    uv_source: where the islands came from, as `load_mesh` says (`Mesh.island_source`): "uv" (texture
+    coordinates: OBJ vt indices, GLB / PLY UVs), "ids" (explicit island ids), "none" (--uv asked,
+    the mesh has neither: encoded without islands) or None without --uv. faces_skipped: malformed face records the
     reader skipped; faces_dropped_*: faces clean-up removed. A value that does not exist (the
     compression rate when no face is left) is None, with the why in null_reason.
     """
@@ -78,7 +79,7 @@ def tokenize_file(path: pathlib.Path, mode: str, uv: bool) -> dict:
         "path": str(path),
         "mode": mode,
         "uv": islands is not None,
-        "uv_source": ("vt" if islands is not None else "none") if uv else None,
+        "uv_source": ((mesh.island_source or "uv") if islands is not None else "none") if uv else None,
         "faces": report.cleanup.faces_encoded,
         "vertices": report.cleanup.vertices_in - report.cleanup.vertices_merged,
         "tokens": stats["tokens"],

@@ -80,7 +80,17 @@ class DecodedMesh:
 
 
 def _as_int_array(tokens) -> np.ndarray:
-    """Any token container → (T,) int64; entries that are not integers in int64 range become -1."""
+    """Any token container → (T,) int64; entries that are not integers in int64 range become -1.
+
+    An iterator or generator is read as the sequence it yields (NumPy would make it one object).
+    Arrays of more than one dimension are read in row-major order as one sequence, so a (1, T)
+    batch of one is that row; decode a (B, T) batch row by row.
+    """
+    if not hasattr(tokens, "__len__") and not hasattr(tokens, "__array__") and hasattr(tokens, "__iter__"):
+        try:
+            tokens = list(tokens)
+        except Exception:  # noqa: BLE001 - "never raises": an iterator that fails decodes to nothing
+            return np.zeros(0, np.int64)
     try:
         arr = np.asarray(tokens)
         if arr.dtype.kind in "iub":
@@ -180,10 +190,14 @@ def _strip_faces(strip_id: np.ndarray, local: np.ndarray, strip_last: np.ndarray
 def decode(tokens, *, mode: str = "tri", weld: str = "island") -> DecodedMesh:
     """Decode any integer sequence into a `DecodedMesh`; never raises (see the module docstring).
 
-    mode: "tri" or "quad" (any other value is read as "tri"); weld: "island" or "all" (any other
-    value is read as "island").
+    mode: "tri" or "quad"; weld: "island" or "all". "Never raises" is the tokens' promise: a mode or
+    weld outside those is a caller's typo (``mode="quads"`` would have decoded quads as triangles)
+    and raises ValueError.
     """
-    mode = "quad" if mode == "quad" else "tri"
+    if mode not in ("tri", "quad"):
+        raise ValueError(f"decode mode must be 'tri' or 'quad', got {mode!r}")
+    if weld not in ("island", "all"):
+        raise ValueError(f"decode weld must be 'island' or 'all', got {weld!r}")
     cells, strip_start, island_start, counts = decode_vertices(tokens)
     n = len(cells)
     if n == 0:
