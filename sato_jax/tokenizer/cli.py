@@ -61,10 +61,10 @@ def find_mesh_files(paths: list[str]) -> list[pathlib.Path]:
 def tokenize_file(path: pathlib.Path, mode: str, uv: bool) -> dict:
     """Load, encode and check one mesh → a row with `ROW_KEYS`. Raises MeshLoadError/ValueError.
 
-    uv_source: where the islands came from, as `load_mesh` says (`Mesh.island_source`): "uv" (texture
-    coordinates: OBJ vt indices, GLB / PLY UVs), "ids" (explicit island ids), "none" (--uv asked,
-    the mesh has neither: encoded without islands) or None without --uv. faces_skipped: malformed face records the
-    reader skipped; faces_dropped_*: faces clean-up removed. A value that does not exist (the
+    uv_source: where the islands came from, as `load_mesh` says (`Mesh.island_source`): "uv"
+    (texture coordinates: OBJ vt indices, GLB / PLY UVs), "ids" (explicit island ids), "none" (--uv
+    asked, the mesh has neither: encoded without islands) or None without --uv. faces_skipped:
+    malformed face records the reader skipped; faces_dropped_*: faces clean-up removed. A value that does not exist (the
     compression rate when no face is left) is None, with the why in null_reason.
     """
     mesh = load_mesh(path)

@@ -93,7 +93,7 @@ def _as_int_array(tokens) -> np.ndarray:
             return np.zeros(0, np.int64)
     try:
         arr = np.asarray(tokens)
-        if arr.dtype.kind in "iub":
+        if arr.dtype.kind in "iu":  # not bool: True / False are no token ids (counted invalid below)
             if arr.dtype == np.uint64:
                 return np.where(arr < vocab.VOCAB_SIZE, arr, vocab.VOCAB_SIZE).astype(np.int64).reshape(-1)
             return arr.astype(np.int64).reshape(-1)
