@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pathlib
+
 import pytest
 
 from sato_jax.config import ConfigError, dump_config, load_config
@@ -116,3 +118,22 @@ def test_gpu_stage_configs_are_their_stage_without_remat_one_window_per_gpu_on_t
     assert (gpu.train.init_from is None) == (name == "stage1_tri")
     if gpu.train.init_from:
         assert gpu.train.init_from.endswith("_gpu")  # the chain stays on the GPU runs
+
+
+def test_data_and_model_window_are_one_setting_an_override_of_either_sets_both(tmp_path):
+    # The sampler's per-depth windows follow model.window: a run trained on 4,096-token windows with
+    # model.window left at 9,216 would sample attending twice as far back as it ever trained.
+    cfg = load_config("configs/stage1_tri.yaml", ["data.window=4096"])
+    assert cfg.data.window == cfg.model.window == 4096
+    cfg = load_config(None, ["model.window=16", "model.window=24"])  # the last one, as for any key
+    assert cfg.data.window == cfg.model.window == 24
+    with pytest.raises(ConfigError, match=r"data.window \(16\) and model.window \(32\) differ"):
+        load_config("configs/tiny.yaml", ["data.window=16", "model.window=32"])
+    mixed = tmp_path / "mixed.yaml"
+    mixed.write_text(
+        "base: {}\ndata:\n  window: 128\nmodel:\n  window: 256\n".format(
+            pathlib.Path("configs/tiny.yaml").resolve()
+        )
+    )
+    with pytest.raises(ConfigError, match=f"{mixed}: data.window"):
+        load_config(str(mixed))
