@@ -7,7 +7,7 @@ model:
   levels: [4, 4, 5, 4, 4]  # 21 blocks: 4@1 -> 4@3 -> 5@9 -> 4@3 -> 4@1 (DeepMesh / Meshtron shape)
   shortening: [3, 3]
   mlp: swiglu
-  mlp_ratio: 4.0  # SwiGLU hidden 4096 (two input projections): 20.0M params per block
+  mlp_ratio: 4.0  # SwiGLU hidden 4096 (two input projections): 21.0M params per block (20·D²)
   window: 9216
   compute_dtype: bfloat16
   param_dtype: float32
