@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 from sato_jax.cli_help import DefaultsHelpFormatter
-from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, Mesh, output_path_problem, write_mesh
+from sato_jax.mesh import MESH_SUFFIXES, OUTPUT_SUFFIXES, Mesh, has_area, output_path_problem, write_mesh
 from sato_jax.training.checkpoint_noise import quiet_checkpoint_io
 
 
@@ -82,7 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="nucleus sampling mass in (0, 1] (default: the config's sampling.top_p, 1 = off)",
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="random seed of the condition points and the sampler (default 0)"
+        "--seed",
+        type=int,
+        default=0,
+        help="random seed of the condition points and the sampler, in [0, 2^32) (default 0)",
     )
     p.add_argument(
         "--max-tokens",
@@ -224,7 +227,11 @@ def resolve_settings(
         mode=mode or cfg.data.mode,
         uv=cfg.data.uv if uv is None else bool(uv),
         num_points=num_points or cfg.data.num_points,
-        max_tokens=int(max_tokens) if max_tokens is not None else resolve_max_tokens(sampling, cfg.data),
+        # a given 0 means what the config's 0 means: the data filters' longest sequence
+        max_tokens=resolve_max_tokens(
+            sampling if max_tokens is None else dataclasses.replace(sampling, max_tokens=int(max_tokens)),
+            cfg.data,
+        ),
         temperature=sampling.temperature if temperature is None else float(temperature),
         top_k=sampling.top_k if top_k is None else int(top_k),
         top_p=sampling.top_p if top_p is None else float(top_p),
@@ -376,15 +383,40 @@ def write_sample(
     )
 
 
+SEED_LIMIT = 2**32  # jax.random.key keeps the low 32 bits: seed 2^32 would repeat seed 0's tokens
+
+
+def sampling_flag_problem(args) -> str | None:
+    """The first sampling flag given a value the sampler refuses, said as the flag (before the
+    checkpoint loads); None when all are fine. The rules are ``SamplingConfig.validate``'s."""
+    from sato_jax.sampling.config import SamplingConfig
+
+    for name in ("max_tokens", "temperature", "top_k", "top_p"):
+        value = getattr(args, name)
+        if value is None:
+            continue
+        try:
+            SamplingConfig(**{name: value}).validate()
+        except ValueError as err:
+            return f"--{name.replace('_', '-')} {value}: {err}"
+    if not 0 <= args.seed < SEED_LIMIT:
+        return f"--seed must be in [0, 2^32), got {args.seed}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if pathlib.Path(args.out).suffix.lower() not in OUTPUT_SUFFIXES:
         return _fail(f"--out {args.out}: unsupported output type (use {', '.join(OUTPUT_SUFFIXES)})")
-    problem = output_path_problem(args.out)
-    if problem:  # said before the checkpoint is loaded and the samples drawn
-        return _fail(f"--out {args.out}: {problem}")
     if args.num_samples < 1:
         return _fail(f"--num-samples must be >= 1, got {args.num_samples}")
+    for path in output_paths(args.out, args.num_samples):  # OUT_0, OUT_1, ... each
+        problem = output_path_problem(str(path))
+        if problem:  # said before the checkpoint is loaded and the samples drawn
+            return _fail(f"--out {path}: {problem}")
+    problem = sampling_flag_problem(args)
+    if problem:
+        return _fail(problem)
     if args.best_of < 1:
         return _fail(f"--best-of must be >= 1, got {args.best_of}")
     if args.chunk_tokens < 1:
@@ -435,7 +467,14 @@ def main(argv: list[str] | None = None) -> int:
             f"tokens={len(sample.tokens)}"
         )
         texcoords = not args.no_texcoords
-        print(write_sample(path, sample, header, max_tokens, texcoords=texcoords, best_of=args.best_of))
+        try:
+            print(write_sample(path, sample, header, max_tokens, texcoords=texcoords, best_of=args.best_of))
+        except OSError as err:  # a full disk, a folder removed under the run: the samples are lost
+            return _fail(f"--out {path}: cannot write it ({err.strerror or err})")
+        if not sample.mesh.num_faces:
+            print(f"warning: {path}: no faces (the sequence decoded to none)", file=sys.stderr)
+        elif not has_area(sample.mesh.vertices, sample.mesh.faces):
+            print(f"warning: {path}: all {sample.mesh.num_faces} faces have zero area", file=sys.stderr)
     print(
         f"generated {draws} sequence(s): {result.generated_tokens} tokens in {result.seconds:.2f} s "
         f"= {got.tokens_per_second:.1f} tokens/s (batch {draws}; prefill + compile {result.compile_seconds:.1f} s)"
@@ -444,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
     if hit:
         print(
             f"warning: {hit} of {draws} sequence(s) hit the token budget of {max_tokens} and may be "
-            "cut short; raise --max-tokens (or the config's sampling.max_tokens)"
+            "cut short; raise --max-tokens (or the config's sampling.max_tokens)",
+            file=sys.stderr,
         )
     return 0
 

@@ -182,6 +182,78 @@ def test_cli_errors_name_the_problem(workdir, input_mesh, tmp_path, capsys):
         load_params_for_inference(str(empty))
 
 
+def test_bad_sampling_flags_and_output_names_are_refused_as_flags_before_the_checkpoint_loads(
+    input_mesh, tmp_path, capsys
+):
+    # The checkpoint does not exist: each error below is said before anything is loaded.
+    base = ["--checkpoint", str(tmp_path / "nowhere"), "--input", str(input_mesh)]
+    (tmp_path / "g_1.obj").mkdir()  # the second of --num-samples 2's files is a folder
+    cases = [
+        (["--temperature", "-1"], "--temperature -1.0: temperature must be >= 0"),
+        (["--temperature", "nan"], "--temperature nan: temperature must be >= 0"),
+        (["--top-p", "2"], r"--top-p 2.0: top_p must lie in \(0, 1\]"),
+        (["--top-k", "-3"], "--top-k -3: top_k must be >= 0"),
+        (["--max-tokens", "-1"], "--max-tokens -1: max_tokens must be >= 0"),
+        (["--seed", "-1"], r"--seed must be in \[0, 2\^32\), got -1"),
+        (["--seed", str(2**32)], "--seed must be in"),  # jax.random.key(2**32) repeats seed 0's tokens
+        (["--num-samples", "2"], "--out .*g_1.obj: .*g_1.obj is a directory"),
+    ]
+    for extra, message in cases:
+        assert generate_cli.main([*base, "--out", str(tmp_path / "g.obj"), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and re.search(message, err), (extra, err)
+
+
+def test_max_tokens_0_means_the_data_filters_budget_as_in_the_config(workdir):
+    cfg = workdir[1]
+    derived = generate_cli.resolve_settings(cfg, max_tokens=0).max_tokens
+    assert derived == generate_cli.resolve_settings(cfg).max_tokens > 1000  # tiny's sampling.max_tokens is 0
+    assert generate_cli.resolve_settings(cfg, max_tokens=60).max_tokens == 60
+
+
+def test_a_checkpoint_with_non_finite_params_is_one_line_naming_it_damaged(tmp_path, capsys, input_mesh):
+    # Bytes damaged on disk can restore as numbers (no read error): NaN / 3e38 params that sample a
+    # degenerate mesh with exit 0. The trainer never saves a non-finite value (its NaN guard).
+    run = tmp_path / "run"
+    cfg = load_config("configs/tiny.yaml", TINY)
+    params = random_params(cfg.model)
+    leaf_path, leaf = jax.tree_util.tree_leaves_with_path(params)[3]
+    params = jax.tree_util.tree_map_with_path(
+        lambda p, x: x.at[0].set(jnp.nan) if p == leaf_path else x, params
+    )
+    os.makedirs(run)
+    dump_config(cfg, os.path.join(run, "config.yaml"))
+    manager = checkpointing.make_checkpoint_manager(str(run / "checkpoints"), cfg.checkpoint)
+    checkpointing.save_checkpoint(manager, 5, {"params": params, "step": jnp.asarray(5)}, None)
+    manager.wait_until_finished()
+    argv = ["--checkpoint", str(run), "--input", str(input_mesh), "--out", str(tmp_path / "g.obj")]
+    assert generate_cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "damaged checkpoint" in err and "non-finite values in 1 parameter arrays" in err, err
+    assert jax.tree_util.keystr(leaf_path) in err and not (tmp_path / "g.obj").exists()
+
+
+def test_a_failed_write_is_one_error_line_and_an_empty_mesh_a_warning(
+    workdir, input_mesh, tmp_path, capsys, monkeypatch
+):
+    argv = ["--checkpoint", str(workdir[0]), "--input", str(input_mesh), "--out", str(tmp_path / "g.obj")]
+    argv += ONE_ROW
+    real_write = generate_cli.write_mesh
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(generate_cli, "write_mesh", disk_full)
+    assert generate_cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: --out {tmp_path / 'g.obj'}: cannot write it (No space left on device)", err
+    monkeypatch.setattr(generate_cli, "write_mesh", real_write)
+    # Six tokens and no grammar: a random model draws no complete face (written, and said so).
+    assert generate_cli.main([*argv[:-6], "--max-tokens", "6", "--no-grammar", *argv[-4:]]) == 0
+    captured = capsys.readouterr()
+    assert f"warning: {tmp_path / 'g.obj'}: no faces" in captured.err, captured
+
+
 def test_checkpoints_written_to_checkpoint_dir_are_found_from_the_workdir(tmp_path):
     elsewhere = tmp_path / "bucket" / "ck"
     cfg, params = save_workdir(str(tmp_path / "run"), [f"checkpoint.dir={elsewhere}"])
@@ -239,12 +311,13 @@ def test_budget_from_the_sampling_section_and_rows_that_hit_it_are_reported(inpu
     argv = ["--checkpoint", str(run), "--input", str(input_mesh), "--out", str(tmp_path / "g.obj")]
     argv += ["--num-samples", "2", "--no-progress", "--fast-compile"]
     assert generate_cli.main(argv) == 0  # no --max-tokens: the config's 30; --no-grammar from the config
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     rows = re.findall(r"g_\d\.obj: .*", printed)
     assert len(rows) == 2
     # A random model without the grammar (EOS drawn with p ~ 1/4864 per token): both rows run to 30.
     assert all("31 tokens (no EOS: hit the token budget of 30)" in row for row in rows), rows
-    assert "warning: 2 of 2 sequence(s) hit the token budget of 30" in printed
+    assert "warning: 2 of 2 sequence(s) hit the token budget of 30" in captured.err  # stderr, as all warnings
     assert generate_cli.main(argv + ["--grammar", "--max-tokens", "8"]) == 0
     printed = capsys.readouterr().out
     assert printed.count("(hit the token budget of 8: the grammar forced EOS), 0 discarded") == 2, printed

@@ -108,6 +108,17 @@ def test_on_chunk_reports_progress_and_a_false_return_stops_keeping_the_tokens_m
     assert (stopped.lengths[cut] == 1 + made).all() and stopped.hit_budget[cut].all()
 
 
+def test_a_chunk_never_runs_far_past_the_budget():
+    # One chunk is a fixed-length scan whose every step runs: --chunk-tokens 20000 for a 50-token
+    # budget ran 20,000 steps (70x the time); now at most the budget rounded up to the bucket.
+    from sato_jax.sampling.sampler import CHUNK_BUCKET, chunk_length
+
+    assert chunk_length(20_000, 50, 9) == 261 and chunk_length(20_000, 50, 1) == CHUNK_BUCKET
+    assert chunk_length(20_000, 600, 1) == 3 * CHUNK_BUCKET  # a 600-token budget: 768
+    assert chunk_length(12, 40, 9) == 18 and chunk_length(8, 60, 1) == 8  # the tests' chunks: unchanged
+    assert chunk_length(256, 10_000, 9) == 261  # the default chunk, a long budget: unchanged
+
+
 def test_greedy_tokens_are_the_full_forward_argmax_over_the_grammar_mask(model):
     cfg, params, sampler = model
     points = random_points(1, 4)

@@ -6,6 +6,7 @@ import os
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 
 from sato_jax.config import Config, ConfigError, load_config
 from sato_jax.sampling.serving import serving_params
@@ -75,4 +76,22 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
         raise InferenceCheckpointError(
             f"{workdir}: could not restore params ({checkpointing.short_error(err, 300)})"
         ) from None
+    bad = _non_finite_leaves(params)
+    if bad:  # the trainer never saves one (its NaN guard stops the run first): the bytes are damaged
+        count, first = sum(n for _, n in bad), bad[0][0]
+        raise InferenceCheckpointError(
+            f"{path}: damaged checkpoint: {count} non-finite values in {len(bad)} parameter arrays "
+            f"(first: {first})"
+        )
     return cfg, serving_params(params, cfg.model)
+
+
+def _non_finite_leaves(params) -> list[tuple[str, int]]:
+    """(path, count) of each floating leaf of ``params`` holding NaN or inf."""
+    out = []
+    for key_path, leaf in jax.tree_util.tree_leaves_with_path(params):
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            count = int(jnp.size(leaf) - jnp.count_nonzero(jnp.isfinite(leaf)))
+            if count:
+                out.append((jax.tree_util.keystr(key_path), count))
+    return out

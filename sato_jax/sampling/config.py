@@ -30,7 +30,7 @@ class SamplingConfig:
     def validate(self):
         if self.max_tokens < 0:
             raise ValueError(f"max_tokens must be >= 0 (0 = from the data filters), got {self.max_tokens}")
-        if self.temperature < 0:
+        if not self.temperature >= 0:  # NaN too
             raise ValueError(f"temperature must be >= 0, got {self.temperature}")
         if self.top_k < 0:
             raise ValueError(f"top_k must be >= 0 (0 = off), got {self.top_k}")

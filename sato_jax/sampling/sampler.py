@@ -77,6 +77,18 @@ def sampling_params(batch: int, *, temperature=DEFAULT_TEMPERATURE, top_k=0, top
 
 
 FILTER_BISECTION_STEPS = 32  # float32 thresholds to within a few ulps of their range
+# A chunk is a fixed-length scan: all its steps run even when every row has ended, so a chunk is
+# capped at the budget rounded up to this many tokens (a 20,000-token chunk for a 50-token budget
+# ran 20,000 steps). Rounding to a bucket rather than to the budget keeps one compiled chunk for
+# every budget up to it, as the default chunk has.
+CHUNK_BUCKET = 256
+
+
+def chunk_length(chunk_tokens: int, budget: int, superstep: int) -> int:
+    """Decode steps per jitted chunk: ``chunk_tokens``, at most ``budget`` rounded up to
+    ``CHUNK_BUCKET``, then rounded up to a whole number of super-steps (``prod(k)`` tokens)."""
+    chunk = min(int(chunk_tokens), -(-int(budget) // CHUNK_BUCKET) * CHUNK_BUCKET)
+    return max(superstep, -(-chunk // superstep) * superstep)
 
 
 def _bisect_threshold(scaled: jax.Array, keep_enough) -> jax.Array:
@@ -296,8 +308,8 @@ class Sampler:
         last few tokens; ``Generation.hit_budget`` flags such rows); seed / first_row: the rows'
         random streams (see the module docstring); uv: allow UV-island markers (C1uv) — the first
         strip then opens an island; sliding_window: see :func:`make_cache_spec` (default: each
-        depth's training window); chunk_tokens: tokens per jitted chunk (rounded up to a multiple of
-        prod(k)); use_grammar=False is the paper's discard-only decoding: every real id except BOS
+        depth's training window); chunk_tokens: tokens per jitted chunk (at most the budget rounded
+        up to ``CHUNK_BUCKET``, then rounded up to a multiple of prod(k)); use_grammar=False is the paper's discard-only decoding: every real id except BOS
         and PAD may be sampled, each sampled token is fed back, the row stops at EOS or its budget
         (no EOS then) and the detokenizer discards the invalid tokens; stop_when_done=False runs
         all ``max_tokens`` steps (benchmarks); compiler_options: XLA options for the loop's
@@ -321,15 +333,16 @@ class Sampler:
                 raise ValueError(f"prompt token at index {bad + 1} is not allowed by the token grammar")
             need = np.asarray(grammar_lib.tokens_to_eos(gstate))
             if (np.asarray(sp.max_tokens) < need).any():
+                what = "is too small" if prompt.shape[1] == 1 else "cannot complete the prompt"
                 raise ValueError(
-                    f"max_tokens={max_tokens} cannot complete the prompt: at least {int(need.max())} tokens "
+                    f"max_tokens={max_tokens} {what}: at least {int(need.max())} tokens "
                     f"are needed to reach EOS (the shortest mesh, one triangle, takes "
                     f"{grammar_lib.MIN_TOKENS_TO_EOS} after BOS)"
                 )
         prompt_len = prompt.shape[1]
         spec = make_cache_spec(self.cfg, batch, prompt_len + budget, sliding_window)
         superstep = spec.superstep
-        chunk = max(superstep, -(-int(chunk_tokens) // superstep) * superstep)
+        chunk = chunk_length(chunk_tokens, budget, superstep)
         keys = row_keys(seed, batch, first_row)
         use_filters = bool((np.asarray(sp.top_k) > 0).any() or (np.asarray(sp.top_p) < 1).any())
         static = dict(spec=spec, uv=bool(uv), use_filters=use_filters, use_grammar=bool(use_grammar))
