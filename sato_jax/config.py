@@ -43,39 +43,21 @@ def config_from_dict(data: dict) -> Config:
     return from_dict(Config, data)
 
 
-# data.window is the length of the training windows; model.window is what the sampler takes them to
-# be (its per-depth attention windows are the ones each depth saw in training, SPEC §6). One value.
-WINDOW_KEYS = ("data.window", "model.window")
-
-
-def _with_windows_synced(overrides: Sequence[str]) -> list[str]:
-    """``overrides`` plus, when only one of WINDOW_KEYS is set there, the other at the same value."""
-    last = {}
-    for item in overrides:
-        key, _, value = item.partition("=")
-        if key.strip() in WINDOW_KEYS:
-            last[key.strip()] = value
-    out = list(overrides)
-    if len(last) == 1:
-        ((given, value),) = last.items()
-        other = next(k for k in WINDOW_KEYS if k != given)
-        out.append(f"{other}={value}")
-    return out
-
-
 def load_config(path: str | None, overrides: Sequence[str] = ()) -> Config:
     """Load and validate a config. ``path=None`` starts from the schema defaults.
 
-    ``data.window`` and ``model.window`` are one setting: an override of either sets both, and a
-    file or overrides that give them different values is a ConfigError naming both (a sampler
-    windowed by ``model.window`` would attend further back than the model trained on, or less far).
+    ``data.window`` and ``model.window`` are one setting: an override of either, or a file of the
+    ``base:`` chain that sets one of them alone, sets both (``config_files.LINKED_KEYS``); a config
+    in which they still differ is a ConfigError naming both (a sampler windowed by ``model.window``
+    would attend further back than the model trained on, or less far).
     """
-    cfg = load_validated(path, _with_windows_synced(overrides), config_from_dict)
+    cfg = load_validated(path, overrides, config_from_dict)  # config_files.LINKED_KEYS: one sets both
     if cfg.data.window != cfg.model.window:
         where = f"{path}: " if path else ""
         raise ConfigError(
             f"{where}data.window ({cfg.data.window}) and model.window ({cfg.model.window}) differ: they are "
-            "one setting (the training windows the sampler's windows follow); give both the same value"
+            f"one setting (the sampler's windows follow the training windows); set model.window to "
+            f"{cfg.data.window}, the windows the data is cut to, or both to another value"
         )
     return cfg
 

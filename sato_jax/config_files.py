@@ -40,6 +40,28 @@ def _deep_merge(base: dict, update: dict) -> dict:
     return out
 
 
+# data.window (the training windows' length) and model.window (what the sampler takes them to be:
+# its per-depth windows are the ones each depth saw in training) are one setting: a file of a base:
+# chain, or the overrides, that sets one of them alone sets the other to the same value
+# (``sato_jax.config.load_config`` then refuses a config in which they still differ).
+LINKED_KEYS = (("data", "window"), ("model", "window"))
+
+
+def _linked(layer_sets: list[tuple[str, str]], layer_value, merged: dict) -> dict:
+    """``merged`` with the partner of the one linked key a layer set alone given its value."""
+    if len(layer_sets) != 1:
+        return merged
+    (given,) = layer_sets
+    section, key = next(k for k in LINKED_KEYS if k != given)
+    if isinstance(merged.get(section, {}), dict):
+        merged = {**merged, section: {**merged.get(section, {}), key: layer_value}}
+    return merged
+
+
+def _linked_in(layer: dict) -> list[tuple[str, str]]:
+    return [k for k in LINKED_KEYS if isinstance(layer.get(k[0]), dict) and k[1] in layer[k[0]]]
+
+
 def read_yaml(path: str, seen: tuple[str, ...] = ()) -> dict:
     """The mapping in YAML file ``path`` with its ``base:`` chain merged in (the file's keys win)."""
     path = os.path.abspath(path)
@@ -61,13 +83,17 @@ def read_yaml(path: str, seen: tuple[str, ...] = ()) -> dict:
         if not isinstance(base, str):
             raise ConfigError(f"{path}: 'base' must be a file path, got {base!r}")
         parent = read_yaml(os.path.join(os.path.dirname(path), base), seen + (path,))
-        data = _deep_merge(parent, data)
-    return data
+    else:
+        parent = {}
+    given = _linked_in(data)
+    value = data[given[0][0]][given[0][1]] if given else None
+    return _linked(given, value, data if base is None else _deep_merge(parent, data))
 
 
 def apply_overrides(data: dict, overrides: Sequence[str]) -> dict:
     """Apply ``a.b.c=value`` strings (value parsed as YAML) to a copy of a nested dict."""
     data = copy.deepcopy(data)  # a deep copy: the caller's nested sections stay as they were
+    linked: dict[tuple, object] = {}
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r} is not of the form key=value")
@@ -85,6 +111,11 @@ def apply_overrides(data: dict, overrides: Sequence[str]) -> dict:
                 raise ConfigError(f"override {key!r}: '{part}' is not a section")
             node = child
         node[parts[-1]] = value
+        if tuple(parts) in LINKED_KEYS:
+            linked[tuple(parts)] = value  # the last override of each wins, as for any key
+    if len(linked) == 1:
+        ((key, value),) = linked.items()
+        data = _linked([key], value, data)
     return data
 
 

@@ -128,7 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--chunk-tokens",
         type=int,
         default=256,
-        help="tokens per jitted chunk between progress updates (default 256)",
+        help="tokens per jitted chunk between progress updates; at most the budget rounded up to 256 "
+        "(a chunk runs all its steps) (default 256)",
     )
     p.add_argument(
         "--fast-compile",
@@ -383,24 +384,24 @@ def write_sample(
     )
 
 
-SEED_LIMIT = 2**32  # jax.random.key keeps the low 32 bits: seed 2^32 would repeat seed 0's tokens
-
-
 def sampling_flag_problem(args) -> str | None:
     """The first sampling flag given a value the sampler refuses, said as the flag (before the
-    checkpoint loads); None when all are fine. The rules are ``SamplingConfig.validate``'s."""
-    from sato_jax.sampling.config import SamplingConfig
+    checkpoint loads); None when all are fine. The rules are the sampler's own
+    (``sampling.config.check_sampling_values`` / ``check_seed``); ``--max-tokens 0`` is the filters' budget."""
+    from sato_jax.sampling.config import check_sampling_values, check_seed
 
     for name in ("max_tokens", "temperature", "top_k", "top_p"):
         value = getattr(args, name)
         if value is None:
             continue
         try:
-            SamplingConfig(**{name: value}).validate()
+            check_sampling_values(**{name: value}, min_max_tokens=0)
         except ValueError as err:
             return f"--{name.replace('_', '-')} {value}: {err}"
-    if not 0 <= args.seed < SEED_LIMIT:
-        return f"--seed must be in [0, 2^32), got {args.seed}"
+    try:
+        check_seed(args.seed)
+    except ValueError as err:
+        return f"--{err}"
     return None
 
 

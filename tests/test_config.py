@@ -130,10 +130,11 @@ def test_data_and_model_window_are_one_setting_an_override_of_either_sets_both(t
     with pytest.raises(ConfigError, match=r"data.window \(16\) and model.window \(32\) differ"):
         load_config("configs/tiny.yaml", ["data.window=16", "model.window=32"])
     mixed = tmp_path / "mixed.yaml"
-    mixed.write_text(
-        "base: {}\ndata:\n  window: 128\nmodel:\n  window: 256\n".format(
-            pathlib.Path("configs/tiny.yaml").resolve()
-        )
-    )
-    with pytest.raises(ConfigError, match=f"{mixed}: data.window"):
+    tiny = pathlib.Path("configs/tiny.yaml").resolve()
+    mixed.write_text(f"base: {tiny}\ndata:\n  window: 128\nmodel:\n  window: 256\n")
+    with pytest.raises(ConfigError, match=f"{mixed}: data.window .* set model.window to 128"):
         load_config(str(mixed))
+    # A file of the base: chain that sets one of them alone sets both, as an override does.
+    child = tmp_path / "child.yaml"
+    child.write_text(f"base: {tiny}\ndata:\n  window: 128\n")
+    assert load_config(str(child)).model.window == 128

@@ -32,6 +32,7 @@ def test_base_file_is_inherited_and_overridden_relative_to_the_file(tmp_path):
     assert read_yaml(str(tmp_path / "sub" / "child.yaml")) == {
         "data": {"window": 32, "num_points": 128},
         "name": "parent",
+        "model": {"window": 32},  # linked: each file's data.window alone sets model.window too
     }
 
 
@@ -45,8 +46,14 @@ def test_base_files_forming_a_cycle_are_one_error(tmp_path):
 def test_overrides_are_parsed_as_yaml_and_do_not_touch_the_input():
     data = {"data": {"window": 8}}
     out = apply_overrides(data, ["data.window=16", "data.filters.min_faces=3", "name=x y", "data.uv=true"])
-    assert out == {"data": {"window": 16, "filters": {"min_faces": 3}, "uv": True}, "name": "x y"}
+    assert out == {
+        "data": {"window": 16, "filters": {"min_faces": 3}, "uv": True},
+        "name": "x y",
+        "model": {"window": 16},  # config_files.LINKED_KEYS: data.window alone sets model.window
+    }
     assert data == {"data": {"window": 8}}
+    both = apply_overrides({}, ["data.window=16", "model.window=32"])  # both given: as given
+    assert both == {"data": {"window": 16}, "model": {"window": 32}}
     with pytest.raises(ConfigError, match="key=value"):
         apply_overrides({}, ["data.window"])
     with pytest.raises(ConfigError, match="'window' is not a section"):

@@ -25,8 +25,9 @@ from sato_jax.config_schema import ConfigError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-COMMAND = re.compile(r"python -m ((?:sato_jax|benchmarks)(?:\.\w+)+)(?=[\s`]|$)((?:[ \t]+[^\s`|;&>#]+)*)")
-PLACEHOLDER = re.compile(r"…|\.\.\.|\$|KEY=VALUE|\bCONFIG\b|\bSTAGE\b|^\[|\[-|<")
+COMMAND = re.compile(r"python3? -m ((?:sato_jax|benchmarks)(?:\.\w+)+)(?=[\s`]|$)((?:[ \t]+[^\s`|;&>#]+)*)")
+OPTIONAL = re.compile(r"\[(?:-|[A-Z])[^\[\]]*\]")  # a synopsis' [--flag VALUE] group: checked without it
+PLACEHOLDER = re.compile(r"…|\.\.\.|\$|KEY=VALUE|\bCONFIG\b|\bSTAGE\b|<|\[-")
 # The tool behind `python -m X` where X's main lives elsewhere.
 MAIN_OF = {
     "sato_jax.tokenizer": "sato_jax.tokenizer.cli",
@@ -71,11 +72,15 @@ def documented_commands() -> list[tuple[str, str, list[str], bool]]:
         for line_no, code, fenced in code_texts(page.read_text()):
             if code.lstrip().startswith("usage:"):
                 continue
-            for match in COMMAND.finditer(code):
-                rest = match.group(2)
-                if not rest.strip() or PLACEHOLDER.search(rest):  # a tool named, or a synopsis
+            for match in COMMAND.finditer(code):  # a synopsis' [--flag …] groups dropped first
+                rest = OPTIONAL.sub(" ", match.group(2))
+                if not rest.strip() or PLACEHOLDER.search(rest):  # a tool named, or a placeholder
                     continue
-                found.append((f"{page.name}:{line_no}", match.group(1), shlex.split(rest), fenced))
+                try:
+                    argv = shlex.split(rest)
+                except ValueError:  # a quote the span cut (inline code quoting a shell line)
+                    continue
+                found.append((f"{page.name}:{line_no}", match.group(1), argv, fenced))
     return found
 
 
@@ -126,6 +131,11 @@ def test_every_documented_command_line_parses_and_its_config_overrides_load(monk
                 fragment = not whole and re.search("arguments are required|expected one argument", said)
                 if stop.code and not fragment:
                     problems.append(f"{where}: python -m {module} {shlex.join(argv)}: {said}")
+                elif fragment:  # prose naming a flag or two: argparse stops at what is missing first
+                    known = parsers[module]._option_string_actions
+                    unknown = [a for a in argv if a.startswith("-") and a.split("=")[0] not in known]
+                    if unknown:
+                        problems.append(f"{where}: python -m {module} {shlex.join(argv)}: unknown {unknown}")
                 continue
         overrides = [o for o in getattr(args, "overrides", None) or [] if o not in DELIBERATE_ERRORS]
         config = getattr(args, "config", None)

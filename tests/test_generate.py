@@ -190,7 +190,12 @@ def test_bad_sampling_flags_and_output_names_are_refused_as_flags_before_the_che
     (tmp_path / "g_1.obj").mkdir()  # the second of --num-samples 2's files is a folder
     cases = [
         (["--temperature", "-1"], "--temperature -1.0: temperature must be >= 0"),
-        (["--temperature", "nan"], "--temperature nan: temperature must be >= 0"),
+        (["--temperature", "nan"], "--temperature nan: temperature must be finite"),
+        (["--temperature", "inf"], "--temperature inf: temperature must be finite"),  # was said after loading
+        (
+            ["--max-tokens", "3000000000"],
+            "--max-tokens 3000000000: max_tokens must be below 2\\^31",
+        ),  # OverflowError
         (["--top-p", "2"], r"--top-p 2.0: top_p must lie in \(0, 1\]"),
         (["--top-k", "-3"], "--top-k -3: top_k must be >= 0"),
         (["--max-tokens", "-1"], "--max-tokens -1: max_tokens must be >= 0"),
@@ -202,6 +207,21 @@ def test_bad_sampling_flags_and_output_names_are_refused_as_flags_before_the_che
         assert generate_cli.main([*base, "--out", str(tmp_path / "g.obj"), *extra]) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and re.search(message, err), (extra, err)
+
+
+def test_a_run_saved_with_two_windows_samples_with_the_trained_one_and_says_so(tmp_path, capsys):
+    # Before data.window and model.window were one setting, --set data.window=N saved both values.
+    run = tmp_path / "run"
+    save_workdir(str(run))
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    saved["model"]["window"] = saved["data"]["window"] * 2
+    (run / "config.yaml").write_text(yaml.safe_dump(saved))
+    cfg, _ = load_params_for_inference(str(run))
+    assert cfg.model.window == cfg.data.window == saved["data"]["window"]
+    err = capsys.readouterr().err
+    assert (
+        "differs from data.window" in err and f"sampling with the trained windows, {cfg.data.window}" in err
+    )
 
 
 def test_max_tokens_0_means_the_data_filters_budget_as_in_the_config(workdir):

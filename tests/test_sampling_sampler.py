@@ -108,10 +108,17 @@ def test_on_chunk_reports_progress_and_a_false_return_stops_keeping_the_tokens_m
     assert (stopped.lengths[cut] == 1 + made).all() and stopped.hit_budget[cut].all()
 
 
-def test_a_chunk_never_runs_far_past_the_budget():
+def test_a_chunk_never_runs_far_past_the_budget(model):
     # One chunk is a fixed-length scan whose every step runs: --chunk-tokens 20000 for a 50-token
     # budget ran 20,000 steps (70x the time); now at most the budget rounded up to the bucket.
     from sato_jax.sampling.sampler import CHUNK_BUCKET, chunk_length
+
+    cfg, params, sampler = model
+    points = random_points(1, 4)
+    huge = sampler.generate(params, points, **dict(SINGLE, chunk_tokens=20_000))
+    ran = [tokens for tokens, _ in huge.chunk_times]  # tokens each jitted run made (head, then chunks)
+    assert max(ran) == chunk_length(20_000, BUDGET, int(np.prod(cfg.shortening))) < 300, ran  # not 20,000
+    np.testing.assert_array_equal(huge.tokens, sampler.generate(params, points, **SINGLE).tokens)
 
     assert chunk_length(20_000, 50, 9) == 261 and chunk_length(20_000, 50, 1) == CHUNK_BUCKET
     assert chunk_length(20_000, 600, 1) == 3 * CHUNK_BUCKET  # a 600-token budget: 768

@@ -397,6 +397,7 @@ def test_decode_reads_an_iterator_as_its_sequence_and_refuses_an_unknown_mode_or
         got = decode(container, mode="quad")
         assert np.array_equal(got.faces, want.faces) and got.tokens_invalid == 0
     assert decode(np.array([True, False, True])).tokens_invalid == 3  # booleans are no token ids
+    assert decode([vocab.BOS, True, 5]).tokens_invalid == 1  # in a list too (NumPy makes True a 1)
     # A typo used to decode silently in the default: "quads" gave triangles.
     with pytest.raises(ValueError, match="mode must be 'tri' or 'quad', got 'quads'"):
         decode(tokens, mode="quads")

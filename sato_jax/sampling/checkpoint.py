@@ -47,10 +47,11 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
             f"{workdir} has no config.yaml: not a sato_jax.train workdir (pass the directory given to --workdir)"
         )
     try:
-        cfg = load_config(config_path)
+        cfg = load_config(config_path, _trained_window_override(config_path))
     except ConfigError as err:
+        said = str(err).removeprefix(f"{config_path}: ")
         raise InferenceCheckpointError(
-            f"{config_path} is not a valid config for this version: {err}"
+            f"{config_path} is not a valid config for this version: {said}"
         ) from None
     root = checkpointing.workdir_checkpoint_dir(workdir)  # checkpoint.dir when the run set one
     path = str(root / str(step)) if step is not None else str(root)
@@ -84,6 +85,30 @@ def load_params_for_inference(workdir: str, step: int | None = None) -> tuple[Co
             f"(first: {first})"
         )
     return cfg, serving_params(params, cfg.model)
+
+
+def _trained_window_override(config_path: str) -> list[str]:
+    """A run saved before data.window and model.window were one setting may hold two values (a
+    ``--set data.window=…`` left model.window as it was): its model trained on ``data.window``
+    windows, so that is the window to sample with — said in one warning line."""
+    import sys
+
+    import yaml
+
+    try:
+        with open(config_path) as f:
+            saved = yaml.safe_load(f) or {}
+        trained, sampler = saved["data"]["window"], saved["model"]["window"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return []  # load_config says what is wrong with the file
+    if trained == sampler:
+        return []
+    print(
+        f"warning: {config_path}: model.window {sampler} differs from data.window {trained} (a run saved "
+        f"before they were one setting): sampling with the trained windows, {trained}",
+        file=sys.stderr,
+    )
+    return [f"model.window={trained}"]
 
 
 def _non_finite_leaves(params) -> list[tuple[str, int]]:

@@ -33,7 +33,7 @@ import tqdm
 from sato_jax.model.config import ModelConfig, config_key
 from sato_jax.sampling import grammar as grammar_lib
 from sato_jax.sampling.cache import CacheSpec, make_cache_spec
-from sato_jax.sampling.config import DEFAULT_TEMPERATURE
+from sato_jax.sampling.config import DEFAULT_TEMPERATURE, check_sampling_values, check_seed
 from sato_jax.sampling.decoder import CachedDecoder
 from sato_jax.sampling.serving import serving_params
 from sato_jax.tokenizer import vocab
@@ -51,28 +51,20 @@ class SamplingParams(NamedTuple):
 def sampling_params(batch: int, *, temperature=DEFAULT_TEMPERATURE, top_k=0, top_p=1.0, max_tokens=1024):
     """Broadcast scalars or per-row sequences to :class:`SamplingParams` of ``batch`` rows (validated)."""
 
+    check_sampling_values(temperature=temperature, top_k=top_k, top_p=top_p, max_tokens=max_tokens)
+
     def row(value, dtype, name):
         arr = (
             np.broadcast_to(np.asarray(value, dtype), (batch,)) if np.ndim(value) == 0 else np.asarray(value)
         )
         if arr.shape != (batch,):
             raise ValueError(f"{name} must be a scalar or have {batch} entries, got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} must be finite, got {value}")
         return arr.astype(dtype)
 
     temp = row(temperature, np.float32, "temperature")
     k = row(top_k, np.int32, "top_k")
     p = row(top_p, np.float32, "top_p")
     m = row(max_tokens, np.int32, "max_tokens")
-    if (temp < 0).any():
-        raise ValueError(f"temperature must be >= 0, got {temperature}")
-    if (k < 0).any():
-        raise ValueError(f"top_k must be >= 0 (0 = off), got {top_k}")
-    if ((p <= 0) | (p > 1)).any():
-        raise ValueError(f"top_p must lie in (0, 1], got {top_p}")
-    if (m < 1).any():
-        raise ValueError(f"max_tokens must be >= 1, got {max_tokens}")
     return SamplingParams(*(jnp.asarray(a) for a in (temp, k, p, m)))
 
 
@@ -197,7 +189,8 @@ class Generation(NamedTuple):
 
 
 def row_keys(seed: int, batch: int, first_row: int = 0) -> jax.Array:
-    """[B] typed PRNG keys: row i ↦ fold_in(key(seed), first_row + i)."""
+    """[B] typed PRNG keys: row i ↦ fold_in(key(seed), first_row + i); seed in [0, 2^32)."""
+    check_seed(seed)
     base = jax.random.key(seed)
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(first_row, first_row + batch))
 

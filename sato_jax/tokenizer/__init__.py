@@ -1,7 +1,7 @@
 """SATO strip tokenizer (SPEC §2): NumPy only.
 
 encode(vertices, faces, mode=, face_island=) → int32 tokens; encode_with_report → (tokens, report);
-decode(tokens, mode=, weld=) → DecodedMesh (never raises); sequence_stats / mesh_stats;
+decode(tokens, mode=, weld=) → DecodedMesh (never raises for its tokens); sequence_stats / mesh_stats;
 roundtrip_exact; orient_faces; quantization helpers in `sato_jax.tokenizer.quantize`.
 """
 

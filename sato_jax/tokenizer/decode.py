@@ -1,4 +1,5 @@
-"""Token sequence → mesh (SPEC §2.5). Vectorized; accepts any integer sequence and never raises.
+"""Token sequence → mesh (SPEC §2.5). Vectorized; accepts any integer sequence and never raises for
+its tokens (an unknown ``mode`` / ``weld`` is a ValueError).
 
 Token semantics (what the vectorized code computes, equivalent to a left-to-right state machine):
 
@@ -91,7 +92,11 @@ def _as_int_array(tokens) -> np.ndarray:
             tokens = list(tokens)
         except Exception:  # noqa: BLE001 - "never raises": an iterator that fails decodes to nothing
             return np.zeros(0, np.int64)
+    # NumPy reads [True, 5] as [1, 5]: a list holding a bool takes the per-entry path (bool: invalid)
+    has_bool = isinstance(tokens, (list, tuple)) and any(isinstance(x, (bool, np.bool_)) for x in tokens)
     try:
+        if has_bool:
+            raise TypeError("a bool among the tokens")
         arr = np.asarray(tokens)
         if arr.dtype.kind in "iu":  # not bool: True / False are no token ids (counted invalid below)
             if arr.dtype == np.uint64:
