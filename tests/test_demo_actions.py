@@ -118,6 +118,9 @@ def test_bad_uploads_are_one_line_naming_the_file_and_what_is_wrong(model, box, 
         assert "\n" not in str(err.value) and str(tmp_path) not in str(err.value)
     with pytest.raises(actions.DemoInputError, match="best of K must be >= 1"):
         actions.run_generate(model, box, actions.GenerateOptions(best_of=0), tmp_path / "o")
+    for seed in (-1, 2**32):  # NumPy's error for -1; 2^32 would have drawn seed 0's tokens
+        with pytest.raises(actions.DemoInputError, match=r"seed must be in \[0, 2\^32\)"):
+            actions.run_generate(model, box, actions.GenerateOptions(seed=seed), tmp_path / "o")
 
 
 def test_an_empty_generated_mesh_still_gives_the_obj_and_a_message_saying_so(

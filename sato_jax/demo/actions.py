@@ -25,6 +25,7 @@ from sato_jax.eval.report import EvalOptions, evaluate_pair
 from sato_jax.evaluate import strict_record
 from sato_jax.mesh import MESH_SUFFIXES, Mesh, MeshLoadError, load_mesh, normalize_vertices, write_mesh
 from sato_jax.sampling.condition import POINT_SUFFIXES, ConditionInputError
+from sato_jax.sampling.config import check_seed
 from sato_jax.tokenizer import decode, encode
 from sato_jax.tokenizer.cli import tokenize_file
 from sato_jax.training.checkpoint_noise import quiet_checkpoint_io
@@ -158,6 +159,10 @@ def run_generate(
         raise DemoInputError(f"best of K must be >= 1, got {options.best_of}")
     if options.max_tokens is not None and options.max_tokens < 1:
         raise DemoInputError(f"the token budget must be >= 1, got {options.max_tokens}")
+    try:
+        check_seed(options.seed)  # before the points are sampled with it (NumPy refuses a negative one)
+    except ValueError as err:
+        raise DemoInputError(str(err)) from None
     settings = generate_cli.resolve_settings(
         cfg,
         mode=options.mode,
