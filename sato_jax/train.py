@@ -109,6 +109,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     workdir = args.workdir or os.path.join("runs", cfg.name)
+    from sato_jax.training.device_peaks import given_cpu_peak
+
+    try:
+        given_cpu_peak()  # a bad $SATO_CPU_PEAK_FLOPS is said now, not at the first step's MFU
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     from sato_jax.mesh import output_path_problem
 
     problem = output_path_problem(workdir, directory=True)

@@ -38,6 +38,12 @@ for flag in FAST_COMPILE_FLAGS:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
 
 
+# The CPU's matmul peak (the trainer's MFU denominator) given once for the run instead of measured
+# by every training process it starts (~2 s of matmuls on both cores each, ~20 processes; see
+# sato_jax.training.device_peaks.CPU_PEAK_ENV). MFU figures in tests are only compared with
+# themselves; tests/test_training_device_peaks.py measures the real one.
+os.environ.setdefault("SATO_CPU_PEAK_FLOPS", "2e11")
+
 # malloc on transparent huge pages for every process of the run (benchmarks/trainer_run.py: XLA:CPU
 # mallocs each program's temporaries, and glibc maps the large ones afresh in 4 KiB pages). glibc
 # reads the tunable at process start, so it is set here, before pytest-xdist starts its workers:

@@ -65,6 +65,17 @@ def test_bad_config_gives_one_clear_error(tmp_path, capsys, yaml_text, overrides
     assert not (tmp_path / "run" / "metrics.jsonl").exists()
 
 
+def test_a_bad_cpu_peak_in_the_environment_is_one_error_line_before_the_workdir(
+    tmp_path, capsys, monkeypatch
+):
+    monkeypatch.setenv("SATO_CPU_PEAK_FLOPS", "fast")
+    args = ["--config", "configs/tiny.yaml", "--workdir", str(tmp_path / "run"), "--no-tensorboard"]
+    assert train.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "error: SATO_CPU_PEAK_FLOPS='fast': expected a positive number of FLOP/s, e.g. 2e11", err
+    assert not (tmp_path / "run").exists()
+
+
 def test_missing_config_file_is_named(tmp_path, capsys):
     assert train.main(["--config", str(tmp_path / "nope.yaml")]) == 2
     assert "config file not found" in capsys.readouterr().err

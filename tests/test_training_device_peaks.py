@@ -40,3 +40,18 @@ def test_every_row_has_positive_peaks_and_a_source():
     for row in DEVICE_PEAKS:
         assert row.bf16_flops_per_s > 1e13 and row.hbm_bytes > 1e10 and row.hbm_bytes_per_s > 1e11, row
         assert row.source and row.per_device_divisor >= 1
+
+
+def test_the_cpu_peak_is_measured_unless_given_and_a_bad_given_value_is_named(monkeypatch):
+    from sato_jax.training import device_peaks
+
+    monkeypatch.delenv(device_peaks.CPU_PEAK_ENV, raising=False)
+    measured = device_peaks.peak_per_device("cpu", "cpu", 2)
+    assert measured.flops_per_s > 1e9 and measured.source.startswith("measured float32 2048² matmul peak")
+    monkeypatch.setenv(device_peaks.CPU_PEAK_ENV, "3e11")
+    given = device_peaks.peak_per_device("cpu", "cpu", 2)
+    assert given.flops_per_s == 1.5e11 and given.source == "SATO_CPU_PEAK_FLOPS / 2 local devices"
+    for bad in ("fast", "0", "-1", "inf"):
+        monkeypatch.setenv(device_peaks.CPU_PEAK_ENV, bad)
+        with pytest.raises(ValueError, match=f"SATO_CPU_PEAK_FLOPS='{bad}': expected a positive number"):
+            device_peaks.peak_per_device("cpu", "cpu", 1)

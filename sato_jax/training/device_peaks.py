@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import time
 
 GB = 1e9
@@ -126,6 +127,24 @@ class PeakPerDevice:
 
 
 TRAINER_PEAK_PRODUCTS = 20  # ~1.8 s of products: one reading must outlast this VM's slow phases
+# A CPU's float32 matmul peak in FLOP/s, given instead of measured at every trainer start (~2 s of
+# matmuls on both cores): for a machine already measured (e.g. by `python -m benchmarks.train`), and
+# for the test suite, whose ~20 training processes would each measure it again.
+CPU_PEAK_ENV = "SATO_CPU_PEAK_FLOPS"
+
+
+def given_cpu_peak() -> float | None:
+    """``$SATO_CPU_PEAK_FLOPS`` as FLOP/s, or None when unset; ValueError names a bad value."""
+    text = os.environ.get(CPU_PEAK_ENV, "").strip()
+    if not text:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise ValueError(f"{CPU_PEAK_ENV}={text!r}: expected a positive number of FLOP/s, e.g. 2e11")
+    return value
 
 
 @functools.lru_cache(maxsize=4)
@@ -141,6 +160,11 @@ def peak_per_device(device_kind: str, platform: str, local_device_count: int) ->
     CPU the float32 matmul peak measured the way ``python -m benchmarks.train`` does, once per
     process, shared by this process's ``local_device_count`` devices (they share the cores)."""
     if platform == "cpu":
+        given = given_cpu_peak()
+        if given is not None:
+            return PeakPerDevice(
+                given / local_device_count, f"{CPU_PEAK_ENV} / {local_device_count} local devices"
+            )
         machine = _measured_cpu_peak(local_device_count)
         return PeakPerDevice(
             machine / local_device_count,
