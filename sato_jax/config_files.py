@@ -47,19 +47,16 @@ def _deep_merge(base: dict, update: dict) -> dict:
 LINKED_KEYS = (("data", "window"), ("model", "window"))
 
 
-def _linked(layer_sets: list[tuple[str, str]], layer_value, merged: dict) -> dict:
-    """``merged`` with the partner of the one linked key a layer set alone given its value."""
-    if len(layer_sets) != 1:
+def _linked(set_here: dict[tuple[str, str], object], merged: dict) -> dict:
+    """``merged`` with the partner of the one linked key a layer (a file, the overrides) set alone
+    given that value; ``set_here``: the LINKED_KEYS the layer set, with their values."""
+    if len(set_here) != 1:
         return merged
-    (given,) = layer_sets
+    ((given, value),) = set_here.items()
     section, key = next(k for k in LINKED_KEYS if k != given)
     if isinstance(merged.get(section, {}), dict):
-        merged = {**merged, section: {**merged.get(section, {}), key: layer_value}}
+        merged = {**merged, section: {**merged.get(section, {}), key: value}}
     return merged
-
-
-def _linked_in(layer: dict) -> list[tuple[str, str]]:
-    return [k for k in LINKED_KEYS if isinstance(layer.get(k[0]), dict) and k[1] in layer[k[0]]]
 
 
 def read_yaml(path: str, seen: tuple[str, ...] = ()) -> dict:
@@ -83,11 +80,10 @@ def read_yaml(path: str, seen: tuple[str, ...] = ()) -> dict:
         if not isinstance(base, str):
             raise ConfigError(f"{path}: 'base' must be a file path, got {base!r}")
         parent = read_yaml(os.path.join(os.path.dirname(path), base), seen + (path,))
-    else:
-        parent = {}
-    given = _linked_in(data)
-    value = data[given[0][0]][given[0][1]] if given else None
-    return _linked(given, value, data if base is None else _deep_merge(parent, data))
+    set_here = {
+        k: data[k[0]][k[1]] for k in LINKED_KEYS if isinstance(data.get(k[0]), dict) and k[1] in data[k[0]]
+    }
+    return _linked(set_here, data if base is None else _deep_merge(parent, data))
 
 
 def apply_overrides(data: dict, overrides: Sequence[str]) -> dict:
@@ -113,10 +109,7 @@ def apply_overrides(data: dict, overrides: Sequence[str]) -> dict:
         node[parts[-1]] = value
         if tuple(parts) in LINKED_KEYS:
             linked[tuple(parts)] = value  # the last override of each wins, as for any key
-    if len(linked) == 1:
-        ((key, value),) = linked.items()
-        data = _linked([key], value, data)
-    return data
+    return _linked(linked, data)
 
 
 def load_validated(path: str | None, overrides: Sequence[str], build: Callable[[dict], T]) -> T:

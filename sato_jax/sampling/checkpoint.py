@@ -93,13 +93,12 @@ def _trained_window_override(config_path: str) -> list[str]:
     windows, so that is the window to sample with — said in one warning line."""
     import sys
 
-    import yaml
+    from sato_jax.config_files import read_yaml
 
     try:
-        with open(config_path) as f:
-            saved = yaml.safe_load(f) or {}
+        saved = read_yaml(config_path)
         trained, sampler = saved["data"]["window"], saved["model"]["window"]
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
+    except (ConfigError, KeyError, TypeError):
         return []  # load_config says what is wrong with the file
     if trained == sampler:
         return []

@@ -301,9 +301,10 @@ class Sampler:
         last few tokens; ``Generation.hit_budget`` flags such rows); seed / first_row: the rows'
         random streams (see the module docstring); uv: allow UV-island markers (C1uv) — the first
         strip then opens an island; sliding_window: see :func:`make_cache_spec` (default: each
-        depth's training window); chunk_tokens: tokens per jitted chunk (at most the budget rounded
-        up to ``CHUNK_BUCKET``, then rounded up to a multiple of prod(k)); use_grammar=False is the paper's discard-only decoding: every real id except BOS
-        and PAD may be sampled, each sampled token is fed back, the row stops at EOS or its budget
+        depth's training window); chunk_tokens: tokens per jitted chunk (:func:`chunk_length`: at
+        most the budget rounded up to ``CHUNK_BUCKET``, then to a multiple of prod(k));
+        use_grammar=False is the paper's discard-only decoding: every real id except BOS and PAD
+        may be sampled, each sampled token is fed back, the row stops at EOS or its budget
         (no EOS then) and the detokenizer discards the invalid tokens; stop_when_done=False runs
         all ``max_tokens`` steps (benchmarks); compiler_options: XLA options for the loop's
         compilation (e.g. ``{"xla_backend_optimization_level": 0}`` compiles faster for short runs);

@@ -94,16 +94,17 @@ def _as_int_array(tokens) -> np.ndarray:
             return np.zeros(0, np.int64)
     # NumPy reads [True, 5] as [1, 5]: a list holding a bool takes the per-entry path (bool: invalid)
     has_bool = isinstance(tokens, (list, tuple)) and any(isinstance(x, (bool, np.bool_)) for x in tokens)
-    try:
-        if has_bool:
-            raise TypeError("a bool among the tokens")
-        arr = np.asarray(tokens)
-        if arr.dtype.kind in "iu":  # not bool: True / False are no token ids (counted invalid below)
-            if arr.dtype == np.uint64:
-                return np.where(arr < vocab.VOCAB_SIZE, arr, vocab.VOCAB_SIZE).astype(np.int64).reshape(-1)
-            return arr.astype(np.int64).reshape(-1)
-    except (ValueError, TypeError, OverflowError):
-        pass
+    if not has_bool:
+        try:
+            arr = np.asarray(tokens)
+            if arr.dtype.kind in "iu":  # not bool: True / False are no token ids (counted invalid below)
+                if arr.dtype == np.uint64:
+                    return (
+                        np.where(arr < vocab.VOCAB_SIZE, arr, vocab.VOCAB_SIZE).astype(np.int64).reshape(-1)
+                    )
+                return arr.astype(np.int64).reshape(-1)
+        except (ValueError, TypeError, OverflowError):
+            pass
     try:
         items = list(np.asarray(tokens, dtype=object).reshape(-1))
     except Exception:  # noqa: BLE001 - "never raises": an unreadable container decodes to nothing
